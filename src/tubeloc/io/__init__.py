@@ -1,0 +1,1 @@
+"""Frame sources, metadata, ground truth and dataset manifests."""

@@ -1,0 +1,47 @@
+"""Online matchers (registry ``MATCHERS``) behind the streaming protocol of :mod:`.base`.
+
+``create_matcher(name, overrides)`` builds a matcher and the descriptor it runs on: the matcher's
+``descriptor`` key names a registered descriptor, whose own settings come from the ``overrides``
+namespace of that descriptor's name (``--set seqslam.descriptor=hog --set hog.cell=8``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from tubeloc.describe import DESCRIPTORS
+from tubeloc.match.base import Match, Matcher, MatcherBase, match_all, run_matcher, top_k
+from tubeloc.registry import Registry
+
+MATCHERS: Registry[Any] = Registry("matcher")
+
+# Built-in matchers register themselves on import (explicit list, no scanning).
+
+
+def create_matcher(name: str, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Any:
+    """Instantiate matcher ``name`` with ``overrides[name]`` and its descriptor's overrides.
+
+    Raises:
+        ConfigError: unknown matcher/descriptor name or config key (lists the valid ones).
+    """
+    overrides = overrides or {}
+    config = MATCHERS.make_config(name, overrides.get(name, {}))
+    entry = MATCHERS.entry(name)
+    desc_name = getattr(config, "descriptor", None)
+    if desc_name is None:
+        return entry.cls(config)
+    descriptor = DESCRIPTORS.create(desc_name, **dict(overrides.get(desc_name, {})))
+    return entry.cls(config, descriptor)
+
+
+__all__ = [
+    "MATCHERS",
+    "Match",
+    "Matcher",
+    "MatcherBase",
+    "create_matcher",
+    "match_all",
+    "run_matcher",
+    "top_k",
+]

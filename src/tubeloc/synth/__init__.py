@@ -1,0 +1,1 @@
+"""Synthetic street routes and the speed-profile resampler for real traversals."""
