@@ -105,3 +105,69 @@ def want_progress(args: argparse.Namespace, stream_is_stdout: bool = False) -> b
     if stream_is_stdout:
         return False
     return sys.stderr.isatty() or getattr(args, "progress", False)
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """``"640x480"`` → ``(640, 480)`` (width, height)."""
+    from tubeloc.errors import ConfigError
+
+    try:
+        w, h = (int(v) for v in text.lower().replace(",", "x").split("x"))
+    except ValueError:
+        raise ConfigError(f"size {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
+    if w < 1 or h < 1:
+        raise ConfigError(f"size {text!r} must be positive")
+    return w, h
+
+
+def add_source_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
+    """Frame-source selection flags (``--start``, ``--stop``, ``--step``, ``--resize`` ...)."""
+    g = p.add_argument_group(f"{prefix or 'frame'} source options")
+    dash = f"--{prefix}-" if prefix else "--"
+    g.add_argument(f"{dash}start", type=int, default=0, help="first frame index (default 0)")
+    g.add_argument(f"{dash}stop", type=int, default=None, help="stop before this frame index")
+    g.add_argument(f"{dash}step", type=int, default=1, help="use every STEP-th frame")
+    g.add_argument(f"{dash}resize", type=parse_size, default=None, metavar="WxH",
+                   help="resize frames to this working size")
+    g.add_argument(f"{dash}metadata", type=str, default=None, metavar="CSV",
+                   help="per-frame CSV frame,timestamp,lat,lon")
+    g.add_argument(f"{dash}skip-bad-frames", action="store_true",
+                   help="skip unreadable frames (reported) instead of failing")
+
+
+def source_options(args: argparse.Namespace, prefix: str = "") -> Any:
+    from tubeloc.errors import ConfigError
+    from tubeloc.io.frames import SourceOptions
+
+    key = f"{prefix}_" if prefix else ""
+    try:
+        return SourceOptions(
+            start=getattr(args, f"{key}start"), stop=getattr(args, f"{key}stop"),
+            step=getattr(args, f"{key}step"), resize=getattr(args, f"{key}resize"),
+            on_error="skip" if getattr(args, f"{key}skip_bad_frames") else "raise",
+            metadata=getattr(args, f"{key}metadata"),
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def check_namespaces(overrides: dict[str, dict[str, Any]]) -> None:
+    """Every ``--set`` namespace must be a matcher, descriptor or known section."""
+    from tubeloc.describe import DESCRIPTORS
+    from tubeloc.errors import ConfigError
+    from tubeloc.match import MATCHERS
+
+    known = set(MATCHERS.names()) | set(DESCRIPTORS.names()) | {"synth", "eval"}
+    for ns in overrides:
+        if ns not in known:
+            raise ConfigError(
+                f"unknown config namespace {ns!r} (valid: {', '.join(sorted(known))})"
+            )
+
+
+def split_list(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def out_path(path: Path | None) -> Path | None:
+    return None if path is None or str(path) == "-" else path

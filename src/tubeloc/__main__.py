@@ -1,0 +1,5 @@
+"""``python -m tubeloc`` = the ``tubeloc`` command."""
+
+from tubeloc.cli import entry
+
+entry()

@@ -1,0 +1,107 @@
+"""``tubeloc eval``: run several methods on one pairing with ground truth; metrics and report.
+
+Interface (kept stable; other tools depend on it)::
+
+    tubeloc eval --manifest FILE.toml --pair REF:QUERY   |   --reference DIR --query DIR --gt synchronized|FILE
+                 --methods nn,seqslam,ablem[,...] --tolerance 2,5,15 --out OUTDIR [--set method.key=value ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from tubeloc.cli.common import add_source_options, split_list
+
+
+def register(sub: Any, common: argparse.ArgumentParser) -> None:
+    p = sub.add_parser(
+        "eval", parents=[common], help="evaluate methods against ground truth",
+        description="Run methods side by side on one (reference, query) pairing and write "
+                    "metrics.json, per-method matches, plots and a self-contained report.html.",
+    )
+    src = p.add_argument_group("data (a manifest pair, or two traversals and a ground truth)")
+    src.add_argument("--manifest", type=Path, help="dataset manifest (TOML)")
+    src.add_argument("--pair", help="REF:QUERY traversal names of the manifest")
+    src.add_argument("--data-root", type=Path, default=None,
+                     help="root for the manifest's relative paths (overrides its root)")
+    src.add_argument("--reference", help="reference traversal (folder or video)")
+    src.add_argument("--query", help="query traversal (folder or video)")
+    src.add_argument("--gt", help="synchronized | none | FILE (.csv, .json, .npy, .bmp)")
+    src.add_argument("--gt-kind", default="auto", choices=("auto", "csv", "vprbench", "matrix"))
+    p.add_argument("--methods", default="nn,seqslam,ablem", help="comma-separated matchers")
+    p.add_argument("--tolerance", default="2,5", help="comma-separated frame tolerances")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--no-plots", action="store_true", help="metrics and matches only")
+    p.add_argument("--examples", type=int, default=6, help="example pairs in the report")
+    p.add_argument("--progress", action="store_true", help="progress bars even without a terminal")
+    add_source_options(p, prefix="query")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tubeloc.cli.common import check_namespaces, resolve_overrides, source_options, want_progress
+    from tubeloc.errors import ConfigError
+    from tubeloc.eval.run import evaluate, print_table
+    from tubeloc.io.dataset import load_ground_truth, load_manifest
+    from tubeloc.io.frames import open_source
+
+    overrides = resolve_overrides(args)
+    check_namespaces(overrides)
+    methods = split_list(args.methods)
+    try:
+        tolerances = [int(t) for t in split_list(args.tolerance)]
+    except ValueError:
+        raise ConfigError(f"--tolerance {args.tolerance!r}: expected integers like 2,5,15") from None
+    qopts = source_options(args, prefix="query")
+    if args.manifest is not None:
+        if args.reference or args.query or args.gt:
+            raise ConfigError("give either --manifest/--pair or --reference/--query/--gt, not both")
+        if not args.pair or ":" not in args.pair:
+            raise ConfigError("--manifest needs --pair REF:QUERY (traversal names)")
+        ref_name, query_name = args.pair.split(":", 1)
+        ds = load_manifest(args.manifest, root=args.data_root)
+        pair = ds.pair(ref_name, query_name)
+        reference = ds.open(ref_name)
+        query = ds.open(query_name, qopts)
+        gt = ds.ground_truth(pair, reference, query)
+        info = {**ds.describe(), "pair": f"{ref_name}:{query_name}", "gt": pair.gt}
+    else:
+        if not (args.reference and args.query and args.gt):
+            raise ConfigError("give --manifest FILE --pair REF:QUERY, or --reference, --query and --gt")
+        reference = open_source(args.reference)
+        query = open_source(args.query, qopts)
+        n_ref = reference._available()
+        n_query = query._available()
+        if n_ref is None or n_query is None:
+            raise ConfigError("ground truth needs sources with a known frame count")
+        gt = load_ground_truth(args.gt, n_query, n_ref, kind=args.gt_kind,
+                               reference=reference, query=query)
+        info = {"name": Path(args.query).name, "reference": str(args.reference),
+                "query": str(args.query), "gt": args.gt}
+
+    show = want_progress(args)
+
+    def progress(label: str, total: int | None) -> Any:
+        from tubeloc.cli.common import Progress
+
+        bar = Progress(total, label, show)
+        count = [0]
+
+        def tick() -> None:
+            bar.update()
+            count[0] += 1
+            if total is not None and count[0] >= total:
+                bar.close()
+
+        return tick
+
+    run_ = evaluate(reference, query, gt, methods, overrides=overrides, tolerances=tolerances,
+                    out_dir=args.out, overwrite=args.overwrite, dataset=info, progress=progress,
+                    plots=not args.no_plots, n_examples=args.examples, seed=args.seed,
+                    command=["tubeloc", *sys.argv[1:]])
+    print_table(run_.metrics)
+    print(f"wrote {args.out}/metrics.json" + ("" if args.no_plots else f" and {args.out}/report.html"))
+    return 0

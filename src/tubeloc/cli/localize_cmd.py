@@ -1,0 +1,120 @@
+"""``tubeloc localize ROUTE QUERY --method M``: one JSON line per query frame, as computed."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from tubeloc.cli.common import add_source_options
+
+
+def register(sub: Any, common: argparse.ArgumentParser) -> None:
+    p = sub.add_parser(
+        "localize", parents=[common], help="localize a query traversal against a route map",
+        description="Stream a query traversal against a route map; one result line per frame "
+                    "(JSON lines, or CSV) as soon as it is computed.",
+    )
+    p.add_argument("route", type=Path, help="route map (.tlmap) from 'tubeloc map build'")
+    p.add_argument("query", help="video file or image folder of the query traversal")
+    p.add_argument("--method", default="nn", help="matcher (see 'tubeloc list'; default nn)")
+    p.add_argument("--out", type=Path, default=None, help="write results here instead of stdout")
+    p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl", help="output format")
+    p.add_argument("--progress", action="store_true", help="progress bar even without a terminal")
+    add_source_options(p)
+    p.set_defaults(func=run)
+
+
+_FIELDS = ("query", "name", "reference", "score", "state", "ms", "ref_timestamp", "ref_lat",
+           "ref_lon")
+
+
+def _clean(x: float) -> float | None:
+    return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
+
+
+def run(args: argparse.Namespace) -> int:
+    from tubeloc.cli.common import (
+        Progress,
+        check_namespaces,
+        resolve_overrides,
+        source_options,
+        want_progress,
+    )
+    from tubeloc.fsutil import atomic_open, check_writable
+    from tubeloc.io.frames import open_source
+    from tubeloc.match import create_matcher
+    from tubeloc.route.routemap import RouteMap
+
+    overrides = resolve_overrides(args)
+    check_namespaces(overrides)
+    if args.out is not None:
+        check_writable(args.out, args.overwrite)
+    matcher = create_matcher(args.method, overrides)
+    route = RouteMap.load(args.route)
+    source = open_source(args.query, source_options(args))
+    row_of = route.frames.row_of()
+
+    def emit(stream: IO[str], m: Any, meta: tuple[int, str], ms: float) -> None:
+        q_index, q_name = meta
+        rec: dict[str, Any] = {"query": q_index, "name": q_name, "reference": m.ref_index,
+                               "score": _clean(float(m.score)), "state": m.state,
+                               "ms": round(ms, 3)}
+        row = row_of.get(m.ref_index)
+        if row is not None:
+            rec["ref_timestamp"] = _clean(float(route.frames.timestamp[row]))
+            rec["ref_lat"] = _clean(float(route.frames.lat[row]))
+            rec["ref_lon"] = _clean(float(route.frames.lon[row]))
+        if args.format == "jsonl":
+            stream.write(json.dumps(rec) + "\n")
+        else:
+            stream.write(",".join("" if rec.get(k) is None else str(rec.get(k)) for k in _FIELDS)
+                         + "\n")
+        stream.flush()
+
+    def work(stream: IO[str]) -> dict[str, Any]:
+        if args.format == "csv":
+            stream.write(",".join(_FIELDS) + "\n")
+        matcher.reset(route)
+        seen: list[tuple[int, str]] = []
+        times: list[float] = []
+        states: dict[str, int] = {}
+        bar = Progress(len(source), "localizing",
+                       want_progress(args, stream_is_stdout=stream is sys.stdout and sys.stdout.isatty()))
+        for frame in source:
+            seen.append((frame.index, frame.name))
+            t0 = time.perf_counter()
+            m = matcher.step(frame.image)
+            ms = (time.perf_counter() - t0) * 1e3
+            times.append(ms)
+            if m.state != "pending":
+                emit(stream, m, seen[m.query_index], ms)
+                states[m.state] = states.get(m.state, 0) + 1
+            bar.update()
+        for m in matcher.flush():
+            emit(stream, m, seen[m.query_index], 0.0)
+            states[m.state] = states.get(m.state, 0) + 1
+        bar.close()
+        times.sort()
+        return {"frames": len(seen), "median_ms": times[len(times) // 2] if times else None,
+                "states": states, "skipped_frames": len(source.skipped)}
+
+    if args.out is None:
+        try:
+            summary = work(sys.stdout)
+        except BrokenPipeError:  # e.g. '| head -3': the reader is gone, that's fine
+            try:
+                sys.stdout = open("/dev/null", "w")  # noqa: SIM115 - silence the final flush
+            except OSError:
+                pass
+            return 0
+    else:
+        with atomic_open(args.out, "w", overwrite=args.overwrite) as fh:
+            summary = work(fh)
+    if not args.quiet:
+        print(f"tubeloc localize: {json.dumps(summary)}", file=sys.stderr)
+    return 0

@@ -1,0 +1,420 @@
+"""The evaluation harness: every method on the same data in one run.
+
+:func:`evaluate` builds the reference map once (each distinct descriptor computed once), streams
+the query traversal once (each query frame described once per descriptor, the description shared
+by the matchers that use it), and feeds every matcher through the same streaming protocol users
+get. Extraction is timed per descriptor and attributed in full to every method that uses it (what
+the method would cost alone); matching is timed per matcher.
+
+Outputs (in ``out_dir``, written to a temp folder and renamed into place):
+``metrics.json`` (the stable interface of ``tubeloc eval``), ``matches/NAME.csv``, the plots as
+PNG, ``report.html`` and ``run.json`` (resolved config, seed, versions, git hash, command).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tubeloc import __version__
+from tubeloc.config import config_to_dict
+from tubeloc.errors import ConfigError, DataError
+from tubeloc.fsutil import atomic_dir
+from tubeloc.io.frames import FrameSource
+from tubeloc.io.groundtruth import GroundTruth
+from tubeloc.match import Match, create_matcher
+from tubeloc.route.build import build_route_map, unique_descriptors
+
+log = logging.getLogger(__name__)
+
+SIMILARITY_MATRIX_MAX = 4000 * 4000  # beyond this the similarity-matrix plot is skipped
+
+
+@dataclass
+class MethodResult:
+    """Everything one method produced on one query traversal."""
+
+    name: str
+    config: dict[str, Any]
+    descriptor_keys: list[str]
+    reported: np.ndarray  # (n_query,) int64 reference frame index, -1 = none
+    scores: np.ndarray  # (n_query,) float64
+    states: list[str]
+    candidates: np.ndarray | None  # (n_query, K) int64 or None
+    extract_ms: np.ndarray  # (n_query,)
+    match_ms: np.ndarray  # (n_query,)
+
+    def ms_per_frame(self) -> dict[str, float]:
+        total = self.extract_ms + self.match_ms
+        return {"median": _median(total), "extract": _median(self.extract_ms),
+                "match": _median(self.match_ms)}
+
+
+@dataclass
+class EvalRun:
+    """The result of :func:`evaluate` (also written to disk)."""
+
+    metrics: dict[str, Any]
+    results: dict[str, MethodResult]
+    out_dir: Path | None
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+def _median(a: np.ndarray) -> float:
+    return float(np.median(a)) if len(a) else math.nan
+
+
+def git_hash() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip() or None if out.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def versions() -> dict[str, str]:
+    import cv2
+    import matplotlib
+
+    return {"tubeloc": __version__, "python": platform.python_version(),
+            "numpy": np.__version__, "opencv": cv2.__version__,
+            "matplotlib": matplotlib.__version__, "platform": platform.platform(),
+            "machine": platform.machine(), "git": git_hash() or "unknown"}
+
+
+def _collect(matches: list[Match], n_query: int, k: int) -> tuple[np.ndarray, ...]:
+    reported = np.full(n_query, -1, np.int64)
+    scores = np.full(n_query, np.nan)
+    states = ["none"] * n_query
+    cands = np.full((n_query, k), -1, np.int64) if k else None
+    for m in matches:
+        q = m.query_index
+        if not 0 <= q < n_query:
+            raise RuntimeError(f"matcher answered query {q} outside 0..{n_query - 1}")
+        reported[q] = m.ref_index
+        scores[q] = m.score
+        states[q] = m.state
+        if cands is not None and m.candidates is not None:
+            c = np.asarray(m.candidates, np.int64)[:k]
+            cands[q, : c.size] = c
+    return reported, scores, states, cands
+
+
+def evaluate(
+    reference: FrameSource,
+    query: FrameSource,
+    gt: GroundTruth,
+    methods: Sequence[str],
+    *,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    tolerances: Sequence[int] = (2, 5),
+    out_dir: str | Path | None = None,
+    overwrite: bool = False,
+    dataset: Mapping[str, Any] | None = None,
+    progress: Callable[[str, int | None], Callable[[], None]] | None = None,
+    plots: bool = True,
+    n_examples: int = 6,
+    seed: int = 0,
+    command: Sequence[str] | None = None,
+) -> EvalRun:
+    """Run ``methods`` on ``query`` against a map of ``reference``; metrics, plots, report.
+
+    Args:
+        reference, query: frame sources; ``gt`` covers their *whole* traversals (original
+            indices); the selected query frames pick their rows.
+        methods: registered matcher names (run in this order; duplicates are an error).
+        overrides: ``{namespace: {key: value}}`` for matchers and descriptors.
+        tolerances: frame tolerances for the metrics (``eval.md``).
+        out_dir: where to write the outputs; ``None`` computes metrics only.
+        progress: ``progress(label, total) -> tick`` factory for progress bars.
+
+    Raises:
+        ConfigError: unknown method/key, empty method list, bad tolerances.
+        DataError: ground truth that does not fit the traversals.
+    """
+    overrides = overrides or {}
+    if not methods:
+        raise ConfigError("no methods given")
+    if len(set(methods)) != len(methods):
+        raise ConfigError(f"method listed twice in {','.join(methods)}")
+    tols = sorted({int(t) for t in tolerances})
+    if not tols or tols[0] < 0:
+        raise ConfigError(f"tolerances must be integers >= 0, got {list(tolerances)}")
+    if out_dir is not None:
+        out = Path(out_dir)
+        if out.is_dir() and any(out.iterdir()) and not overwrite:
+            from tubeloc.errors import OutputExistsError
+
+            raise OutputExistsError(f"{out} exists and is not empty (use --overwrite to replace it)")
+    matchers = {name: create_matcher(name, overrides) for name in methods}
+    descs = unique_descriptors(d for m in matchers.values() for d in m.descriptors)
+
+    def tick_factory(label: str, total: int | None) -> Callable[[], None]:
+        return progress(label, total) if progress else (lambda: None)
+
+    # ---- reference map ---------------------------------------------------------------------
+    ref_timings: dict[str, list[float]] = {}
+    tick = tick_factory("reference", len(reference))
+    route = build_route_map(reference, descs, on_frame=lambda _f: tick(), timings=ref_timings)
+    n_ref_total = gt.n_reference
+    # ---- query pass ------------------------------------------------------------------------
+    for m in matchers.values():
+        m.reset(route)
+    sim_desc = matchers[methods[0]].descriptors[0]
+    sim_refs = route.descriptors(sim_desc.key).data
+    keep_matrix = plots and out_dir is not None and len(query) * len(sim_refs) <= SIMILARITY_MATRIX_MAX
+    sim_rows: list[np.ndarray] = []
+    q_indices: list[int] = []
+    q_names: list[str] = []
+    answers: dict[str, list[Match]] = {name: [] for name in methods}
+    extract_ms: dict[str, list[float]] = {d.key: [] for d in descs}
+    match_ms: dict[str, list[float]] = {name: [] for name in methods}
+    tick = tick_factory("query", len(query))
+    for frame in query:
+        q_indices.append(frame.index)
+        q_names.append(frame.name)
+        described: dict[str, np.ndarray] = {}
+        for d in descs:
+            t0 = time.perf_counter()
+            described[d.key] = d.describe_query(frame.image)
+            extract_ms[d.key].append((time.perf_counter() - t0) * 1e3)
+        for name, m in matchers.items():
+            t0 = time.perf_counter()
+            ans = m.step_described(described[m.descriptors[0].key]) if len(m.descriptors) == 1 \
+                else m.step(frame.image)
+            match_ms[name].append((time.perf_counter() - t0) * 1e3)
+            if ans.state != "pending":
+                answers[name].append(ans)
+        if keep_matrix:
+            sim_rows.append(sim_desc.distances(described[sim_desc.key], sim_refs))
+        tick()
+    if not q_indices:
+        raise DataError(f"{query.name}: no query frames")
+    for name, m in matchers.items():
+        answers[name].extend(m.flush())
+    # ---- ground truth for the selected query frames ----------------------------------------
+    if max(q_indices) >= gt.n_query:
+        raise DataError(
+            f"ground truth has {gt.n_query} queries but the query traversal has frame "
+            f"{max(q_indices)}"
+        )
+    gt_sel = gt.select_queries(np.array(q_indices))
+    n_query = len(q_indices)
+    # ---- per method ------------------------------------------------------------------------
+    from tubeloc.eval.metrics import evaluate_method
+
+    results: dict[str, MethodResult] = {}
+    method_metrics: dict[str, Any] = {}
+    for name, m in matchers.items():
+        k = max([0] + [len(a.candidates) for a in answers[name] if a.candidates is not None])
+        reported, scores, states, cands = _collect(answers[name], n_query, k)
+        keys = [d.key for d in m.descriptors]
+        ex = np.sum([extract_ms[kk] for kk in keys], axis=0)
+        res = MethodResult(name, config_to_dict(m.config), keys, reported, scores, states,
+                           cands, ex, np.asarray(match_ms[name]))
+        results[name] = res
+        entry = evaluate_method(reported, scores, gt_sel, tols, candidates=cands)
+        entry["ms_per_frame"] = res.ms_per_frame()
+        entry["config"] = {"matcher": res.config,
+                           "descriptors": {d.name: config_to_dict(d.config) for d in m.descriptors}}
+        entry["states"] = {s: states.count(s) for s in sorted(set(states))}
+        method_metrics[name] = entry
+    ref_ms = {k: _median(np.asarray(v)) for k, v in ref_timings.items()}
+    metrics: dict[str, Any] = {
+        "dataset": dict(dataset or {}),
+        "n_query": n_query,
+        "n_reference": len(route.frames),
+        "n_reference_total": n_ref_total,
+        "n_query_with_match": int(gt_sel.has_match.sum()),
+        "tolerances": tols,
+        "reference_extract_ms": ref_ms,
+        "methods": method_metrics,
+    }
+    run = EvalRun(metrics, results, Path(out_dir) if out_dir is not None else None)
+    if out_dir is None:
+        return run
+    sim = np.stack(sim_rows) if keep_matrix and sim_rows else None
+    run_info = {
+        "command": list(command) if command else None,
+        "methods": list(methods),
+        "overrides": {k: dict(v) for k, v in overrides.items()},
+        "tolerances": tols,
+        "seed": seed,
+        "versions": versions(),
+        "reference": reference.describe(),
+        "query": query.describe(),
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+        files = _write_outputs(tmp, run, gt_sel, q_indices, q_names, route, reference, query,
+                               sim, sim_desc.name, run_info, plots, n_examples, seed)
+    run.files = {k: Path(out_dir) / v.relative_to(tmp) for k, v in files.items()}
+    return run
+
+
+def _write_outputs(
+    tmp: Path, run: EvalRun, gt: GroundTruth, q_indices: list[int], q_names: list[str],
+    route: Any, reference: FrameSource, query: FrameSource, sim: np.ndarray | None,
+    sim_name: str, run_info: dict[str, Any], plots: bool, n_examples: int, seed: int,
+) -> dict[str, Path]:
+    from tubeloc.fsutil import write_text
+
+    files: dict[str, Path] = {}
+    tols = run.metrics["tolerances"]
+    (tmp / "matches").mkdir()
+    nearest_cache = {}
+    for name, res in run.results.items():
+        nearest, dev = gt.nearest(res.reported)
+        nearest_cache[name] = dev
+        lines = ["query,query_name,reference,score,state,gt_nearest,deviation,"
+                 + ",".join(f"correct_tol{t}" for t in tols)]
+        for i in range(len(q_indices)):
+            d = dev[i]
+            lines.append(",".join([
+                str(q_indices[i]), _csv_text(q_names[i]), str(int(res.reported[i])),
+                "" if not math.isfinite(res.scores[i]) else f"{res.scores[i]:.6g}",
+                res.states[i], str(int(nearest[i])), "" if not math.isfinite(d) else str(int(d)),
+                *("1" if math.isfinite(d) and d <= t else "0" for t in tols),
+            ]))
+        files[f"matches/{name}"] = write_text(tmp / "matches" / f"{name}.csv", "\n".join(lines) + "\n")
+    files["metrics"] = write_text(tmp / "metrics.json", json.dumps(_jsonable(run.metrics), indent=2) + "\n")
+    files["run"] = write_text(tmp / "run.json", json.dumps(_jsonable(run_info), indent=2) + "\n")
+    images: dict[str, Path] = {}
+    if plots:
+        images = _write_plots(tmp, run, gt, q_indices, route, reference, query, sim, sim_name,
+                              n_examples, seed)
+        files.update({f"plot:{k}": v for k, v in images.items()})
+        from tubeloc.eval.report import write_report
+
+        files["report"] = write_report(
+            tmp / "report.html",
+            title=f"tubeloc evaluation: {run.metrics['dataset'].get('name', 'dataset')}",
+            metrics=_jsonable(run.metrics), images=images,
+            config={"methods": {k: v["config"] for k, v in run.metrics["methods"].items()},
+                    **{k: v for k, v in run_info.items() if k != "versions"}},
+            versions=run_info["versions"],
+        )
+    return files
+
+
+def _write_plots(
+    tmp: Path, run: EvalRun, gt: GroundTruth, q_indices: list[int], route: Any,
+    reference: FrameSource, query: FrameSource, sim: np.ndarray | None, sim_name: str,
+    n_examples: int, seed: int,
+) -> dict[str, Path]:
+    from tubeloc.eval import metrics as M
+    from tubeloc.eval import plots as P
+
+    tols = run.metrics["tolerances"]
+    tol = tols[0]
+    reported = {n: r.reported for n, r in run.results.items()}
+    images: dict[str, Path] = {}
+    images[f"Matches (tolerance {tol})"] = P.match_plot(tmp / "match_plot.png", reported, gt, tol)
+    curves_b = {n: M.pr_curve(r.reported, r.scores, gt, tol, convention="B")
+                for n, r in run.results.items()}
+    images[f"Precision-recall, convention B (share answered), tolerance {tol}"] = P.pr_curves(
+        tmp / "pr_curves.png", curves_b, f"B: recall = share of queries kept, tolerance {tol}")
+    curves_c = {n: M.pr_curve(r.reported, r.scores, gt, tol, convention="C")
+                for n, r in run.results.items()}
+    images[f"Precision-recall, convention C (retrieval), tolerance {tol}"] = P.pr_curves(
+        tmp / "pr_curves_retrieval.png", curves_c, f"C: retrieval recall, tolerance {tol}")
+    max_tol = max(20, max(tols))
+    acc = {n: M.accuracy_vs_tolerance(r.reported, gt, max_tol) for n, r in run.results.items()}
+    images["Precision at full recall vs. tolerance"] = P.tolerance_curves(
+        tmp / "tolerance_precision.png", acc, metric="precision")
+    images["Deviation from ground truth"] = P.deviation_histogram(
+        tmp / "deviation_histogram.png", {n: M.deviations(r.reported, gt) for n, r in run.results.items()})
+    if sim is not None:
+        first = next(iter(run.results.values()))
+        images[f"Distance matrix ({sim_name}) with ground truth and {first.name} matches"] = \
+            P.similarity_matrix(tmp / "similarity_matrix.png", sim, gt=gt, reported=first.reported)
+    if n_examples > 0:
+        first = next(iter(run.results.values()))
+        pairs = _example_pairs(first, gt, q_indices, reference, query, tols[0], n_examples, seed)
+        if pairs:
+            images[f"Example matches of {first.name} (green correct, red wrong)"] = P.example_pairs(
+                tmp / "example_pairs.png", pairs)
+    return images
+
+
+def _example_pairs(
+    res: MethodResult, gt: GroundTruth, q_indices: list[int], reference: FrameSource,
+    query: FrameSource, tol: int, n: int, seed: int,
+) -> list[tuple[np.ndarray, np.ndarray, bool, str]]:
+    """Evenly spread query frames, mixing correct and wrong answers when both exist."""
+    correct = gt.is_correct(res.reported, tol)
+    answered = np.nonzero(res.reported >= 0)[0]
+    if answered.size == 0:
+        return []
+    wrong = answered[~correct[answered]]
+    right = answered[correct[answered]]
+    n_wrong = min(len(wrong), n // 2)
+    picks = np.concatenate([
+        right[np.linspace(0, len(right) - 1, min(len(right), n - n_wrong)).astype(int)] if len(right) else [],
+        wrong[np.linspace(0, len(wrong) - 1, n_wrong).astype(int)] if n_wrong else [],
+    ]).astype(int)
+    pairs = []
+    for i in sorted(set(picks.tolist())):
+        try:
+            qf = query.read(q_indices[i])
+            rf = reference.read(int(res.reported[i]))
+        except DataError as exc:
+            log.warning("example pair skipped: %s", exc)
+            continue
+        caption = f"query {q_indices[i]} -> ref {int(res.reported[i])}"
+        pairs.append((qf.image, rf.image, bool(correct[i]), caption))
+    return pairs
+
+
+def _csv_text(s: str) -> str:
+    return f'"{s}"' if ("," in s or '"' in s) else s
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def print_table(metrics: Mapping[str, Any], file: Any = None) -> None:
+    """A plain-text metrics table (what ``tubeloc eval`` prints)."""
+    file = file or sys.stdout
+    tols = metrics["tolerances"]
+    head = ["method"] + [f"P@R=1 t{t}" for t in tols] + [f"F1max t{t}" for t in tols] + \
+        [f"R@100P t{tols[0]}", "R@1", "ms/frame"]
+    rows = []
+    for name, m in metrics["methods"].items():
+        def g(key: str, t: Any) -> str:
+            v = m.get(key, {}).get(str(t))
+            return "-" if v is None else f"{v:.3f}"
+        r1 = m.get("recall_at_k", {}).get("1")
+        ms = m.get("ms_per_frame", {}).get("median")
+        rows.append([name] + [g("precision_at_full_recall", t) for t in tols]
+                    + [g("f1_max", t) for t in tols] + [g("recall_at_100_precision", tols[0])]
+                    + ["-" if r1 is None else f"{r1:.3f}", "-" if ms is None else f"{ms:.2f}"])
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *rows, strict=False)]
+    for row in [head, *rows]:
+        print("  ".join(str(x).rjust(w) for x, w in zip(row, widths, strict=False)), file=file)

@@ -1,0 +1,270 @@
+"""Dataset manifests (TOML): the traversals of a dataset and the ground truth of its pairings.
+
+Format (version 1)::
+
+    name = "GardensPoint Walking"
+    version = 1
+    root = "../../shared/data"        # relative to this file's folder; paths below are under root
+    root_env = "TUBELOC_DATA_ROOT"     # optional: this environment variable overrides root
+
+    [traversals.day_left]
+    path = "vpr/gardens_point/day_left"      # image folder or video file
+    metadata = "..."                         # optional CSV frame,timestamp,lat,lon[,x,y]
+    condition = "day, left side of the path" # free text
+
+    [[pairs]]
+    reference = "day_left"
+    query = "day_right"
+    gt = "synchronized"      # or "none", "positions" (with radius = metres), or a file:
+                             # .csv query,reference[,tolerance] | .json/.npy VPR-Bench lists |
+                             # .npy boolean matrix | .bmp/.png binary matrix
+    gt_kind = "auto"         # optional: force csv | vprbench | matrix
+    radius = 10.0            # positions only
+
+The root precedence is: an explicit ``root`` argument (``--data-root``) > the ``root_env``
+environment variable > the manifest's ``root`` (default: the manifest's folder).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tubeloc.config import load_toml
+from tubeloc.errors import ConfigError, DataError
+from tubeloc.io.frames import FolderSource, FrameSource, SourceOptions, open_source
+from tubeloc.io.groundtruth import (
+    GroundTruth,
+    from_positions,
+    no_match,
+    read_ground_truth,
+    synchronized,
+)
+from tubeloc.io.metadata import read_metadata
+
+_TRAVERSAL_KEYS = {"path", "metadata", "condition", "description"}
+_PAIR_KEYS = {"reference", "query", "gt", "gt_kind", "radius", "orientation", "description"}
+_TOP_KEYS = {"name", "version", "root", "root_env", "description", "traversals", "pairs",
+             "license", "url", "citation"}
+
+
+@dataclass(frozen=True)
+class Traversal:
+    """One recorded traversal of the route."""
+
+    name: str
+    path: Path
+    metadata: Path | None = None
+    condition: str = ""
+
+
+@dataclass(frozen=True)
+class Pair:
+    """A (reference, query) pairing with its ground-truth specification."""
+
+    reference: str
+    query: str
+    gt: str = "synchronized"
+    gt_kind: str = "auto"
+    radius: float | None = None
+    orientation: str = "auto"
+    description: str = ""
+
+
+@dataclass
+class Dataset:
+    """A loaded manifest with paths resolved against its root."""
+
+    name: str
+    root: Path
+    manifest: Path | None
+    traversals: dict[str, Traversal]
+    pairs: list[Pair] = field(default_factory=list)
+    description: str = ""
+
+    def traversal(self, name: str) -> Traversal:
+        if name not in self.traversals:
+            raise ConfigError(
+                f"dataset {self.name!r} has no traversal {name!r} "
+                f"(has: {', '.join(self.traversals)})"
+            )
+        return self.traversals[name]
+
+    def open(self, name: str, options: SourceOptions | None = None, **kwargs: Any) -> FrameSource:
+        """Open traversal ``name`` as a frame source (its metadata attached)."""
+        t = self.traversal(name)
+        if not t.path.exists():
+            raise DataError(
+                f"dataset {self.name!r}: traversal {name!r} not found at {t.path} "
+                f"(set --data-root or the manifest's root)"
+            )
+        if t.metadata is not None and "metadata" not in kwargs:
+            if not t.metadata.is_file():
+                raise DataError(f"dataset {self.name!r}: metadata of {name!r} not found: {t.metadata}")
+            kwargs["metadata"] = str(t.metadata)
+        return open_source(t.path, options, **kwargs)
+
+    def pair(self, reference: str, query: str) -> Pair:
+        """The declared pairing, or a synchronized one for traversals of a synchronized set."""
+        self.traversal(reference)
+        self.traversal(query)
+        for p in self.pairs:
+            if p.reference == reference and p.query == query:
+                return p
+        listed = ", ".join(f"{p.reference}:{p.query}" for p in self.pairs) or "none"
+        raise ConfigError(
+            f"dataset {self.name!r} declares no pair {reference}:{query} (declared: {listed})"
+        )
+
+    def ground_truth(
+        self, pair: Pair, reference: FrameSource, query: FrameSource
+    ) -> GroundTruth:
+        """Ground truth of ``pair`` over the *whole* traversals (original indices)."""
+        n_ref = _total(reference)
+        n_query = _total(query)
+        return load_ground_truth(
+            pair.gt, n_query, n_ref, base=self.root, kind=pair.gt_kind, radius=pair.radius,
+            orientation=pair.orientation, reference=reference, query=query,
+            reference_meta=self.traversals[pair.reference].metadata,
+            query_meta=self.traversals[pair.query].metadata,
+        )
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "manifest": str(self.manifest) if self.manifest else None,
+            "root": str(self.root),
+            "traversals": {k: {"path": str(v.path), "condition": v.condition}
+                           for k, v in self.traversals.items()},
+        }
+
+
+def _total(source: FrameSource) -> int:
+    """Frames in the whole source, ignoring start/stop/step (ground truth covers all of it)."""
+    n = source._available()
+    if n is None:
+        raise DataError(f"{source.name}: frame count unknown; cannot check the ground truth size")
+    return n
+
+
+def load_ground_truth(
+    spec: str, n_query: int, n_reference: int, *, base: Path | None = None, kind: str = "auto",
+    radius: float | None = None, orientation: str = "auto",
+    reference: FrameSource | None = None, query: FrameSource | None = None,
+    reference_meta: Path | None = None, query_meta: Path | None = None,
+) -> GroundTruth:
+    """Resolve a ground-truth spec (``synchronized`` | ``none`` | ``positions`` | file)."""
+    if spec == "synchronized":
+        return synchronized(n_query, n_reference)
+    if spec == "none":
+        return no_match(n_query, n_reference)
+    if spec == "positions":
+        if radius is None:
+            raise ConfigError("ground truth 'positions' needs radius = metres")
+        ref_xy, geo = _positions(reference, reference_meta, n_reference, "reference")
+        qry_xy, geo_q = _positions(query, query_meta, n_query, "query")
+        if geo != geo_q:
+            raise DataError("reference and query positions use different coordinates (lat/lon vs x/y)")
+        return from_positions(ref_xy, qry_xy, float(radius), geographic=geo)
+    path = Path(spec)
+    if not path.is_absolute() and base is not None:
+        path = base / path
+    kwargs: dict[str, Any] = {}
+    if kind in ("auto", "csv") and path.suffix.lower() in (".csv", ".txt"):
+        if isinstance(query, FolderSource):
+            kwargs["query_names"] = query.name_to_index()
+        if isinstance(reference, FolderSource):
+            kwargs["reference_names"] = reference.name_to_index()
+    elif kind in ("auto", "matrix") and orientation != "auto":
+        kwargs["orientation"] = orientation
+    gt = read_ground_truth(path, n_query, n_reference, kind=kind, **kwargs)
+    gt.check_sizes(n_query, n_reference)
+    return gt
+
+
+def _positions(
+    source: FrameSource | None, meta: Path | None, n: int, which: str
+) -> tuple[np.ndarray, bool]:
+    if meta is None:
+        raise DataError(f"ground truth 'positions' needs metadata for the {which} traversal")
+    names = source.name_to_index() if isinstance(source, FolderSource) else None
+    table = read_metadata(meta, names)
+    xy = np.full((n, 2), np.nan)
+    geo = any("lat" in v for v in table.values())
+    cols = ("lat", "lon") if geo else ("x", "y")
+    if not geo and not any("x" in v for v in table.values()):
+        raise DataError(f"{meta}: needs lat,lon or x,y columns for ground truth 'positions'")
+    for i, v in table.items():
+        if 0 <= i < n:
+            xy[i] = (v.get(cols[0], np.nan), v.get(cols[1], np.nan))
+    return xy, geo
+
+
+def load_manifest(path: str | Path, root: str | Path | None = None) -> Dataset:
+    """Read and validate a manifest; paths are resolved, existence is checked when opened.
+
+    Raises:
+        ConfigError: bad syntax, unknown keys, a pair naming an undeclared traversal.
+        DataError: the manifest file does not exist.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"manifest not found: {p}")
+    data = load_toml(p)
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        raise ConfigError(f"{p}: unknown key {unknown[0]!r} (valid: {', '.join(sorted(_TOP_KEYS))})")
+    if root is not None:
+        base = Path(root)
+    elif data.get("root_env") and os.environ.get(str(data["root_env"])):
+        base = Path(os.environ[str(data["root_env"])])
+    else:
+        base = Path(str(data.get("root", ".")))
+        if not base.is_absolute():
+            base = p.parent / base
+    base = Path(os.path.normpath(base))
+    trav_data = data.get("traversals", {})
+    if not isinstance(trav_data, dict) or not trav_data:
+        raise ConfigError(f"{p}: no [traversals.NAME] tables")
+    traversals: dict[str, Traversal] = {}
+    for name, t in trav_data.items():
+        if not isinstance(t, dict) or "path" not in t:
+            raise ConfigError(f"{p}: traversal {name!r} needs a path")
+        bad = sorted(set(t) - _TRAVERSAL_KEYS)
+        if bad:
+            raise ConfigError(
+                f"{p}: traversal {name!r}: unknown key {bad[0]!r} (valid: {', '.join(sorted(_TRAVERSAL_KEYS))})"
+            )
+        tp = Path(t["path"])
+        meta = Path(t["metadata"]) if t.get("metadata") else None
+        traversals[name] = Traversal(
+            name,
+            tp if tp.is_absolute() else base / tp,
+            None if meta is None else (meta if meta.is_absolute() else base / meta),
+            str(t.get("condition", t.get("description", ""))),
+        )
+    pairs: list[Pair] = []
+    for i, pr in enumerate(data.get("pairs", [])):
+        bad = sorted(set(pr) - _PAIR_KEYS)
+        if bad:
+            raise ConfigError(
+                f"{p}: pair {i}: unknown key {bad[0]!r} (valid: {', '.join(sorted(_PAIR_KEYS))})"
+            )
+        for side in ("reference", "query"):
+            if pr.get(side) not in traversals:
+                raise ConfigError(
+                    f"{p}: pair {i} names {side} {pr.get(side)!r}, not a declared traversal "
+                    f"(declared: {', '.join(traversals)})"
+                )
+        pairs.append(Pair(
+            pr["reference"], pr["query"], str(pr.get("gt", "synchronized")),
+            str(pr.get("gt_kind", "auto")),
+            float(pr["radius"]) if pr.get("radius") is not None else None,
+            str(pr.get("orientation", "auto")), str(pr.get("description", "")),
+        ))
+    return Dataset(str(data.get("name", p.stem)), base, p, traversals, pairs,
+                   str(data.get("description", "")))

@@ -1,0 +1,99 @@
+"""Building a route map from a reference traversal (descriptors of every frame).
+
+This is the plain builder every matcher can use: each frame is described by each requested
+descriptor and stored with its metadata (motion type ``unknown``). Method-specific offline
+learning (FMPR's motion types, reference and key frames) builds on the same file format.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from tubeloc import __version__
+from tubeloc.config import config_to_dict
+from tubeloc.describe.base import DescriptorBase
+from tubeloc.errors import DataError
+from tubeloc.io.frames import Frame, FrameSource
+from tubeloc.route.routemap import DescriptorSet, FrameTable, RouteMap
+
+log = logging.getLogger(__name__)
+
+
+def unique_descriptors(descriptors: Iterable[DescriptorBase]) -> list[DescriptorBase]:
+    """Drop descriptors with the same key (same name and config), keeping the first."""
+    seen: dict[str, DescriptorBase] = {}
+    for d in descriptors:
+        seen.setdefault(d.key, d)
+    return list(seen.values())
+
+
+def build_route_map(
+    frames: FrameSource | Iterable[Frame],
+    descriptors: Sequence[DescriptorBase],
+    *,
+    on_frame: Callable[[Frame], None] | None = None,
+    build_config: dict[str, Any] | None = None,
+    timings: dict[str, list[float]] | None = None,
+) -> RouteMap:
+    """Describe every frame of a reference traversal and return the in-memory route map.
+
+    Args:
+        frames: a frame source (or any iterable of :class:`Frame`).
+        descriptors: descriptors to compute for every frame (deduplicated by key).
+        on_frame: called after each frame (progress bars).
+        build_config: stored in the map's metadata (with the descriptor configs).
+        timings: if given, per-descriptor lists of ms per frame are appended here.
+
+    Raises:
+        DataError: the source yields no frame.
+    """
+    descs = unique_descriptors(descriptors)
+    if not descs:
+        raise ValueError("build_route_map needs at least one descriptor")
+    rows: dict[str, list[np.ndarray]] = {d.key: [] for d in descs}
+    index: list[int] = []
+    names: list[str] = []
+    ts: list[float] = []
+    lat: list[float] = []
+    lon: list[float] = []
+    if timings is not None:
+        for d in descs:
+            timings.setdefault(d.key, [])
+    for frame in frames:
+        for d in descs:
+            t0 = time.perf_counter()
+            rows[d.key].append(d.describe(frame.image))
+            if timings is not None:
+                timings[d.key].append((time.perf_counter() - t0) * 1e3)
+        index.append(frame.index)
+        names.append(frame.name)
+        ts.append(frame.timestamp)
+        lat.append(frame.lat)
+        lon.append(frame.lon)
+        if on_frame is not None:
+            on_frame(frame)
+    if not index:
+        raise DataError(f"{getattr(frames, 'name', 'source')}: no frames to build a route map from")
+    table = FrameTable(np.array(index), names, np.array(ts), np.array(lat), np.array(lon),
+                       ["unknown"] * len(index))
+    meta: dict[str, Any] = {
+        "build_config": dict(build_config or {}),
+        "builder": "descriptors",
+        "builder_version": __version__,
+    }
+    if isinstance(frames, FrameSource):
+        meta["source"] = frames.describe()
+        if frames.skipped:
+            meta["skipped_frames"] = [[i, r] for i, r in frames.skipped]
+    route = RouteMap(table, meta=meta)
+    for d in descs:
+        data = np.stack(rows[d.key]).astype(d.dtype, copy=False)
+        route.add_descriptors(
+            DescriptorSet(d.key, d.name, config_to_dict(d.config), d.metric, data, table.frame_index)
+        )
+    return route
