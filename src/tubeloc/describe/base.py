@@ -72,7 +72,7 @@ class DescriptorBase:
     def __init__(self, config: Any) -> None:
         self.config = config
         self.dim = 0
-        self.dtype = np.dtype(np.float32)
+        self.dtype: np.dtype[Any] = np.dtype(np.float32)
 
     # --- identity -------------------------------------------------------------------------
     @property
@@ -111,6 +111,7 @@ def descriptor_key(name: str, config: dict[str, Any]) -> str:
 # ---- vectorized distances -------------------------------------------------------------------
 
 _CHUNK_BYTES = 64 << 20  # bound on temporaries when a distance matrix is formed in pieces
+_L1_BLOCK_BYTES = 384 << 10  # reference block for uint8 L1: stays in L2 cache (measured best)
 
 
 def l1_distances(queries: np.ndarray, references: np.ndarray) -> np.ndarray:
@@ -172,19 +173,21 @@ def hamming_distances(queries: np.ndarray, references: np.ndarray) -> np.ndarray
 
 
 def _l1_uint8(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Exact L1 sums of uint8 rows: references in cache-sized blocks, every query row (shift)
+    compared with a block while it is in cache (one pass over the references)."""
     import cv2
 
     out = np.empty((q.shape[0], r.shape[0]), np.float32)
     dim = q.shape[1]
-    chunk = max(1, min(r.shape[0], (8 << 20) // max(1, dim)))
+    chunk = max(16, min(r.shape[0], _L1_BLOCK_BYTES // max(1, dim)))
     r = np.ascontiguousarray(r)
-    for i in range(q.shape[0]):
-        tiled = np.broadcast_to(q[i], (chunk, dim)).copy()
-        for start in range(0, r.shape[0], chunk):
-            block = r[start : start + chunk]
-            diff = cv2.absdiff(block, tiled[: block.shape[0]])
-            sums = cv2.reduce(diff, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)
-            out[i, start : start + block.shape[0]] = sums[:, 0]
+    tiles = [np.broadcast_to(q[i], (chunk, dim)).copy() for i in range(q.shape[0])]
+    for start in range(0, r.shape[0], chunk):
+        block = r[start : start + chunk]
+        b = block.shape[0]
+        for i, tile in enumerate(tiles):
+            sums = cv2.reduce(cv2.absdiff(block, tile[:b]), 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)
+            out[i, start : start + b] = sums[:, 0]
     return out
 
 

@@ -325,11 +325,11 @@ def _write_plots(
     curves_b = {n: M.pr_curve(r.reported, r.scores, gt, tol, convention="B")
                 for n, r in run.results.items()}
     images[f"Precision-recall, convention B (share answered), tolerance {tol}"] = P.pr_curves(
-        tmp / "pr_curves.png", curves_b, f"B: recall = share of queries kept, tolerance {tol}")
+        tmp / "pr_curves.png", curves_b, "B")
     curves_c = {n: M.pr_curve(r.reported, r.scores, gt, tol, convention="C")
                 for n, r in run.results.items()}
     images[f"Precision-recall, convention C (retrieval), tolerance {tol}"] = P.pr_curves(
-        tmp / "pr_curves_retrieval.png", curves_c, f"C: retrieval recall, tolerance {tol}")
+        tmp / "pr_curves_retrieval.png", curves_c, "C")
     max_tol = max(20, max(tols))
     acc = {n: M.accuracy_vs_tolerance(r.reported, gt, max_tol) for n, r in run.results.items()}
     images["Precision at full recall vs. tolerance"] = P.tolerance_curves(

@@ -17,6 +17,9 @@ from tubeloc.registry import Registry
 MATCHERS: Registry[Any] = Registry("matcher")
 
 # Built-in matchers register themselves on import (explicit list, no scanning).
+from tubeloc.match import ablem as _ablem  # noqa: E402,F401
+from tubeloc.match import nn as _nn  # noqa: E402,F401
+from tubeloc.match import seqslam as _seqslam  # noqa: E402,F401
 
 
 def create_matcher(name: str, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Any:

@@ -1,0 +1,426 @@
+"""The low-resolution patch-normalized descriptor, APD and the shift search (``fmpr.md`` §1).
+
+A region of the luma frame (at the working resolution, 640 × 480 in the source) is cut out,
+downsampled with ``INTER_AREA`` and *patch-normalized*: every ``n × n`` patch is stretched to
+0..255 on its own (``p' = 255 (p − min) / (max − min)``, a flat patch becomes 0), which removes
+local illumination changes. Two such images are compared by the *average pixel difference* (APD,
+eq. 3.1). Small viewpoint changes are absorbed by a *search window* (eq. 3.2–3.3): the region is cut
+out again at shifts ``(Δrow, Δcol)`` ∈ [−s, s]² *at working resolution*, before downsampling, and
+the minimum APD over the shifts is used. References are stored at the zero shift only; queries are
+described at every shift (:meth:`LowResDescriptor.describe_query`), so a search is one broadcast.
+
+Two uses (``fmpr.md`` §1 table), both built from :class:`RegionSpec`:
+
+* the whole-frame descriptor (registered as ``"lowres"``): the frame minus a 5 px border, reduced
+  to 64 × 48 = 3 072 values, shifts ±5 px;
+* the motion region of the motion-type classification (§2): a 256 × 64 region in front of the
+  vehicle reduced to 64 × 16 (:data:`MOTION_REGION`, :func:`motion_region_descriptor`).
+
+Sizes are ``(width, height)`` as in OpenCV and the spec ("640 × 480"); shifts are ``(Δrow, Δcol)``.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from tubeloc.describe import DESCRIPTORS
+from tubeloc.describe.base import DescriptorBase
+
+__all__ = [
+    "MOTION_REGION",
+    "LowResConfig",
+    "LowResDescriptor",
+    "RegionSpec",
+    "apd",
+    "check_luma",
+    "motion_region_descriptor",
+    "patch_normalize",
+    "region_descriptors",
+    "resize_to",
+    "shift_grid",
+]
+
+
+# ---- shared input handling ------------------------------------------------------------------
+
+
+def check_luma(frame: np.ndarray, what: str = "frame") -> np.ndarray:
+    """Validate a luma frame: a 2-D ``uint8`` array ``(h, w)``.
+
+    Raises:
+        ValueError: naming the expected and the actual dtype/shape.
+    """
+    if not isinstance(frame, np.ndarray):
+        raise ValueError(f"{what} must be a numpy array, got {type(frame).__name__}")
+    if frame.ndim != 2:
+        raise ValueError(f"{what} must be a 2-D luma image (h, w), got shape {frame.shape}")
+    if frame.dtype != np.uint8:
+        raise ValueError(f"{what} must be uint8, got {frame.dtype}")
+    return frame
+
+
+def resize_to(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """``frame`` at ``size = (width, height)``: unchanged when it already is, else resized.
+
+    ``INTER_AREA`` when shrinking (no aliasing), ``INTER_LINEAR`` when enlarging, as the frame
+    sources do (:mod:`tubeloc.io.frames`).
+    """
+    w, h = size
+    if frame.shape[1] == w and frame.shape[0] == h:
+        return frame
+    shrink = w * h < frame.shape[0] * frame.shape[1]
+    return cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+# ---- pure functions ---------------------------------------------------------------------------
+
+
+def patch_normalize(images: np.ndarray, n: int = 8) -> np.ndarray:
+    """Contrast-stretch every ``n × n`` patch to 0..255 (``fmpr.md`` §1).
+
+    ``p' = 255 (p − min p) / (max p − min p)`` per patch, rounded to the nearest integer; a flat
+    patch (max = min) becomes 0.
+
+    Args:
+        images: ``(h, w)`` or batched ``(k, h, w)``, any real dtype; ``h`` and ``w`` multiples of
+            ``n``.
+        n: patch side in pixels (8 in the source).
+
+    Returns:
+        ``uint8`` array of the input's shape.
+
+    Raises:
+        ValueError: on another ndim, a non-real dtype, or sides that are not multiples of ``n``.
+    """
+    x = np.asarray(images)
+    if x.ndim not in (2, 3):
+        raise ValueError(f"images must be (h, w) or (k, h, w), got shape {x.shape}")
+    if not (np.issubdtype(x.dtype, np.integer) or np.issubdtype(x.dtype, np.floating)):
+        raise ValueError(f"images must have a real dtype, got {x.dtype}")
+    if n < 1:
+        raise ValueError(f"patch side n must be >= 1, got {n}")
+    h, w = x.shape[-2:]
+    if h % n or w % n:
+        raise ValueError(f"image sides ({h}, {w}) must be multiples of the patch side {n}")
+    lead = x.shape[:-2]
+    # Patches as contiguous rows of n*n values: single-axis reductions are ~3x faster than
+    # reducing two strided axes of the (.., h/n, n, w/n, n) view.
+    tiles = x.reshape(-1, h // n, n, w // n, n).transpose(0, 1, 3, 2, 4).astype(np.float32)
+    tiles = tiles.reshape(-1, h // n, w // n, n * n)
+    low = tiles.min(axis=-1, keepdims=True)
+    span = tiles.max(axis=-1, keepdims=True) - low
+    gain = np.divide(np.float32(255.0), span, out=np.zeros_like(span), where=span > 0)
+    out = (tiles - low) * gain  # flat patches: gain 0 -> 0
+    out = np.rint(out, out=out).astype(np.uint8)
+    out = out.reshape(-1, h // n, w // n, n, n).transpose(0, 1, 3, 2, 4)
+    return np.ascontiguousarray(out).reshape(*lead, h, w)
+
+
+def apd(a: np.ndarray, b: np.ndarray) -> float:
+    """Average pixel difference ``Σ |A − B| / (W · H)`` of two equal-shape images (eq. 3.1).
+
+    For many pairs at once use :func:`tubeloc.describe.base.l1_distances` (vectorized, the same
+    value per row pair).
+
+    Raises:
+        ValueError: when the shapes differ or an input is empty.
+    """
+    a = np.asarray(a)
+    b = np.asarray(b)
+    if a.shape != b.shape:
+        raise ValueError(f"apd needs equal shapes, got {a.shape} and {b.shape}")
+    if a.size == 0:
+        raise ValueError("apd of empty images is undefined")
+    diff = np.abs(a.astype(np.float32) - b.astype(np.float32))
+    return float(diff.mean(dtype=np.float64))
+
+
+def shift_grid(max_shift: int, step: int = 1) -> np.ndarray:
+    """The search-window shifts ``(Δrow, Δcol)`` in ``[−s, s]²`` on a grid of ``step`` pixels.
+
+    Offsets per axis are ``step · k`` for every integer ``k`` with ``|step · k| ≤ max_shift``
+    (so ``s = 5, step = 5`` gives −5, 0, 5 and 9 shifts; ``step = 1`` gives all 121). Rows are in
+    row-major order; the zero shift is the middle row, index ``n_shift // 2``.
+
+    Returns:
+        ``(n_shift, 2) int64``.
+
+    Raises:
+        ValueError: on ``max_shift < 0`` or ``step < 1``.
+    """
+    if max_shift < 0:
+        raise ValueError(f"max_shift must be >= 0, got {max_shift}")
+    if step < 1:
+        raise ValueError(f"shift step must be >= 1, got {step}")
+    k = max_shift // step
+    offsets = step * np.arange(-k, k + 1, dtype=np.int64)
+    rows, cols = np.meshgrid(offsets, offsets, indexing="ij")
+    return np.stack([rows.ravel(), cols.ravel()], axis=1)
+
+
+@dataclass(frozen=True)
+class RegionSpec:
+    """A rectangle of the working-resolution frame and the size it is reduced to.
+
+    Attributes:
+        row, col: top-left corner at working resolution (px).
+        height, width: size of the cut at working resolution (px).
+        out_height, out_width: size after ``INTER_AREA`` downsampling (multiples of ``patch``).
+        patch: patch-normalization side ``n`` (px, at output resolution).
+    """
+
+    row: int
+    col: int
+    height: int
+    width: int
+    out_height: int
+    out_width: int
+    patch: int = 8
+
+    def __post_init__(self) -> None:
+        if self.row < 0 or self.col < 0:
+            raise ValueError(f"region corner must be >= 0, got ({self.row}, {self.col})")
+        if min(self.height, self.width, self.out_height, self.out_width, self.patch) < 1:
+            raise ValueError(f"region sizes must be >= 1, got {self}")
+        if self.out_height % self.patch or self.out_width % self.patch:
+            raise ValueError(
+                f"output size {self.out_width}x{self.out_height} must be a multiple of the "
+                f"patch side {self.patch}"
+            )
+
+    @property
+    def dim(self) -> int:
+        """Length of one descriptor (``out_height · out_width``)."""
+        return self.out_height * self.out_width
+
+    @classmethod
+    def whole_frame(
+        cls,
+        working_size: tuple[int, int] = (640, 480),
+        border: int = 5,
+        out_size: tuple[int, int] = (64, 48),
+        patch: int = 8,
+    ) -> RegionSpec:
+        """The frame minus ``border`` px on every side (``fmpr.md`` §1: 5 px, 64 × 48)."""
+        w, h = working_size
+        if 2 * border >= min(w, h):
+            raise ValueError(f"border {border} leaves nothing of a {w}x{h} frame")
+        return cls(border, border, h - 2 * border, w - 2 * border, out_size[1], out_size[0], patch)
+
+    @classmethod
+    def centred(
+        cls,
+        working_size: tuple[int, int],
+        size: tuple[int, int],
+        out_size: tuple[int, int],
+        centre: tuple[float, float] = (0.5, 0.75),
+        patch: int = 8,
+    ) -> RegionSpec:
+        """A ``size = (width, height)`` region centred at fractions ``centre`` of the frame.
+
+        ``centre = (x_fraction, y_fraction)``; the corner is rounded to whole pixels and clipped so
+        the region stays inside the frame.
+        """
+        fw, fh = working_size
+        w, h = size
+        if w > fw or h > fh:
+            raise ValueError(f"region {w}x{h} does not fit a {fw}x{fh} frame")
+        col = int(np.clip(round(centre[0] * fw - w / 2), 0, fw - w))
+        row = int(np.clip(round(centre[1] * fh - h / 2), 0, fh - h))
+        return cls(row, col, h, w, out_size[1], out_size[0], patch)
+
+
+#: Motion region of ``fmpr.md`` §2: 256 × 64 in front of the vehicle, reduced to 64 × 16. The
+#: place is not published: horizontally centred, centred vertically at 3/4 of the frame height
+#: (the road just ahead of a forward-looking camera; our choice, pass another ``RegionSpec`` to
+#: move it). Rows 328..391, columns 192..447 of a 640 × 480 frame.
+MOTION_REGION = RegionSpec.centred((640, 480), (256, 64), (64, 16))
+
+
+@functools.lru_cache(maxsize=32)
+def _area_sampler(
+    frame_shape: tuple[int, int], region: RegionSpec
+) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices and bilinear weights that read ``region``'s box edges off an integral image.
+
+    The integral of a piecewise-constant image is piecewise bilinear, so bilinear interpolation
+    of the (zero-padded) integral image at fractional box edges gives exact area sums. With
+    integer shifts every shifted grid shares the same fractional weights: a shift only adds
+    ``Δrow · stride + Δcol`` to the flat indices.
+
+    Returns:
+        ``idx (4, out_height + 1, out_width + 1) intp`` (corner 00, 01, 10, 11 of each edge
+        point) and ``weights`` of the same shape, float64.
+    """
+    stride = frame_shape[1] + 2  # integral of the frame padded by one zero row and column
+    ys = region.row + np.arange(region.out_height + 1) * (region.height / region.out_height)
+    xs = region.col + np.arange(region.out_width + 1) * (region.width / region.out_width)
+    iy = np.floor(ys).astype(np.intp)
+    ix = np.floor(xs).astype(np.intp)
+    fy = (ys - iy)[:, None]
+    fx = (xs - ix)[None, :]
+    base = iy[:, None] * stride + ix[None, :]
+    idx = base[None] + np.array([0, 1, stride, stride + 1])[:, None, None]
+    weights = np.stack([(1 - fy) * (1 - fx), (1 - fy) * fx, fy * (1 - fx), fy * fx])
+    return idx, weights
+
+
+def region_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray) -> np.ndarray:
+    """Cut ``region`` out of ``frame`` at every shift, downsample, patch-normalize (eq. 3.2–3.3).
+
+    The shift moves the cut window at working resolution (``+Δrow`` = down, ``+Δcol`` = right)
+    before the downsampling, as the spec requires; every shifted window must lie inside the frame
+    (the whole-frame region's border gives the room for ±``border`` px).
+
+    Downsampling is the pixel-area average of ``cv2.resize(..., INTER_AREA)`` (each output pixel
+    is the mean of the input area it covers, fractional edge pixels weighted by coverage), read
+    for all shifts at once off one integral image; it equals OpenCV's float ``INTER_AREA`` result
+    to ~1e-10, and is patch-normalized before the single rounding to ``uint8`` (OpenCV's ``uint8``
+    resize would round twice). About 1 ms for 9 shifts of a 640 × 480 frame, ~5x faster than
+    nine ``cv2.resize`` calls.
+
+    Args:
+        frame: ``(h, w) uint8`` luma frame at working resolution.
+        region: what to cut and what to reduce it to.
+        shifts: ``(n_shift, 2)`` integer ``(Δrow, Δcol)`` pairs (see :func:`shift_grid`).
+
+    Returns:
+        ``(n_shift, out_height · out_width) uint8``, row-major images.
+
+    Raises:
+        ValueError: on a bad frame or shifts, or a shifted window that leaves the frame.
+    """
+    check_luma(frame)
+    shifts = np.asarray(shifts)
+    if shifts.ndim != 2 or shifts.shape[1] != 2 or not np.issubdtype(shifts.dtype, np.integer):
+        raise ValueError(f"shifts must be an (n_shift, 2) integer array, got shape {shifts.shape}")
+    if len(shifts) == 0:
+        raise ValueError("at least one shift is needed (the zero shift is [[0, 0]])")
+    fh, fw = frame.shape
+    rows = region.row + shifts[:, 0]
+    cols = region.col + shifts[:, 1]
+    if (
+        rows.min() < 0
+        or cols.min() < 0
+        or rows.max() + region.height > fh
+        or cols.max() + region.width > fw
+    ):
+        raise ValueError(
+            f"region rows {region.row}..{region.row + region.height - 1}, cols "
+            f"{region.col}..{region.col + region.width - 1} shifted by up to "
+            f"{np.abs(shifts).max(axis=0).tolist()} px (row, col) leaves the {fw}x{fh} frame"
+        )
+    idx, weights = _area_sampler((fh, fw), region)
+    padded = cv2.copyMakeBorder(frame, 0, 1, 0, 1, cv2.BORDER_CONSTANT, value=0)
+    integral = cv2.integral(padded, sdepth=cv2.CV_64F).ravel()
+    offsets = shifts[:, 0] * (fw + 2) + shifts[:, 1]
+    corners = np.take(integral, idx[None] + offsets[:, None, None, None])
+    edges = np.einsum("nkyx,kyx->nyx", corners, weights)  # area integral up to each box edge
+    boxes = np.diff(np.diff(edges, axis=1), axis=2)
+    means = boxes * (region.out_height * region.out_width / (region.height * region.width))
+    return patch_normalize(means, region.patch).reshape(len(shifts), region.dim)
+
+
+def motion_region_descriptor(
+    frame: np.ndarray,
+    region: RegionSpec = MOTION_REGION,
+    max_shift: int = 0,
+    shift_step: int = 1,
+    working_size: tuple[int, int] = (640, 480),
+) -> np.ndarray:
+    """Motion-region descriptor(s) of one frame (``fmpr.md`` §2, the ``d_i`` of consecutive frames).
+
+    The frame is resized to ``working_size`` first. Describe the previous frame with
+    ``max_shift = 0`` and the current one with the search window; ``d_i`` is then the minimum of
+    :func:`tubeloc.describe.base.l1_distances` over the rows. The shift range for this use is not
+    published ("small, a few px"): choose it where the region leaves room (``MOTION_REGION``
+    leaves ≥ 88 rows and 192 columns on every side).
+
+    Args:
+        frame: ``(h, w) uint8`` luma frame, any size.
+        region: the region at working resolution (default :data:`MOTION_REGION`).
+        max_shift, shift_step: the search window (see :func:`shift_grid`).
+        working_size: ``(width, height)`` the frame is resized to.
+
+    Returns:
+        ``(n_shift, region.dim) uint8`` (``(1, 1024)`` at the default zero shift).
+    """
+    check_luma(frame)
+    work = resize_to(frame, working_size)
+    return region_descriptors(work, region, shift_grid(max_shift, shift_step))
+
+
+# ---- the registered whole-frame descriptor ------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LowResConfig:
+    """Whole-frame low-resolution normalized descriptor (``fmpr.md`` §1, §9)."""
+
+    # (width, height) every frame is resized to before cutting; source: 640x480 (fmpr.md §9).
+    working_size: tuple[int, int] = (640, 480)
+    # px cut from every side at working size, and the room for the shifts; source: 5 px (§1).
+    border: int = 5
+    # (width, height) of the downsampled region; source: 64x48 = 3072 values (§1).
+    out_size: tuple[int, int] = (64, 48)
+    # patch-normalization side n at output resolution; source: 8 px (§1).
+    patch: int = 8
+    # query search window s in px at working size; source: 5 px (eq. 3.2-3.3, §9).
+    max_shift: int = 5
+    # grid step of the query shifts. Not published (the source searches every pixel); chosen by
+    # measurement: on GardensPoint (single-NN precision, tolerance 2) step 5 (9 shifts) scored
+    # 0.475 / 0.330 (day-day / day-night) against 0.465 / 0.330 for step 1 (121 shifts) and
+    # 0.430 / 0.305 without shifts, at ~1/13 of step 1's query cost.
+    shift_step: int = 5
+
+    def __post_init__(self) -> None:
+        if self.max_shift < 0 or self.shift_step < 1:
+            raise ValueError(
+                f"need max_shift >= 0 and shift_step >= 1, got {self.max_shift}, {self.shift_step}"
+            )
+        if self.border < self.max_shift:
+            raise ValueError(
+                f"border ({self.border} px) must be >= max_shift ({self.max_shift} px): the "
+                "shifted window has to stay inside the frame"
+            )
+        # Builds (and so validates) the region: border vs. frame, output size vs. patch.
+        RegionSpec.whole_frame(self.working_size, self.border, self.out_size, self.patch)
+
+
+@DESCRIPTORS.register("lowres", LowResConfig)
+class LowResDescriptor(DescriptorBase):
+    """Low-resolution patch-normalized whole frame, APD with a query-side shift search (FMPR §1).
+
+    ``describe`` gives the zero-shift reference vector ``(dim,) uint8``; ``describe_query`` the
+    vectors at every shift of :func:`shift_grid` ``(n_shift, dim)`` (zero shift in the middle
+    row); ``distances`` (inherited) is the minimum APD over the shifts, 0..255.
+    """
+
+    metric = "l1"
+    dtype: np.dtype[Any]  # uint8 here; the base class starts from float32
+
+    def __init__(self, config: LowResConfig) -> None:
+        super().__init__(config)
+        self.region = RegionSpec.whole_frame(
+            config.working_size, config.border, config.out_size, config.patch
+        )
+        self.shifts = shift_grid(config.max_shift, config.shift_step)
+        self._zero = np.zeros((1, 2), np.int64)
+        self.dim = self.region.dim
+        self.dtype = np.dtype(np.uint8)
+
+    def _working(self, frame: np.ndarray) -> np.ndarray:
+        return resize_to(check_luma(frame), self.config.working_size)
+
+    def describe(self, frame: np.ndarray) -> np.ndarray:
+        """Reference descriptor of one ``(h, w) uint8`` frame → ``(dim,) uint8`` (zero shift)."""
+        return region_descriptors(self._working(frame), self.region, self._zero)[0]
+
+    def describe_query(self, frame: np.ndarray) -> np.ndarray:
+        """Query descriptors at every shift → ``(n_shift, dim) uint8``."""
+        return region_descriptors(self._working(frame), self.region, self.shifts)

@@ -1,0 +1,118 @@
+"""Single nearest neighbour: linear full search over the reference set (``baselines.md``).
+
+The baseline for "what does temporal information add": each query frame is matched on its own
+to the reference with the smallest descriptor distance (any registered descriptor; the distance
+is the descriptor's metric, the minimum over its query shifts). Cost per step: one distance row
+against all ``n_ref`` references, O(n_ref · dim), plus an O(n_ref) ``argpartition`` for the
+candidates.
+
+Score (higher = more confident), option ``score``:
+
+* ``"ratio"`` (default): uniqueness ``1 − d_best / d_second``, where ``d_second`` is the smallest
+  distance among references *outside* ``|row − best| ≤ ratio_window // 2`` (the neighbours of the
+  best show the same place and would make every match look ambiguous). Rows of the reference
+  set, not original frame indices. ``d_second = 0`` gives 0; no reference outside the window
+  gives 1.
+* ``"similarity"``: :func:`tubeloc.describe.base.similarity_from_distance` of ``d_best``.
+
+The default ``ratio`` was chosen by PR AUC: with ``lowres`` at tolerance 2 it beat
+``similarity`` on all four GardensPoint / Corridor pairings (AUC (B) 0.707 / 0.561 / 0.134 /
+0.714 against 0.686 / 0.537 / 0.094 / 0.656; the same order under convention C); with ``sad``
+likewise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from tubeloc.describe.base import DescriptorBase, Metric, similarity_from_distance
+from tubeloc.match import MATCHERS
+from tubeloc.match.base import Match, MatcherBase, top_k
+from tubeloc.route.routemap import DescriptorSet
+
+
+@dataclass(frozen=True)
+class NNConfig:
+    """Settings of the ``nn`` matcher."""
+
+    # Descriptor it runs on (registered name). "lowres" (FMPR's own, so FMPR vs nn isolates
+    # what the temporal logic adds) matched or beat "sad" and "ldb" on all 4 GardensPoint /
+    # Corridor pairings by precision at full recall, tol 2 (e.g. day_right->night_right 0.33
+    # vs 0.23 / 0.105; benchmarks/seqslam_reference_check.py).
+    descriptor: str = "lowres"
+    # Confidence: "ratio" (uniqueness against the best outside the window) or "similarity".
+    score: Literal["ratio", "similarity"] = "ratio"
+    # Rows around the best excluded from the second-best search (|row - best| <= window // 2);
+    # not published, 10 like SeqSLAM's R_recent.
+    ratio_window: int = 10
+    # Candidates returned for Recall@K.
+    top_k: int = 10
+
+    def __post_init__(self) -> None:
+        require_at_least(self, ratio_window=0, top_k=1)
+
+
+def require_at_least(config: object, **minimums: float) -> None:
+    """``ValueError`` naming the first field of ``config`` below its minimum (None is allowed)."""
+    for name, lowest in minimums.items():
+        value = getattr(config, name)
+        if value is not None and value < lowest:
+            raise ValueError(f"{name} must be >= {lowest}, got {value}")
+
+
+def uniqueness(values: np.ndarray, best: int, window: int) -> float:
+    """``1 − values[best] / min(values outside |i − best| ≤ window // 2)``, in [0, 1].
+
+    ``values`` are non-negative and ``values[best]`` is their minimum. 1 when nothing lies
+    outside the window; 0 when the second best is 0.
+    """
+    half = window // 2
+    lo, hi = max(0, best - half), min(values.shape[0], best + half + 1)
+    if lo == 0 and hi == values.shape[0]:
+        return 1.0
+    second = min(
+        float(values[:lo].min()) if lo > 0 else math.inf,
+        float(values[hi:].min()) if hi < values.shape[0] else math.inf,
+    )
+    if second <= 0.0:
+        return 0.0
+    return float(np.clip(1.0 - float(values[best]) / second, 0.0, 1.0))
+
+
+@MATCHERS.register("nn", config=NNConfig)
+class NNMatcher(MatcherBase):
+    """Single nearest neighbour over all references (no temporal logic)."""
+
+    def __init__(self, config: NNConfig | None = None, descriptor: DescriptorBase | None = None):
+        super().__init__(config or NNConfig(), descriptor)
+
+    def _prepare(self, references: DescriptorSet) -> None:
+        self._data = np.ascontiguousarray(references.data)
+
+    def _match(self, query: np.ndarray, query_index: int) -> Match:
+        frames = self.references.frame_index  # raises before reset()
+        d = self.descriptor.distances(query, self._data)
+        cand, best, d_best, score = rank(d, self.config, self.descriptor.metric)
+        return Match(int(frames[best]), score, "matched", query_index, frames[cand], d_best)
+
+
+def rank(
+    distances: np.ndarray, config: Any, metric: Metric
+) -> tuple[np.ndarray, int, float, float]:
+    """Candidates, best row, its distance and its confidence for nn-style configs.
+
+    ``config`` has ``top_k``, ``score`` (``"ratio"`` | ``"similarity"``) and ``ratio_window``.
+    Returns ``(candidates (K,) int64 rows best first, best row, best distance, score)``.
+    """
+    cand = top_k(distances, config.top_k)
+    best = int(cand[0])
+    d_best = float(distances[best])
+    if config.score == "ratio":
+        score = uniqueness(distances, best, config.ratio_window)
+    else:
+        score = float(similarity_from_distance(d_best, metric))
+    return cand, best, d_best, score

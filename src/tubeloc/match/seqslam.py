@@ -1,0 +1,269 @@
+"""SeqSLAM as a streaming matcher (``baselines.md`` steps 2–5).
+
+Milford & Wyeth, "SeqSLAM: Visual route-based navigation for sunny summer days and stormy winter
+nights", ICRA 2012; defaults of OpenSeqSLAM (Sünderhauf, Neubert & Protzel, 2013). Every step
+adds one column of the difference matrix and answers from the last ``ds`` columns:
+
+1. *Difference column* ``D[:, j]``: the descriptor distance of query ``j`` to every reference
+   (any registered descriptor; SeqSLAM's own is ``sad``, mean absolute difference).
+2. *Local contrast enhancement* along the reference axis: ``Z[i, j] = (D[i, j] − μ) / σ`` with
+   μ and the population σ over references ``i − h .. i + h`` (``h = enhance_window // 2``, both
+   ends included, so 11 rows for the default 10 — OpenSeqSLAM's convention), the window clipped
+   at the ends of the reference set (fewer rows there). σ is floored at
+   ``sigma_floor · std(D[:, j])`` (default 1: the window removes a local offset but never
+   stretches the contrast beyond the column's own). Without the floor a window of near-equal
+   distances — inside the matching basin, where neighbouring references look alike, in a flat
+   stretch, at a stop — turns noise into strong scores; measured on GardensPoint and Corridor,
+   causal SeqSLAM then fell below single NN on 2 of 4 pairings, with it it beats NN on all 4.
+   ``sigma_floor = 0`` is OpenSeqSLAM (only a flat window, σ = 0, is guarded: Z = 0).
+3. *Sequence search*: a line through the last ``L ≤ ds`` columns is a reference row ``i`` (where
+   the line crosses the *anchor* column) and a velocity ``v`` (reference rows per query frame);
+   at column ``c`` it visits row ``i + round(k_c · v)``, ``k_c`` = the column's query offset from
+   the anchor, ``round`` = half away from zero (so the line is symmetric about the anchor). The
+   velocities are ``linspace(v_min, v_max, n_velocities)`` (defaults 0.8, 0.9, ..., 1.2 —
+   OpenSeqSLAM's ``vmin:vskip:vmax``); velocities that give the same rows are scored once. A
+   line's score is the mean of ``Z`` along it; cells whose row falls outside the reference set
+   count as 0 (the enhanced mean: no evidence either way). The best line score of each anchor
+   row over the velocities ranks the references; the answer is the lowest.
+
+   ``window = "causal"`` (default): the anchor is the newest column, ``k = −(L−1) .. 0``; the
+   answer for query ``j`` is available at step ``j``. During the first ``ds − 1`` steps the line
+   is shorter (``L = j + 1``, state ``"warmup"``).
+   ``window = "centred"``: the anchor is ``lookahead = ds // 2`` columns before the newest
+   (``k = −(ds − 1 − lookahead) .. lookahead``, i.e. for even ``ds`` one frame more ahead than
+   behind); :meth:`step` returns the answer for query ``j − lookahead`` (``"pending"``
+   placeholders for the first ``lookahead`` steps) and :meth:`flush` the last ``lookahead``
+   answers, computed with the lines cut at the end of the stream (state ``"flushed"``).
+4. *Uniqueness*: with line scores shifted to be non-negative (``s = mean Z + sqrt(2h)``; a
+   z-score over ``2h + 1`` values never falls below ``−sqrt(2h)``, which is what OpenSeqSLAM's
+   "minimum of DD = 0" shift reaches in practice), ``ratio = s_best / s_second`` where
+   ``s_second`` is the best score outside ``|row − best| ≤ unique_window // 2``
+   (OpenSeqSLAM's ``Rwindow``). Score = ``1 − ratio`` (higher = more confident). With
+   ``threshold`` set (OpenSeqSLAM: 0.9), ``ratio > threshold`` → state ``"rejected"``,
+   ``ref_index = −1``.
+
+Cost per step: the distance column O(n_ref · dim), the enhancement O(n_ref) (prefix sums), the
+line scores O(n_ref · L · n_v) slice additions over a ring buffer of the last ``ds`` enhanced
+columns (``n_v`` distinct velocities), top-k O(n_ref). Memory O(ds · n_ref).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from tubeloc.describe.base import DescriptorBase
+from tubeloc.match import MATCHERS
+from tubeloc.match.base import Match, MatcherBase, top_k
+from tubeloc.match.nn import require_at_least, uniqueness
+from tubeloc.route.routemap import DescriptorSet
+
+#: ``--set`` overrides (namespace → settings) that reproduce the public C++ SeqSLAM run of issue 2
+#: (CLAHE clip 20 at 64 x 32, enhancement window 10, centred 30-frame sequences, 15 velocities in
+#: [0.9, 1.6]). One CLAHE tile and no patch normalization / sigma floor: what reproduces its
+#: published precision in our emulation (``benchmarks/seqslam_reference_check.py --emulate``).
+REFERENCE_RUN: dict[str, dict[str, object]] = {
+    "sad": {"clahe": True, "clahe_clip": 20.0, "clahe_tiles": (1, 1), "clahe_stage": "full",
+            "patch_norm": "none"},
+    "seqslam": {"window": "centred", "ds": 30, "n_velocities": 15, "v_min": 0.9, "v_max": 1.6,
+                "sigma_floor": 0.0},
+}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class SeqSLAMConfig:
+    """Settings of the ``seqslam`` matcher (defaults: OpenSeqSLAM unless noted)."""
+
+    # Descriptor it runs on; SeqSLAM's own patch-normalized thumbnail.
+    descriptor: str = "sad"
+    # Sequence length in query frames (OpenSeqSLAM ds = 10).
+    ds: int = 10
+    # Lowest / highest velocity, reference frames per query frame (OpenSeqSLAM 0.8 / 1.2).
+    v_min: float = 0.8
+    v_max: float = 1.2
+    # Velocities tried, linspace(v_min, v_max, n) (OpenSeqSLAM's vskip 0.1 gives 5).
+    n_velocities: int = 5
+    # "causal": lines end at the current query (answer now; our default, online).
+    # "centred": lines centred on the answered query (OpenSeqSLAM, offline; lookahead ds // 2).
+    window: Literal["causal", "centred"] = "causal"
+    # R_window: references in the contrast-enhancement window, i - w//2 .. i + w//2 (10).
+    enhance_window: int = 10
+    # Floor of the local sigma as a fraction of the column's std. Not in OpenSeqSLAM (= 0
+    # there); 1.0 chosen by measurement: without it a window of near-equal distances (inside
+    # the matching basin, or a flat stretch) turns noise into strong z-scores and causal
+    # SeqSLAM fell below single NN on GardensPoint day_left->day_right and Corridor; with it
+    # it beats NN on all four pairings (benchmarks/seqslam_reference_check.py).
+    sigma_floor: float = 1.0
+    # R_recent: rows around the best excluded from the second-best search (OpenSeqSLAM 10).
+    unique_window: int = 10
+    # Reject when s_best / s_second > threshold (OpenSeqSLAM 0.9); None = report everything.
+    threshold: float | None = None
+    # Candidates returned for Recall@K.
+    top_k: int = 10
+
+    def __post_init__(self) -> None:
+        require_at_least(
+            self, ds=1, n_velocities=1, enhance_window=2, sigma_floor=0, unique_window=0, top_k=1
+        )
+        if not 0 < self.v_min <= self.v_max:
+            raise ValueError(f"need 0 < v_min <= v_max, got {self.v_min}, {self.v_max}")
+        if self.threshold is not None and not 0 < self.threshold <= 1:
+            raise ValueError(f"threshold must be in (0, 1], got {self.threshold}")
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """``(n_velocities,) float64`` velocity grid."""
+        return np.linspace(self.v_min, self.v_max, self.n_velocities)
+
+
+def round_half_away(x: np.ndarray) -> np.ndarray:
+    """Round to the nearest integer, halves away from zero (C's ``round``), as ``int64``."""
+    a = np.asarray(x, np.float64)
+    return (np.sign(a) * np.floor(np.abs(a) + 0.5 + 1e-9)).astype(np.int64)
+
+
+def line_offsets(n_cols: int, anchor: int, velocities: np.ndarray) -> np.ndarray:
+    """Row offsets of the distinct lines through ``n_cols`` columns.
+
+    Args:
+        n_cols: columns in the window (oldest first).
+        anchor: the column (0-based) whose row is the line's reference row ``i``.
+        velocities: ``(n_v,)`` reference rows per query frame.
+
+    Returns:
+        ``(n_distinct, n_cols) int64``: line ``u`` visits row ``i + out[u, c]`` at column ``c``;
+        rows are unique (velocities giving the same rounded line appear once).
+    """
+    k = np.arange(n_cols, dtype=np.float64) - anchor
+    offsets = round_half_away(np.asarray(velocities, np.float64)[:, None] * k[None, :])
+    return np.unique(offsets, axis=0)
+
+
+def enhance_column(column: np.ndarray, half: int, sigma_floor: float) -> np.ndarray:
+    """Local contrast enhancement of one difference column (step 2 of the module docstring).
+
+    Args:
+        column: ``(n_ref,)`` distances of one query to every reference.
+        half: window half-width ``h`` (rows ``i − h .. i + h``, clipped at the ends).
+        sigma_floor: σ floor as a fraction of the column's std.
+
+    Returns:
+        ``(n_ref,) float32`` z-scores, each in ``[−sqrt(2h), sqrt(2h)]``.
+    """
+    d = np.asarray(column, np.float64)
+    n = d.shape[0]
+    centred = d - d.mean()  # smaller prefix sums, less cancellation
+    c1 = np.concatenate(([0.0], np.cumsum(centred)))
+    c2 = np.concatenate(([0.0], np.cumsum(centred * centred)))
+    rows = np.arange(n)
+    lo = np.maximum(rows - half, 0)
+    hi = np.minimum(rows + half + 1, n)
+    count = hi - lo
+    mean = (c1[hi] - c1[lo]) / count
+    var = np.maximum((c2[hi] - c2[lo]) / count - mean * mean, 0.0)
+    floor = max(sigma_floor * float(centred.std()), 1e-12)
+    z = (centred - mean) / np.maximum(np.sqrt(var), floor)
+    return z.astype(np.float32)
+
+
+@MATCHERS.register("seqslam", config=SeqSLAMConfig)
+class SeqSLAMMatcher(MatcherBase):
+    """SeqSLAM: enhanced difference matrix + straight-line sequence search (streaming)."""
+
+    def __init__(
+        self, config: SeqSLAMConfig | None = None, descriptor: DescriptorBase | None = None
+    ) -> None:
+        super().__init__(config or SeqSLAMConfig(), descriptor)
+        cfg = self.config
+        self.lookahead = cfg.ds // 2 if cfg.window == "centred" else 0
+        self._past = cfg.ds - 1 - self.lookahead  # columns before the anchor in a full window
+        self._half = cfg.enhance_window // 2
+        self._shift = math.sqrt(2 * self._half)  # makes every line score >= 0
+        # The widest row offset any line can take, for the neutral padding of the buffer.
+        self._pad = math.ceil(cfg.v_max * (cfg.ds - 1)) + 1
+        self._offsets: dict[tuple[int, int], np.ndarray] = {}
+        self._flushed = False
+
+    # ---- streaming ----------------------------------------------------------------------
+    def _prepare(self, references: DescriptorSet) -> None:
+        n_ref = len(references)
+        self._data = np.ascontiguousarray(references.data)
+        # Ring buffer of enhanced columns, padded on both sides with the neutral value 0.
+        self._enhanced = np.zeros((self.config.ds, n_ref + 2 * self._pad), np.float32)
+        self._raw = np.zeros((self.config.ds, n_ref), np.float32)
+        self._flushed = False
+
+    def _match(self, query: np.ndarray, query_index: int) -> Match:
+        refs = self.references  # raises before reset()
+        if self._flushed:
+            raise RuntimeError(f"{self.name}: flush() ended the stream; call reset() first")
+        cfg = self.config
+        n_ref = len(refs)
+        slot = query_index % cfg.ds
+        column = self.descriptor.distances(query, self._data)
+        self._raw[slot] = column
+        self._enhanced[slot, self._pad : self._pad + n_ref] = enhance_column(
+            column, self._half, cfg.sigma_floor
+        )
+        answered = query_index - self.lookahead
+        if answered < 0:
+            return Match(-1, math.nan, "pending", query_index=-1)
+        return self._answer(answered, query_index + 1)
+
+    def flush(self) -> list[Match]:
+        """Answers still owed at the end of a centred stream (lines cut at the last query)."""
+        if self._refs is None or self._flushed:
+            return []
+        self._flushed = True
+        n_seen = self._query_count
+        return [
+            self._answer(q, n_seen, state="flushed")
+            for q in range(max(0, n_seen - self.lookahead), n_seen)
+        ]
+
+    # ---- scoring ------------------------------------------------------------------------
+    def line_scores(self, answered: int, n_seen: int) -> np.ndarray:
+        """``(n_ref,) float32`` best mean enhanced difference of the lines anchored at each row.
+
+        Args:
+            answered: query index of the anchor column.
+            n_seen: queries seen so far (the window ends at query ``n_seen − 1``).
+        """
+        cfg = self.config
+        first = max(0, answered - self._past, n_seen - cfg.ds)
+        n_cols = n_seen - first
+        anchor = answered - first
+        key = (n_cols, anchor)
+        offsets = self._offsets.get(key)
+        if offsets is None:
+            offsets = self._offsets[key] = line_offsets(n_cols, anchor, cfg.velocities)
+        n_ref = self._raw.shape[1]
+        slots = [(first + c) % cfg.ds for c in range(n_cols)]
+        best = np.full(n_ref, np.inf, np.float32)
+        acc = np.empty(n_ref, np.float32)
+        for line in offsets:
+            acc.fill(0.0)
+            for slot, off in zip(slots, line, strict=True):
+                start = self._pad + int(off)
+                acc += self._enhanced[slot, start : start + n_ref]
+            np.minimum(best, acc, out=best)
+        best /= np.float32(n_cols)
+        return best
+
+    def _answer(self, answered: int, n_seen: int, state: str | None = None) -> Match:
+        cfg = self.config
+        scores = self.line_scores(answered, n_seen) + np.float32(self._shift)
+        cand = top_k(scores, cfg.top_k)
+        best = int(cand[0])
+        confidence = uniqueness(scores, best, cfg.unique_window)
+        frames = self.references.frame_index
+        n_cols = n_seen - max(0, answered - self._past, n_seen - cfg.ds)
+        if state is None:
+            state = "matched" if n_cols == cfg.ds else "warmup"
+        distance = float(self._raw[answered % cfg.ds, best])
+        if cfg.threshold is not None and 1.0 - confidence > cfg.threshold:
+            return Match(-1, math.nan, "rejected", answered, frames[cand], distance)
+        return Match(int(frames[best]), confidence, state, answered, frames[cand], distance)
