@@ -27,8 +27,16 @@ def machine() -> str:
 
 def git_hash() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, cwd=REPO, timeout=5).stdout.strip() or "unknown"
+        return (
+            subprocess.run(
+                ["git", "rev-parse", "--short", "HEAD"],
+                capture_output=True,
+                text=True,
+                cwd=REPO,
+                timeout=5,
+            ).stdout.strip()
+            or "unknown"
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
@@ -65,5 +73,7 @@ def table(head: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
 
 
 def header(title: str, command: str) -> str:
-    return (f"### {title}\n\nMachine: {machine()}. Date: {time.strftime('%Y-%m-%d')}. "
-            f"Commit: {git_hash()}. Command: `{command}`.\n")
+    return (
+        f"### {title}\n\nMachine: {machine()}. Date: {time.strftime('%Y-%m-%d')}. "
+        f"Commit: {git_hash()}. Command: `{command}`.\n"
+    )

@@ -56,22 +56,49 @@ def main(argv: list[str] | None = None) -> int:
         times = []
         for n in sizes:
             data = synthetic_references(desc, n, rng)
-            frames = FrameTable(np.arange(n), [""] * n, np.full(n, np.nan), np.full(n, np.nan),
-                                np.full(n, np.nan), ["unknown"] * n)
+            frames = FrameTable(
+                np.arange(n),
+                [""] * n,
+                np.full(n, np.nan),
+                np.full(n, np.nan),
+                np.full(n, np.nan),
+                ["unknown"] * n,
+            )
             route = RouteMap(frames)
-            route.add_descriptors(DescriptorSet(desc.key, desc.name, config_to_dict(desc.config),
-                                                desc.metric, data, np.arange(n)))
+            route.add_descriptors(
+                DescriptorSet(
+                    desc.key,
+                    desc.name,
+                    config_to_dict(desc.config),
+                    desc.metric,
+                    data,
+                    np.arange(n),
+                )
+            )
             matcher.reset(route)
             warm = 40 + getattr(matcher, "lookahead", 0)
             reps = args.repeats if n < 100_000 else max(5, args.repeats // 3)
-            times.append(median_ms(lambda m=matcher: m.step_described(query), reps, warmup=warm))
+            times.append(
+                median_ms(lambda m=matcher, q=query: m.step_described(q), reps, warmup=warm)
+            )
             print(f"{name} {n}: {times[-1]:.3f} ms", file=sys.stderr)
             del route, data
         rows.append([name, desc.name, *times, times[-1] / times[0]])
-    head = ["matcher", "descriptor", *[f"{n // 1000}k refs (ms)" for n in sizes],
-            f"ratio {sizes[-1] // 1000}k/{sizes[0] // 1000}k"]
-    text = header("Matcher time per query frame (search only) vs. map size",
-                  "python benchmarks/matcher_timing.py") + "\n" + table(head, rows) + "\n\n"
+    head = [
+        "matcher",
+        "descriptor",
+        *[f"{n // 1000}k refs (ms)" for n in sizes],
+        f"ratio {sizes[-1] // 1000}k/{sizes[0] // 1000}k",
+    ]
+    text = (
+        header(
+            "Matcher time per query frame (search only) vs. map size",
+            "python benchmarks/matcher_timing.py",
+        )
+        + "\n"
+        + table(head, rows)
+        + "\n\n"
+    )
     text += "Descriptor extraction per 640x480 query frame (median ms, all query shifts):\n\n"
     text += table(["descriptor", "ms"], [[k, v] for k, v in extract_rows.items()]) + "\n"
     print(text)

@@ -27,13 +27,35 @@ def main(argv: list[str] | None = None) -> int:
 
     n = args.frames
     rng = np.random.default_rng(0)
-    frames = FrameTable(np.arange(n), [f"frame_{i:06d}.png" for i in range(n)], np.arange(n) / 25,
-                        np.full(n, np.nan), np.full(n, np.nan), ["normal"] * n)
+    frames = FrameTable(
+        np.arange(n),
+        [f"frame_{i:06d}.png" for i in range(n)],
+        np.arange(n) / 25,
+        np.full(n, np.nan),
+        np.full(n, np.nan),
+        ["normal"] * n,
+    )
     route = RouteMap(frames)
-    route.add_descriptors(DescriptorSet("lowres:x", "lowres", {}, "l1",
-                                        rng.integers(0, 256, (n, 3072), dtype=np.uint8), np.arange(n)))
-    route.add_descriptors(DescriptorSet("ldb:x", "ldb", {}, "hamming",
-                                        rng.integers(0, 256, (n, 174), dtype=np.uint8), np.arange(n)))
+    route.add_descriptors(
+        DescriptorSet(
+            "lowres:x",
+            "lowres",
+            {},
+            "l1",
+            rng.integers(0, 256, (n, 3072), dtype=np.uint8),
+            np.arange(n),
+        )
+    )
+    route.add_descriptors(
+        DescriptorSet(
+            "ldb:x",
+            "ldb",
+            {},
+            "hamming",
+            rng.integers(0, 256, (n, 174), dtype=np.uint8),
+            np.arange(n),
+        )
+    )
     mbytes = sum(d.data.nbytes for d in route.descriptor_sets.values()) / 1e6
     with tempfile.TemporaryDirectory(dir=Path.cwd()) as tmp:
         path = Path(tmp) / "big.tlmap"
@@ -49,9 +71,20 @@ def main(argv: list[str] | None = None) -> int:
         size = path.stat().st_size / 1e6
     load_s = float(np.median(loads))
     text = header("Route-map file I/O", f"python benchmarks/routemap_io.py --frames {n}") + "\n"
-    text += table(["frames", "descriptor MB", "file MB", "save s", "load s (median)",
-                   "load s per 100 MB"],
-                  [[n, mbytes, size, save_s, load_s, load_s / mbytes * 100]]) + "\n"
+    text += (
+        table(
+            [
+                "frames",
+                "descriptor MB",
+                "file MB",
+                "save s",
+                "load s (median)",
+                "load s per 100 MB",
+            ],
+            [[n, mbytes, size, save_s, load_s, load_s / mbytes * 100]],
+        )
+        + "\n"
+    )
     print(text)
     return 0
 

@@ -29,8 +29,17 @@ class Demo:
 
 
 def test_defaults_and_string_coercion() -> None:
-    cfg = config_from_dict(Demo, {"size": "64x48", "ds": "30", "v_min": "0.9", "clahe": "true",
-                                  "window": "centred", "limit": "none"})
+    cfg = config_from_dict(
+        Demo,
+        {
+            "size": "64x48",
+            "ds": "30",
+            "v_min": "0.9",
+            "clahe": "true",
+            "window": "centred",
+            "limit": "none",
+        },
+    )
     assert cfg == Demo(size=(64, 48), ds=30, v_min=0.9, window="centred", clahe=True, limit=None)
     assert config_from_dict(Demo, {"limit": "2.5"}).limit == 2.5
 

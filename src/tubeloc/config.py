@@ -171,7 +171,9 @@ def parse_overrides(items: Iterable[str]) -> dict[str, dict[str, Any]]:
             raise ConfigError(f"--set {item!r}: expected namespace.key=value")
         lhs, value = item.split("=", 1)
         if "." not in lhs:
-            raise ConfigError(f"--set {item!r}: expected namespace.key=value (e.g. nn.descriptor=hog)")
+            raise ConfigError(
+                f"--set {item!r}: expected namespace.key=value (e.g. nn.descriptor=hog)"
+            )
         namespace, key = lhs.strip().split(".", 1)
         val: Any = value.strip()
         if isinstance(val, str) and val[:1] in "[{":

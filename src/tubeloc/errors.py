@@ -16,7 +16,7 @@ class ConfigError(TubelocError, ValueError):
 
 
 class DataError(TubelocError):
-    """Input data that cannot be used: missing/unreadable/corrupt files, mismatched sizes (exit 1)."""
+    """Unusable input: missing, unreadable or corrupt files, mismatched sizes (exit code 1)."""
 
 
 class OutputExistsError(TubelocError):

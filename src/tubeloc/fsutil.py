@@ -89,6 +89,8 @@ def atomic_dir(path: str | Path, overwrite: bool = False) -> Iterator[Path]:
     try:
         yield tmp
         os.chmod(tmp, 0o777 & ~_umask())
+        if target.is_dir() and any(target.iterdir()) and not overwrite:  # appeared meanwhile
+            raise OutputExistsError(f"{target} exists and is not empty (use --overwrite)")
         old = None
         if target.exists():
             old = Path(tempfile.mkdtemp(prefix=f".old-{target.name}.", dir=target.parent))

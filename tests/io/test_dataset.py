@@ -59,8 +59,10 @@ def test_gt_length_mismatch(tmp_path) -> None:
     _traversal(tmp_path / "b", 3)
     (tmp_path / "gt.json").write_text("[[0, [0]], [1, [1]]]")
     m = tmp_path / "m.toml"
-    m.write_text('[traversals.a]\npath = "a"\n[traversals.b]\npath = "b"\n'
-                 '[[pairs]]\nreference = "a"\nquery = "b"\ngt = "gt.json"\n')
+    m.write_text(
+        '[traversals.a]\npath = "a"\n[traversals.b]\npath = "b"\n'
+        '[[pairs]]\nreference = "a"\nquery = "b"\ngt = "gt.json"\n'
+    )
     ds = load_manifest(m)
     with pytest.raises(DataError, match="has 2 queries but the query traversal has 3"):
         ds.ground_truth(ds.pair("a", "b"), ds.open("a"), ds.open("b"))
@@ -69,7 +71,11 @@ def test_gt_length_mismatch(tmp_path) -> None:
 @pytest.mark.realdata
 def test_shipped_manifests(repo_root, data_root) -> None:
     gp = load_manifest(repo_root / "datasets/gardens_point.toml", root=data_root)
-    for ref, q in [("day_left", "day_right"), ("day_right", "night_right"), ("day_left", "night_right")]:
+    for ref, q in [
+        ("day_left", "day_right"),
+        ("day_right", "night_right"),
+        ("day_left", "night_right"),
+    ]:
         gt = gp.ground_truth(gp.pair(ref, q), gp.open(ref), gp.open(q))
         assert gt.n_query == 200 and gt.has_match.all()
     cor = load_manifest(repo_root / "datasets/corridor.toml", root=data_root)

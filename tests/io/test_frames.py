@@ -32,10 +32,12 @@ def test_folder_order_selection_and_luma(tmp_path) -> None:
     assert [f.name for f in frames] == ["img2.png", "img5.png", "img8.png"]
     assert frames[0].image.shape == (30, 40) and frames[0].image.dtype == np.uint8
     assert len(src) == 3
-    color = list(open_source(d, luma=False, stop=1))[0].image
+    color = next(iter(open_source(d, luma=False, stop=1))).image
     assert color.shape == (30, 40, 3)
     # Luma = OpenCV's BT.601 gray conversion of the colour image.
-    assert np.array_equal(list(open_source(d, stop=1))[0].image, cv2.cvtColor(color, cv2.COLOR_BGR2GRAY))
+    assert np.array_equal(
+        next(iter(open_source(d, stop=1))).image, cv2.cvtColor(color, cv2.COLOR_BGR2GRAY)
+    )
 
 
 def test_streaming_is_lazy(tmp_path, monkeypatch) -> None:
@@ -94,7 +96,7 @@ def test_metadata_by_index_and_name(tmp_path) -> None:
     assert frames[2].timestamp == 0.2 and frames[2].extra["x"] == 7.0
     bad = tmp_path / "bad.csv"
     bad.write_text("frame,timestamp\nimg9.png,1\n")
-    with pytest.raises(DataError, match="img9.png"):
+    with pytest.raises(DataError, match=r"img9.png"):
         open_source(d, metadata=str(bad))
     nohead = tmp_path / "nohead.csv"
     nohead.write_text("0,1\n")
@@ -139,7 +141,7 @@ def test_video_source(tmp_path) -> None:
 def test_corrupt_video(tmp_path) -> None:
     bad = tmp_path / "bad.mp4"
     bad.write_bytes(b"\x00" * 2048)
-    with pytest.raises(DataError, match="bad.mp4"):
+    with pytest.raises(DataError, match=r"bad.mp4"):
         open_source(bad)
     with pytest.raises(DataError, match="single image"):
         img = tmp_path / "one.png"

@@ -40,12 +40,12 @@ def test_nearest_picks_closest_accepted() -> None:
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.lists(st.integers(0, 30), max_size=6), min_size=1, max_size=12),
-       st.data())
+@given(st.lists(st.lists(st.integers(0, 30), max_size=6), min_size=1, max_size=12), st.data())
 def test_nearest_matches_brute_force(accepted, data) -> None:
     gt = GroundTruth.from_lists(accepted, 31)
-    rep = np.array(data.draw(st.lists(st.integers(-1, 40), min_size=len(accepted),
-                                      max_size=len(accepted))))
+    rep = np.array(
+        data.draw(st.lists(st.integers(-1, 40), min_size=len(accepted), max_size=len(accepted)))
+    )
     _, dev = gt.nearest(rep)
     for q, acc in enumerate(accepted):
         if not acc or rep[q] < 0:
@@ -111,7 +111,9 @@ def test_positions_radius() -> None:
     qry = np.array([[0.0, 9.0], [np.nan, np.nan], [0.0, 100.0]])
     gt = from_positions(ref, qry, 5.0, geographic=False)
     assert gt.accepted(0).tolist() == [1] and not gt.has_match[1] and not gt.has_match[2]
-    geo = from_positions(np.array([[52.0, 13.0], [52.0001, 13.0]]), np.array([[52.00001, 13.0]]), 5.0)
+    geo = from_positions(
+        np.array([[52.0, 13.0], [52.0001, 13.0]]), np.array([[52.00001, 13.0]]), 5.0
+    )
     assert geo.accepted(0).tolist() == [0]  # 1.1 m vs 11 m away
 
 
@@ -125,7 +127,9 @@ def test_select_queries_and_sizes() -> None:
 
 
 def test_real_vprbench_files(data_root) -> None:
-    gp = read_vprbench(data_root / "vpr/gardens_point/ground_truth/vprbench_tolerance_list.json", 200, 200)
+    gp = read_vprbench(
+        data_root / "vpr/gardens_point/ground_truth/vprbench_tolerance_list.json", 200, 200
+    )
     assert gp.accepted(100).tolist() == [98, 99, 100, 101, 102]
     cor = read_vprbench(data_root / "vpr/corridor/ground_truth.json", 111, 111)
     assert cor.has_match.all()

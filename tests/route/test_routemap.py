@@ -14,14 +14,29 @@ from tubeloc.route.routemap import DescriptorSet, FrameTable, KeyFrame, RouteMap
 
 def _map(n=6, dim=5, rng=None):
     rng = rng or np.random.default_rng(0)
-    frames = FrameTable(np.arange(n) * 2, [f"f{i}.png" for i in range(n)], np.arange(n) * 0.1,
-                        np.full(n, np.nan), np.linspace(1, 2, n), ["normal"] * (n - 1) + ["stop"])
+    frames = FrameTable(
+        np.arange(n) * 2,
+        [f"f{i}.png" for i in range(n)],
+        np.arange(n) * 0.1,
+        np.full(n, np.nan),
+        np.linspace(1, 2, n),
+        ["normal"] * (n - 1) + ["stop"],
+    )
     route = RouteMap(frames, meta={"build_config": {"a": 1}})
     data = rng.integers(0, 255, (n - 1, dim)).astype(np.uint8)
-    route.add_descriptors(DescriptorSet("lowres:abc", "lowres", {"size": [4, 2]}, "l1", data,
-                                        frames.frame_index[:-1]))
-    route.add_descriptors(DescriptorSet("hog:def", "hog", {}, "cosine",
-                                        rng.random((n, 3)).astype(np.float32), frames.frame_index))
+    route.add_descriptors(
+        DescriptorSet("lowres:abc", "lowres", {"size": [4, 2]}, "l1", data, frames.frame_index[:-1])
+    )
+    route.add_descriptors(
+        DescriptorSet(
+            "hog:def",
+            "hog",
+            {},
+            "cosine",
+            rng.random((n, 3)).astype(np.float32),
+            frames.frame_index,
+        )
+    )
     route.keyframes.append(KeyFrame(0, 4, 2, {"theta": 0.5}))
     route.arrays["keyframe/0/patches"] = rng.random((2, 169, 144)).astype(np.float32)
     return route
@@ -40,18 +55,31 @@ def test_round_trip(tmp_path) -> None:
         assert np.array_equal(b.frame_index, d.frame_index) and b.config == d.config
     assert back.keyframes == route.keyframes
     assert np.array_equal(back.arrays["keyframe/0/patches"], route.arrays["keyframe/0/patches"])
-    assert back.meta["schema_version"] == rm.SCHEMA_VERSION and back.meta["build_config"] == {"a": 1}
+    assert back.meta["schema_version"] == rm.SCHEMA_VERSION and back.meta["build_config"] == {
+        "a": 1
+    }
     info = back.summary()
     assert info["n_frames"] == 6 and info["motion"] == {"normal": 5, "stop": 1}
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(n=st.integers(1, 40), dim=st.integers(1, 17),
-       dtype=st.sampled_from([np.uint8, np.float32, np.int64, np.float64]))
+@settings(
+    max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    n=st.integers(1, 40),
+    dim=st.integers(1, 17),
+    dtype=st.sampled_from([np.uint8, np.float32, np.int64, np.float64]),
+)
 def test_round_trip_property(tmp_path, n, dim, dtype) -> None:
     rng = np.random.default_rng(n * 31 + dim)
-    frames = FrameTable(np.arange(n), [str(i) for i in range(n)], np.zeros(n), np.zeros(n),
-                        np.zeros(n), ["unknown"] * n)
+    frames = FrameTable(
+        np.arange(n),
+        [str(i) for i in range(n)],
+        np.zeros(n),
+        np.zeros(n),
+        np.zeros(n),
+        ["unknown"] * n,
+    )
     data = (rng.random((n, dim)) * 100).astype(dtype)
     route = RouteMap(frames)
     route.add_descriptors(DescriptorSet("x:1", "x", {}, "l1", data, np.arange(n)))
@@ -68,7 +96,7 @@ def test_chunked_arrays(tmp_path, monkeypatch) -> None:
 
 def test_missing_descriptor_errors() -> None:
     route = _map()
-    with pytest.raises(ConfigError, match="no 'ldb' descriptors .*has: hog, lowres"):
+    with pytest.raises(ConfigError, match=r"no 'ldb' descriptors .*has: hog, lowres"):
         route.descriptors("ldb:123")
     with pytest.raises(ConfigError, match="'lowres' built with other settings"):
         route.descriptors("lowres:zzz")

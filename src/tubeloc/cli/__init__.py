@@ -12,6 +12,7 @@ import logging
 import sys
 import traceback
 from collections.abc import Sequence
+from typing import NoReturn
 
 from tubeloc import __version__
 from tubeloc.errors import ConfigError, TubelocError
@@ -28,7 +29,7 @@ COMMANDS: list[tuple[str, str]] = [
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2
+    def error(self, message: str) -> NoReturn:  # one line, exit 2
         raise ConfigError(f"{self.prog}: {message}")
 
 
@@ -47,8 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit code (tests call this directly)."""
     args_list = list(sys.argv[1:] if argv is None else argv)
-    verbose = any(a in ("-v", "--verbose") or (a.startswith("-v") and set(a[1:]) == {"v"})
-                  for a in args_list)
+    verbose = any(
+        a in ("-v", "--verbose") or (a.startswith("-v") and set(a[1:]) == {"v"}) for a in args_list
+    )
     try:
         parser = build_parser()
         args = parser.parse_args(args_list)

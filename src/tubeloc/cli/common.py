@@ -21,7 +21,11 @@ def common_parser() -> argparse.ArgumentParser:
     g = p.add_argument_group("common options")
     g.add_argument("--config", type=Path, help="TOML file of [namespace] key = value settings")
     g.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="NS.KEY=VALUE",
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="NS.KEY=VALUE",
         help="override one setting, e.g. --set nn.descriptor=hog (repeatable; wins over --config)",
     )
     g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -44,7 +48,9 @@ def setup_logging(verbose: int, quiet: bool) -> None:
     level = logging.WARNING if quiet else (logging.DEBUG if verbose > 1 else logging.INFO)
     if verbose == 0 and not quiet:
         level = logging.WARNING
-    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr
+    )
     if verbose:
         logging.getLogger("tubeloc").setLevel(logging.DEBUG if verbose > 1 else logging.INFO)
 
@@ -127,12 +133,25 @@ def add_source_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
     g.add_argument(f"{dash}start", type=int, default=0, help="first frame index (default 0)")
     g.add_argument(f"{dash}stop", type=int, default=None, help="stop before this frame index")
     g.add_argument(f"{dash}step", type=int, default=1, help="use every STEP-th frame")
-    g.add_argument(f"{dash}resize", type=parse_size, default=None, metavar="WxH",
-                   help="resize frames to this working size")
-    g.add_argument(f"{dash}metadata", type=str, default=None, metavar="CSV",
-                   help="per-frame CSV frame,timestamp,lat,lon")
-    g.add_argument(f"{dash}skip-bad-frames", action="store_true",
-                   help="skip unreadable frames (reported) instead of failing")
+    g.add_argument(
+        f"{dash}resize",
+        type=parse_size,
+        default=None,
+        metavar="WxH",
+        help="resize frames to this working size",
+    )
+    g.add_argument(
+        f"{dash}metadata",
+        type=str,
+        default=None,
+        metavar="CSV",
+        help="per-frame CSV frame,timestamp,lat,lon",
+    )
+    g.add_argument(
+        f"{dash}skip-bad-frames",
+        action="store_true",
+        help="skip unreadable frames (reported) instead of failing",
+    )
 
 
 def source_options(args: argparse.Namespace, prefix: str = "") -> Any:
@@ -142,8 +161,10 @@ def source_options(args: argparse.Namespace, prefix: str = "") -> Any:
     key = f"{prefix}_" if prefix else ""
     try:
         return SourceOptions(
-            start=getattr(args, f"{key}start"), stop=getattr(args, f"{key}stop"),
-            step=getattr(args, f"{key}step"), resize=getattr(args, f"{key}resize"),
+            start=getattr(args, f"{key}start"),
+            stop=getattr(args, f"{key}stop"),
+            step=getattr(args, f"{key}step"),
+            resize=getattr(args, f"{key}resize"),
             on_error="skip" if getattr(args, f"{key}skip_bad_frames") else "raise",
             metadata=getattr(args, f"{key}metadata"),
         )

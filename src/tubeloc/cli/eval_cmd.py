@@ -2,8 +2,10 @@
 
 Interface (kept stable; other tools depend on it)::
 
-    tubeloc eval --manifest FILE.toml --pair REF:QUERY   |   --reference DIR --query DIR --gt synchronized|FILE
-                 --methods nn,seqslam,ablem[,...] --tolerance 2,5,15 --out OUTDIR [--set method.key=value ...]
+    tubeloc eval --manifest FILE.toml --pair REF:QUERY
+               | --reference DIR --query DIR --gt synchronized|FILE
+                 --methods nn,seqslam,ablem[,...] --tolerance 2,5,15 --out OUTDIR
+                 [--set method.key=value ...]
 """
 
 from __future__ import annotations
@@ -18,15 +20,21 @@ from tubeloc.cli.common import add_source_options, split_list
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p = sub.add_parser(
-        "eval", parents=[common], help="evaluate methods against ground truth",
+        "eval",
+        parents=[common],
+        help="evaluate methods against ground truth",
         description="Run methods side by side on one (reference, query) pairing and write "
-                    "metrics.json, per-method matches, plots and a self-contained report.html.",
+        "metrics.json, per-method matches, plots and a self-contained report.html.",
     )
     src = p.add_argument_group("data (a manifest pair, or two traversals and a ground truth)")
     src.add_argument("--manifest", type=Path, help="dataset manifest (TOML)")
     src.add_argument("--pair", help="REF:QUERY traversal names of the manifest")
-    src.add_argument("--data-root", type=Path, default=None,
-                     help="root for the manifest's relative paths (overrides its root)")
+    src.add_argument(
+        "--data-root",
+        type=Path,
+        default=None,
+        help="root for the manifest's relative paths (overrides its root)",
+    )
     src.add_argument("--reference", help="reference traversal (folder or video)")
     src.add_argument("--query", help="query traversal (folder or video)")
     src.add_argument("--gt", help="synchronized | none | FILE (.csv, .json, .npy, .bmp)")
@@ -42,7 +50,12 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tubeloc.cli.common import check_namespaces, resolve_overrides, source_options, want_progress
+    from tubeloc.cli.common import (
+        check_namespaces,
+        resolve_overrides,
+        source_options,
+        want_progress,
+    )
     from tubeloc.errors import ConfigError
     from tubeloc.eval.run import evaluate, print_table
     from tubeloc.io.dataset import load_ground_truth, load_manifest
@@ -54,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         tolerances = [int(t) for t in split_list(args.tolerance)]
     except ValueError:
-        raise ConfigError(f"--tolerance {args.tolerance!r}: expected integers like 2,5,15") from None
+        raise ConfigError(
+            f"--tolerance {args.tolerance!r}: expected integers like 2,5,15"
+        ) from None
     qopts = source_options(args, prefix="query")
     if args.manifest is not None:
         if args.reference or args.query or args.gt:
@@ -70,17 +85,24 @@ def run(args: argparse.Namespace) -> int:
         info = {**ds.describe(), "pair": f"{ref_name}:{query_name}", "gt": pair.gt}
     else:
         if not (args.reference and args.query and args.gt):
-            raise ConfigError("give --manifest FILE --pair REF:QUERY, or --reference, --query and --gt")
+            raise ConfigError(
+                "give --manifest FILE --pair REF:QUERY, or --reference, --query and --gt"
+            )
         reference = open_source(args.reference)
         query = open_source(args.query, qopts)
         n_ref = reference._available()
         n_query = query._available()
         if n_ref is None or n_query is None:
             raise ConfigError("ground truth needs sources with a known frame count")
-        gt = load_ground_truth(args.gt, n_query, n_ref, kind=args.gt_kind,
-                               reference=reference, query=query)
-        info = {"name": Path(args.query).name, "reference": str(args.reference),
-                "query": str(args.query), "gt": args.gt}
+        gt = load_ground_truth(
+            args.gt, n_query, n_ref, kind=args.gt_kind, reference=reference, query=query
+        )
+        info = {
+            "name": Path(args.query).name,
+            "reference": str(args.reference),
+            "query": str(args.query),
+            "gt": args.gt,
+        }
 
     show = want_progress(args)
 
@@ -98,10 +120,24 @@ def run(args: argparse.Namespace) -> int:
 
         return tick
 
-    run_ = evaluate(reference, query, gt, methods, overrides=overrides, tolerances=tolerances,
-                    out_dir=args.out, overwrite=args.overwrite, dataset=info, progress=progress,
-                    plots=not args.no_plots, n_examples=args.examples, seed=args.seed,
-                    command=["tubeloc", *sys.argv[1:]])
+    run_ = evaluate(
+        reference,
+        query,
+        gt,
+        methods,
+        overrides=overrides,
+        tolerances=tolerances,
+        out_dir=args.out,
+        overwrite=args.overwrite,
+        dataset=info,
+        progress=progress,
+        plots=not args.no_plots,
+        n_examples=args.examples,
+        seed=args.seed,
+        command=["tubeloc", *sys.argv[1:]],
+    )
     print_table(run_.metrics)
-    print(f"wrote {args.out}/metrics.json" + ("" if args.no_plots else f" and {args.out}/report.html"))
+    print(
+        f"wrote {args.out}/metrics.json" + ("" if args.no_plots else f" and {args.out}/report.html")
+    )
     return 0

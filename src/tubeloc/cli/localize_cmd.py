@@ -15,9 +15,11 @@ from tubeloc.cli.common import add_source_options
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p = sub.add_parser(
-        "localize", parents=[common], help="localize a query traversal against a route map",
+        "localize",
+        parents=[common],
+        help="localize a query traversal against a route map",
         description="Stream a query traversal against a route map; one result line per frame "
-                    "(JSON lines, or CSV) as soon as it is computed.",
+        "(JSON lines, or CSV) as soon as it is computed.",
     )
     p.add_argument("route", type=Path, help="route map (.tlmap) from 'tubeloc map build'")
     p.add_argument("query", help="video file or image folder of the query traversal")
@@ -29,8 +31,17 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p.set_defaults(func=run)
 
 
-_FIELDS = ("query", "name", "reference", "score", "state", "ms", "ref_timestamp", "ref_lat",
-           "ref_lon")
+_FIELDS = (
+    "query",
+    "name",
+    "reference",
+    "score",
+    "state",
+    "ms",
+    "ref_timestamp",
+    "ref_lat",
+    "ref_lon",
+)
 
 
 def _clean(x: float) -> float | None:
@@ -61,9 +72,14 @@ def run(args: argparse.Namespace) -> int:
 
     def emit(stream: IO[str], m: Any, meta: tuple[int, str], ms: float) -> None:
         q_index, q_name = meta
-        rec: dict[str, Any] = {"query": q_index, "name": q_name, "reference": m.ref_index,
-                               "score": _clean(float(m.score)), "state": m.state,
-                               "ms": round(ms, 3)}
+        rec: dict[str, Any] = {
+            "query": q_index,
+            "name": q_name,
+            "reference": m.ref_index,
+            "score": _clean(float(m.score)),
+            "state": m.state,
+            "ms": round(ms, 3),
+        }
         row = row_of.get(m.ref_index)
         if row is not None:
             rec["ref_timestamp"] = _clean(float(route.frames.timestamp[row]))
@@ -72,8 +88,9 @@ def run(args: argparse.Namespace) -> int:
         if args.format == "jsonl":
             stream.write(json.dumps(rec) + "\n")
         else:
-            stream.write(",".join("" if rec.get(k) is None else str(rec.get(k)) for k in _FIELDS)
-                         + "\n")
+            stream.write(
+                ",".join("" if rec.get(k) is None else str(rec.get(k)) for k in _FIELDS) + "\n"
+            )
         stream.flush()
 
     def work(stream: IO[str]) -> dict[str, Any]:
@@ -83,8 +100,11 @@ def run(args: argparse.Namespace) -> int:
         seen: list[tuple[int, str]] = []
         times: list[float] = []
         states: dict[str, int] = {}
-        bar = Progress(len(source), "localizing",
-                       want_progress(args, stream_is_stdout=stream is sys.stdout and sys.stdout.isatty()))
+        bar = Progress(
+            len(source),
+            "localizing",
+            want_progress(args, stream_is_stdout=stream is sys.stdout and sys.stdout.isatty()),
+        )
         for frame in source:
             seen.append((frame.index, frame.name))
             t0 = time.perf_counter()
@@ -100,15 +120,19 @@ def run(args: argparse.Namespace) -> int:
             states[m.state] = states.get(m.state, 0) + 1
         bar.close()
         times.sort()
-        return {"frames": len(seen), "median_ms": times[len(times) // 2] if times else None,
-                "states": states, "skipped_frames": len(source.skipped)}
+        return {
+            "frames": len(seen),
+            "median_ms": times[len(times) // 2] if times else None,
+            "states": states,
+            "skipped_frames": len(source.skipped),
+        }
 
     if args.out is None:
         try:
             summary = work(sys.stdout)
         except BrokenPipeError:  # e.g. '| head -3': the reader is gone, that's fine
             try:
-                sys.stdout = open("/dev/null", "w")  # noqa: SIM115 - silence the final flush
+                sys.stdout = open("/dev/null", "w")
             except OSError:
                 pass
             return 0

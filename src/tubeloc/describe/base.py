@@ -52,7 +52,7 @@ class Descriptor(Protocol):
         ...
 
     def describe_query(self, frame: np.ndarray) -> np.ndarray:
-        """Query descriptor(s) of one frame → ``(n_shift, dim)`` (``n_shift = 1`` without shifts)."""
+        """Query descriptor(s) of one frame → ``(n_shift, dim)`` (1 shift without a search)."""
         ...
 
     def distances(self, query: np.ndarray, references: np.ndarray) -> np.ndarray:

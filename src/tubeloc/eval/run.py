@@ -57,8 +57,11 @@ class MethodResult:
 
     def ms_per_frame(self) -> dict[str, float]:
         total = self.extract_ms + self.match_ms
-        return {"median": _median(total), "extract": _median(self.extract_ms),
-                "match": _median(self.match_ms)}
+        return {
+            "median": _median(total),
+            "extract": _median(self.extract_ms),
+            "match": _median(self.match_ms),
+        }
 
 
 @dataclass
@@ -77,8 +80,13 @@ def _median(a: np.ndarray) -> float:
 
 def git_hash() -> str | None:
     try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        )
         return out.stdout.strip() or None if out.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
         return None
@@ -88,13 +96,21 @@ def versions() -> dict[str, str]:
     import cv2
     import matplotlib
 
-    return {"tubeloc": __version__, "python": platform.python_version(),
-            "numpy": np.__version__, "opencv": cv2.__version__,
-            "matplotlib": matplotlib.__version__, "platform": platform.platform(),
-            "machine": platform.machine(), "git": git_hash() or "unknown"}
+    return {
+        "tubeloc": __version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "opencv": cv2.__version__,
+        "matplotlib": matplotlib.__version__,
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "git": git_hash() or "unknown",
+    }
 
 
-def _collect(matches: list[Match], n_query: int, k: int) -> tuple[np.ndarray, ...]:
+def _collect(
+    matches: list[Match], n_query: int, k: int
+) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray | None]:
     reported = np.full(n_query, -1, np.int64)
     scores = np.full(n_query, np.nan)
     states = ["none"] * n_query
@@ -157,7 +173,9 @@ def evaluate(
         if out.is_dir() and any(out.iterdir()) and not overwrite:
             from tubeloc.errors import OutputExistsError
 
-            raise OutputExistsError(f"{out} exists and is not empty (use --overwrite to replace it)")
+            raise OutputExistsError(
+                f"{out} exists and is not empty (use --overwrite to replace it)"
+            )
     matchers = {name: create_matcher(name, overrides) for name in methods}
     descs = unique_descriptors(d for m in matchers.values() for d in m.descriptors)
 
@@ -174,7 +192,9 @@ def evaluate(
         m.reset(route)
     sim_desc = matchers[methods[0]].descriptors[0]
     sim_refs = route.descriptors(sim_desc.key).data
-    keep_matrix = plots and out_dir is not None and len(query) * len(sim_refs) <= SIMILARITY_MATRIX_MAX
+    keep_matrix = (
+        plots and out_dir is not None and len(query) * len(sim_refs) <= SIMILARITY_MATRIX_MAX
+    )
     sim_rows: list[np.ndarray] = []
     q_indices: list[int] = []
     q_names: list[str] = []
@@ -192,8 +212,11 @@ def evaluate(
             extract_ms[d.key].append((time.perf_counter() - t0) * 1e3)
         for name, m in matchers.items():
             t0 = time.perf_counter()
-            ans = m.step_described(described[m.descriptors[0].key]) if len(m.descriptors) == 1 \
+            ans = (
+                m.step_described(described[m.descriptors[0].key])
+                if len(m.descriptors) == 1
                 else m.step(frame.image)
+            )
             match_ms[name].append((time.perf_counter() - t0) * 1e3)
             if ans.state != "pending":
                 answers[name].append(ans)
@@ -222,13 +245,24 @@ def evaluate(
         reported, scores, states, cands = _collect(answers[name], n_query, k)
         keys = [d.key for d in m.descriptors]
         ex = np.sum([extract_ms[kk] for kk in keys], axis=0)
-        res = MethodResult(name, config_to_dict(m.config), keys, reported, scores, states,
-                           cands, ex, np.asarray(match_ms[name]))
+        res = MethodResult(
+            name,
+            config_to_dict(m.config),
+            keys,
+            reported,
+            scores,
+            states,
+            cands,
+            ex,
+            np.asarray(match_ms[name]),
+        )
         results[name] = res
         entry = evaluate_method(reported, scores, gt_sel, tols, candidates=cands)
         entry["ms_per_frame"] = res.ms_per_frame()
-        entry["config"] = {"matcher": res.config,
-                           "descriptors": {d.name: config_to_dict(d.config) for d in m.descriptors}}
+        entry["config"] = {
+            "matcher": res.config,
+            "descriptors": {d.name: config_to_dict(d.config) for d in m.descriptors},
+        }
         entry["states"] = {s: states.count(s) for s in sorted(set(states))}
         method_metrics[name] = entry
     ref_ms = {k: _median(np.asarray(v)) for k, v in ref_timings.items()}
@@ -258,16 +292,41 @@ def evaluate(
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     with atomic_dir(out_dir, overwrite=overwrite) as tmp:
-        files = _write_outputs(tmp, run, gt_sel, q_indices, q_names, route, reference, query,
-                               sim, sim_desc.name, run_info, plots, n_examples, seed)
+        files = _write_outputs(
+            tmp,
+            run,
+            gt_sel,
+            q_indices,
+            q_names,
+            route,
+            reference,
+            query,
+            sim,
+            sim_desc.name,
+            run_info,
+            plots,
+            n_examples,
+            seed,
+        )
     run.files = {k: Path(out_dir) / v.relative_to(tmp) for k, v in files.items()}
     return run
 
 
 def _write_outputs(
-    tmp: Path, run: EvalRun, gt: GroundTruth, q_indices: list[int], q_names: list[str],
-    route: Any, reference: FrameSource, query: FrameSource, sim: np.ndarray | None,
-    sim_name: str, run_info: dict[str, Any], plots: bool, n_examples: int, seed: int,
+    tmp: Path,
+    run: EvalRun,
+    gt: GroundTruth,
+    q_indices: list[int],
+    q_names: list[str],
+    route: Any,
+    reference: FrameSource,
+    query: FrameSource,
+    sim: np.ndarray | None,
+    sim_name: str,
+    run_info: dict[str, Any],
+    plots: bool,
+    n_examples: int,
+    seed: int,
 ) -> dict[str, Path]:
     from tubeloc.fsutil import write_text
 
@@ -278,41 +337,67 @@ def _write_outputs(
     for name, res in run.results.items():
         nearest, dev = gt.nearest(res.reported)
         nearest_cache[name] = dev
-        lines = ["query,query_name,reference,score,state,gt_nearest,deviation,"
-                 + ",".join(f"correct_tol{t}" for t in tols)]
+        lines = [
+            "query,query_name,reference,score,state,gt_nearest,deviation,"
+            + ",".join(f"correct_tol{t}" for t in tols)
+        ]
         for i in range(len(q_indices)):
             d = dev[i]
-            lines.append(",".join([
-                str(q_indices[i]), _csv_text(q_names[i]), str(int(res.reported[i])),
-                "" if not math.isfinite(res.scores[i]) else f"{res.scores[i]:.6g}",
-                res.states[i], str(int(nearest[i])), "" if not math.isfinite(d) else str(int(d)),
-                *("1" if math.isfinite(d) and d <= t else "0" for t in tols),
-            ]))
-        files[f"matches/{name}"] = write_text(tmp / "matches" / f"{name}.csv", "\n".join(lines) + "\n")
-    files["metrics"] = write_text(tmp / "metrics.json", json.dumps(_jsonable(run.metrics), indent=2) + "\n")
+            lines.append(
+                ",".join(
+                    [
+                        str(q_indices[i]),
+                        _csv_text(q_names[i]),
+                        str(int(res.reported[i])),
+                        "" if not math.isfinite(res.scores[i]) else f"{res.scores[i]:.6g}",
+                        res.states[i],
+                        str(int(nearest[i])),
+                        "" if not math.isfinite(d) else str(int(d)),
+                        *("1" if math.isfinite(d) and d <= t else "0" for t in tols),
+                    ]
+                )
+            )
+        files[f"matches/{name}"] = write_text(
+            tmp / "matches" / f"{name}.csv", "\n".join(lines) + "\n"
+        )
+    files["metrics"] = write_text(
+        tmp / "metrics.json", json.dumps(_jsonable(run.metrics), indent=2) + "\n"
+    )
     files["run"] = write_text(tmp / "run.json", json.dumps(_jsonable(run_info), indent=2) + "\n")
     images: dict[str, Path] = {}
     if plots:
-        images = _write_plots(tmp, run, gt, q_indices, route, reference, query, sim, sim_name,
-                              n_examples, seed)
+        images = _write_plots(
+            tmp, run, gt, q_indices, route, reference, query, sim, sim_name, n_examples, seed
+        )
         files.update({f"plot:{k}": v for k, v in images.items()})
         from tubeloc.eval.report import write_report
 
         files["report"] = write_report(
             tmp / "report.html",
             title=f"tubeloc evaluation: {run.metrics['dataset'].get('name', 'dataset')}",
-            metrics=_jsonable(run.metrics), images=images,
-            config={"methods": {k: v["config"] for k, v in run.metrics["methods"].items()},
-                    **{k: v for k, v in run_info.items() if k != "versions"}},
+            metrics=_jsonable(run.metrics),
+            images=images,
+            config={
+                "methods": {k: v["config"] for k, v in run.metrics["methods"].items()},
+                **{k: v for k, v in run_info.items() if k != "versions"},
+            },
             versions=run_info["versions"],
         )
     return files
 
 
 def _write_plots(
-    tmp: Path, run: EvalRun, gt: GroundTruth, q_indices: list[int], route: Any,
-    reference: FrameSource, query: FrameSource, sim: np.ndarray | None, sim_name: str,
-    n_examples: int, seed: int,
+    tmp: Path,
+    run: EvalRun,
+    gt: GroundTruth,
+    q_indices: list[int],
+    route: Any,
+    reference: FrameSource,
+    query: FrameSource,
+    sim: np.ndarray | None,
+    sim_name: str,
+    n_examples: int,
+    seed: int,
 ) -> dict[str, Path]:
     from tubeloc.eval import metrics as M
     from tubeloc.eval import plots as P
@@ -322,36 +407,53 @@ def _write_plots(
     reported = {n: r.reported for n, r in run.results.items()}
     images: dict[str, Path] = {}
     images[f"Matches (tolerance {tol})"] = P.match_plot(tmp / "match_plot.png", reported, gt, tol)
-    curves_b = {n: M.pr_curve(r.reported, r.scores, gt, tol, convention="B")
-                for n, r in run.results.items()}
+    curves_b = {
+        n: M.pr_curve(r.reported, r.scores, gt, tol, convention="B") for n, r in run.results.items()
+    }
     images[f"Precision-recall, convention B (share answered), tolerance {tol}"] = P.pr_curves(
-        tmp / "pr_curves.png", curves_b, "B")
-    curves_c = {n: M.pr_curve(r.reported, r.scores, gt, tol, convention="C")
-                for n, r in run.results.items()}
+        tmp / "pr_curves.png", curves_b, "B"
+    )
+    curves_c = {
+        n: M.pr_curve(r.reported, r.scores, gt, tol, convention="C") for n, r in run.results.items()
+    }
     images[f"Precision-recall, convention C (retrieval), tolerance {tol}"] = P.pr_curves(
-        tmp / "pr_curves_retrieval.png", curves_c, "C")
+        tmp / "pr_curves_retrieval.png", curves_c, "C"
+    )
     max_tol = max(20, max(tols))
     acc = {n: M.accuracy_vs_tolerance(r.reported, gt, max_tol) for n, r in run.results.items()}
     images["Precision at full recall vs. tolerance"] = P.tolerance_curves(
-        tmp / "tolerance_precision.png", acc, metric="precision")
+        tmp / "tolerance_precision.png", acc, metric="precision"
+    )
     images["Deviation from ground truth"] = P.deviation_histogram(
-        tmp / "deviation_histogram.png", {n: M.deviations(r.reported, gt) for n, r in run.results.items()})
+        tmp / "deviation_histogram.png",
+        {n: M.deviations(r.reported, gt) for n, r in run.results.items()},
+    )
     if sim is not None:
         first = next(iter(run.results.values()))
-        images[f"Distance matrix ({sim_name}) with ground truth and {first.name} matches"] = \
-            P.similarity_matrix(tmp / "similarity_matrix.png", sim, gt=gt, reported=first.reported)
+        images[f"Distance matrix ({sim_name}) with ground truth and {first.name} matches"] = (
+            P.similarity_matrix(
+                tmp / "similarity_matrix.png", sim, gt=gt, reported=first.reported, tolerance=tol
+            )
+        )
     if n_examples > 0:
         first = next(iter(run.results.values()))
         pairs = _example_pairs(first, gt, q_indices, reference, query, tols[0], n_examples, seed)
         if pairs:
             images[f"Example matches of {first.name} (green correct, red wrong)"] = P.example_pairs(
-                tmp / "example_pairs.png", pairs)
+                tmp / "example_pairs.png", pairs
+            )
     return images
 
 
 def _example_pairs(
-    res: MethodResult, gt: GroundTruth, q_indices: list[int], reference: FrameSource,
-    query: FrameSource, tol: int, n: int, seed: int,
+    res: MethodResult,
+    gt: GroundTruth,
+    q_indices: list[int],
+    reference: FrameSource,
+    query: FrameSource,
+    tol: int,
+    n: int,
+    seed: int,
 ) -> list[tuple[np.ndarray, np.ndarray, bool, str]]:
     """Evenly spread query frames, mixing correct and wrong answers when both exist."""
     correct = gt.is_correct(res.reported, tol)
@@ -361,10 +463,14 @@ def _example_pairs(
     wrong = answered[~correct[answered]]
     right = answered[correct[answered]]
     n_wrong = min(len(wrong), n // 2)
-    picks = np.concatenate([
-        right[np.linspace(0, len(right) - 1, min(len(right), n - n_wrong)).astype(int)] if len(right) else [],
-        wrong[np.linspace(0, len(wrong) - 1, n_wrong).astype(int)] if n_wrong else [],
-    ]).astype(int)
+    picks = np.concatenate(
+        [
+            right[np.linspace(0, len(right) - 1, min(len(right), n - n_wrong)).astype(int)]
+            if len(right)
+            else [],
+            wrong[np.linspace(0, len(wrong) - 1, n_wrong).astype(int)] if n_wrong else [],
+        ]
+    ).astype(int)
     pairs = []
     for i in sorted(set(picks.tolist())):
         try:
@@ -374,8 +480,18 @@ def _example_pairs(
             log.warning("example pair skipped: %s", exc)
             continue
         caption = f"query {q_indices[i]} -> ref {int(res.reported[i])}"
-        pairs.append((qf.image, rf.image, bool(correct[i]), caption))
+        pairs.append((_thumb(qf.image), _thumb(rf.image), bool(correct[i]), caption))
     return pairs
+
+
+def _thumb(image: np.ndarray, width: int = 320) -> np.ndarray:
+    """Shrink large frames for the report (keeps the HTML small)."""
+    import cv2
+
+    if image.shape[1] <= width:
+        return image
+    height = max(1, round(image.shape[0] * width / image.shape[1]))
+    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
 
 
 def _csv_text(s: str) -> str:
@@ -403,18 +519,28 @@ def print_table(metrics: Mapping[str, Any], file: Any = None) -> None:
     """A plain-text metrics table (what ``tubeloc eval`` prints)."""
     file = file or sys.stdout
     tols = metrics["tolerances"]
-    head = ["method"] + [f"P@R=1 t{t}" for t in tols] + [f"F1max t{t}" for t in tols] + \
-        [f"R@100P t{tols[0]}", "R@1", "ms/frame"]
+    head = (
+        ["method"]
+        + [f"P@R=1 t{t}" for t in tols]
+        + [f"F1max t{t}" for t in tols]
+        + [f"R@100P t{tols[0]}", "R@1", "ms/frame"]
+    )
     rows = []
     for name, m in metrics["methods"].items():
-        def g(key: str, t: Any) -> str:
-            v = m.get(key, {}).get(str(t))
-            return "-" if v is None else f"{v:.3f}"
         r1 = m.get("recall_at_k", {}).get("1")
         ms = m.get("ms_per_frame", {}).get("median")
-        rows.append([name] + [g("precision_at_full_recall", t) for t in tols]
-                    + [g("f1_max", t) for t in tols] + [g("recall_at_100_precision", tols[0])]
-                    + ["-" if r1 is None else f"{r1:.3f}", "-" if ms is None else f"{ms:.2f}"])
+        rows.append(
+            [name]
+            + [_cell(m, "precision_at_full_recall", t) for t in tols]
+            + [_cell(m, "f1_max", t) for t in tols]
+            + [_cell(m, "recall_at_100_precision", tols[0])]
+            + ["-" if r1 is None else f"{r1:.3f}", "-" if ms is None else f"{ms:.2f}"]
+        )
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows, strict=False)]
     for row in [head, *rows]:
         print("  ".join(str(x).rjust(w) for x, w in zip(row, widths, strict=False)), file=file)
+
+
+def _cell(entry: Mapping[str, Any], key: str, tol: Any) -> str:
+    v = entry.get(key, {}).get(str(tol))
+    return "-" if v is None else f"{v:.3f}"

@@ -48,8 +48,18 @@ from tubeloc.io.metadata import read_metadata
 
 _TRAVERSAL_KEYS = {"path", "metadata", "condition", "description"}
 _PAIR_KEYS = {"reference", "query", "gt", "gt_kind", "radius", "orientation", "description"}
-_TOP_KEYS = {"name", "version", "root", "root_env", "description", "traversals", "pairs",
-             "license", "url", "citation"}
+_TOP_KEYS = {
+    "name",
+    "version",
+    "root",
+    "root_env",
+    "description",
+    "traversals",
+    "pairs",
+    "license",
+    "url",
+    "citation",
+}
 
 
 @dataclass(frozen=True)
@@ -104,7 +114,9 @@ class Dataset:
             )
         if t.metadata is not None and "metadata" not in kwargs:
             if not t.metadata.is_file():
-                raise DataError(f"dataset {self.name!r}: metadata of {name!r} not found: {t.metadata}")
+                raise DataError(
+                    f"dataset {self.name!r}: metadata of {name!r} not found: {t.metadata}"
+                )
             kwargs["metadata"] = str(t.metadata)
         return open_source(t.path, options, **kwargs)
 
@@ -120,15 +132,20 @@ class Dataset:
             f"dataset {self.name!r} declares no pair {reference}:{query} (declared: {listed})"
         )
 
-    def ground_truth(
-        self, pair: Pair, reference: FrameSource, query: FrameSource
-    ) -> GroundTruth:
+    def ground_truth(self, pair: Pair, reference: FrameSource, query: FrameSource) -> GroundTruth:
         """Ground truth of ``pair`` over the *whole* traversals (original indices)."""
         n_ref = _total(reference)
         n_query = _total(query)
         return load_ground_truth(
-            pair.gt, n_query, n_ref, base=self.root, kind=pair.gt_kind, radius=pair.radius,
-            orientation=pair.orientation, reference=reference, query=query,
+            pair.gt,
+            n_query,
+            n_ref,
+            base=self.root,
+            kind=pair.gt_kind,
+            radius=pair.radius,
+            orientation=pair.orientation,
+            reference=reference,
+            query=query,
             reference_meta=self.traversals[pair.reference].metadata,
             query_meta=self.traversals[pair.query].metadata,
         )
@@ -138,8 +155,10 @@ class Dataset:
             "name": self.name,
             "manifest": str(self.manifest) if self.manifest else None,
             "root": str(self.root),
-            "traversals": {k: {"path": str(v.path), "condition": v.condition}
-                           for k, v in self.traversals.items()},
+            "traversals": {
+                k: {"path": str(v.path), "condition": v.condition}
+                for k, v in self.traversals.items()
+            },
         }
 
 
@@ -152,10 +171,18 @@ def _total(source: FrameSource) -> int:
 
 
 def load_ground_truth(
-    spec: str, n_query: int, n_reference: int, *, base: Path | None = None, kind: str = "auto",
-    radius: float | None = None, orientation: str = "auto",
-    reference: FrameSource | None = None, query: FrameSource | None = None,
-    reference_meta: Path | None = None, query_meta: Path | None = None,
+    spec: str,
+    n_query: int,
+    n_reference: int,
+    *,
+    base: Path | None = None,
+    kind: str = "auto",
+    radius: float | None = None,
+    orientation: str = "auto",
+    reference: FrameSource | None = None,
+    query: FrameSource | None = None,
+    reference_meta: Path | None = None,
+    query_meta: Path | None = None,
 ) -> GroundTruth:
     """Resolve a ground-truth spec (``synchronized`` | ``none`` | ``positions`` | file)."""
     if spec == "synchronized":
@@ -168,7 +195,9 @@ def load_ground_truth(
         ref_xy, geo = _positions(reference, reference_meta, n_reference, "reference")
         qry_xy, geo_q = _positions(query, query_meta, n_query, "query")
         if geo != geo_q:
-            raise DataError("reference and query positions use different coordinates (lat/lon vs x/y)")
+            raise DataError(
+                "reference and query positions use different coordinates (lat/lon vs x/y)"
+            )
         return from_positions(ref_xy, qry_xy, float(radius), geographic=geo)
     path = Path(spec)
     if not path.is_absolute() and base is not None:
@@ -217,7 +246,9 @@ def load_manifest(path: str | Path, root: str | Path | None = None) -> Dataset:
     data = load_toml(p)
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
-        raise ConfigError(f"{p}: unknown key {unknown[0]!r} (valid: {', '.join(sorted(_TOP_KEYS))})")
+        raise ConfigError(
+            f"{p}: unknown key {unknown[0]!r} (valid: {', '.join(sorted(_TOP_KEYS))})"
+        )
     if root is not None:
         base = Path(root)
     elif data.get("root_env") and os.environ.get(str(data["root_env"])):
@@ -237,7 +268,8 @@ def load_manifest(path: str | Path, root: str | Path | None = None) -> Dataset:
         bad = sorted(set(t) - _TRAVERSAL_KEYS)
         if bad:
             raise ConfigError(
-                f"{p}: traversal {name!r}: unknown key {bad[0]!r} (valid: {', '.join(sorted(_TRAVERSAL_KEYS))})"
+                f"{p}: traversal {name!r}: unknown key {bad[0]!r} "
+                f"(valid: {', '.join(sorted(_TRAVERSAL_KEYS))})"
             )
         tp = Path(t["path"])
         meta = Path(t["metadata"]) if t.get("metadata") else None
@@ -260,11 +292,17 @@ def load_manifest(path: str | Path, root: str | Path | None = None) -> Dataset:
                     f"{p}: pair {i} names {side} {pr.get(side)!r}, not a declared traversal "
                     f"(declared: {', '.join(traversals)})"
                 )
-        pairs.append(Pair(
-            pr["reference"], pr["query"], str(pr.get("gt", "synchronized")),
-            str(pr.get("gt_kind", "auto")),
-            float(pr["radius"]) if pr.get("radius") is not None else None,
-            str(pr.get("orientation", "auto")), str(pr.get("description", "")),
-        ))
-    return Dataset(str(data.get("name", p.stem)), base, p, traversals, pairs,
-                   str(data.get("description", "")))
+        pairs.append(
+            Pair(
+                pr["reference"],
+                pr["query"],
+                str(pr.get("gt", "synchronized")),
+                str(pr.get("gt_kind", "auto")),
+                float(pr["radius"]) if pr.get("radius") is not None else None,
+                str(pr.get("orientation", "auto")),
+                str(pr.get("description", "")),
+            )
+        )
+    return Dataset(
+        str(data.get("name", p.stem)), base, p, traversals, pairs, str(data.get("description", ""))
+    )

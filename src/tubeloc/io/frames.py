@@ -109,7 +109,9 @@ def _convert(image: np.ndarray, opts: SourceOptions) -> np.ndarray:
         w, h = opts.resize
         if (img.shape[1], img.shape[0]) != (w, h):
             shrink = w * h < img.shape[0] * img.shape[1]
-            img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+            img = cv2.resize(
+                img, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+            )
     return np.ascontiguousarray(img)
 
 
@@ -195,17 +197,24 @@ class FrameSource:
         meta = self._meta.get(index, {})
         extra = {k: v for k, v in meta.items() if k not in ("timestamp", "lat", "lon")}
         ts = meta.get("timestamp", self._native_timestamp(index))
-        return Frame(index, image, name, ts, meta.get("lat", math.nan), meta.get("lon", math.nan),
-                     extra)
+        return Frame(
+            index, image, name, ts, meta.get("lat", math.nan), meta.get("lon", math.nan), extra
+        )
 
     def _native_timestamp(self, index: int) -> float:
         return math.nan
 
     def describe(self) -> dict[str, Any]:
         """JSON-friendly description for reports and route maps."""
-        return {"kind": self.kind, "name": self.name, "frames": len(self),
-                "start": self.opts.start, "stop": self.opts.stop, "step": self.opts.step,
-                "resize": list(self.opts.resize) if self.opts.resize else None}
+        return {
+            "kind": self.kind,
+            "name": self.name,
+            "frames": len(self),
+            "start": self.opts.start,
+            "stop": self.opts.stop,
+            "step": self.opts.step,
+            "resize": list(self.opts.resize) if self.opts.resize else None,
+        }
 
 
 class FolderSource(FrameSource):
@@ -218,13 +227,13 @@ class FolderSource(FrameSource):
         if not path.is_dir():
             raise DataError(f"image folder not found: {path}")
         try:
-            files = [p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()]
+            files = [
+                p for p in path.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()
+            ]
         except OSError as exc:
             raise DataError(f"{path}: cannot list folder ({exc.strerror})") from None
         if not files:
-            raise DataError(
-                f"{path}: no images found (looked for {', '.join(IMAGE_EXTENSIONS)})"
-            )
+            raise DataError(f"{path}: no images found (looked for {', '.join(IMAGE_EXTENSIONS)})")
         self.files = sorted(files, key=lambda p: natural_key(p.name))
         self.path = path
 
@@ -317,13 +326,22 @@ class VideoSource(FrameSource):
                         pos += 1
                         continue
                     if self._count is not None and pos < self._count - 1:
-                        log.warning("%s: stream ended at frame %d of %d reported", self.path,
-                                    pos, self._count)
+                        log.warning(
+                            "%s: stream ended at frame %d of %d reported",
+                            self.path,
+                            pos,
+                            self._count,
+                        )
                     return
                 failures = 0
                 if pos == target:
                     ok, img = cap.retrieve()
-                    yield pos, img if ok else None, self.frame_name(pos), "" if ok else "decoder error"
+                    yield (
+                        pos,
+                        img if ok else None,
+                        self.frame_name(pos),
+                        "" if ok else "decoder error",
+                    )
                     try:
                         target = next(wanted)
                     except StopIteration:
@@ -338,12 +356,15 @@ class ArraySource(FrameSource):
 
     kind = "array"
 
-    def __init__(self, frames: np.ndarray | Sequence[np.ndarray], opts: SourceOptions,
-                 name: str = "array") -> None:
+    def __init__(
+        self, frames: np.ndarray | Sequence[np.ndarray], opts: SourceOptions, name: str = "array"
+    ) -> None:
         super().__init__(name, opts)
         if isinstance(frames, np.ndarray):
             if frames.ndim not in (3, 4):
-                raise ValueError(f"expected (n, h, w) or (n, h, w, 3) frames, got shape {frames.shape}")
+                raise ValueError(
+                    f"expected (n, h, w) or (n, h, w, 3) frames, got shape {frames.shape}"
+                )
         if len(frames) == 0:
             raise DataError(f"{name}: no frames")
         self.frames = frames
@@ -363,7 +384,8 @@ class ArraySource(FrameSource):
 
 
 def open_source(
-    spec: str | Path | np.ndarray | Sequence[np.ndarray], options: SourceOptions | None = None,
+    spec: str | Path | np.ndarray | Sequence[np.ndarray],
+    options: SourceOptions | None = None,
     **kwargs: Any,
 ) -> FrameSource:
     """Open a video file, an image folder or in-memory frames as a :class:`FrameSource`.

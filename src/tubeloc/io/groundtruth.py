@@ -70,8 +70,11 @@ class GroundTruth:
     # ---- construction ---------------------------------------------------------------------
     @classmethod
     def from_lists(
-        cls, accepted: Sequence[Sequence[int] | np.ndarray], n_reference: int,
-        kind: str = "custom", source: str = "",
+        cls,
+        accepted: Sequence[Sequence[int] | np.ndarray],
+        n_reference: int,
+        kind: str = "custom",
+        source: str = "",
     ) -> GroundTruth:
         """From one list of accepted reference indices per query (duplicates are removed)."""
         rows = [np.unique(np.asarray(a, np.int64)) for a in accepted]
@@ -87,9 +90,7 @@ class GroundTruth:
         return cls(offsets, values, n_reference, kind, source)
 
     @classmethod
-    def from_matrix(
-        cls, matrix: np.ndarray, kind: str = "matrix", source: str = ""
-    ) -> GroundTruth:
+    def from_matrix(cls, matrix: np.ndarray, kind: str = "matrix", source: str = "") -> GroundTruth:
         """From a boolean ``(n_query, n_ref)`` matrix (True = same place)."""
         m = np.asarray(matrix).astype(bool)
         q, r = np.nonzero(m)  # row-major: sorted by query, then reference
@@ -153,7 +154,7 @@ class GroundTruth:
         return nearest, dev
 
     def is_correct(self, reported: np.ndarray, tolerance: int) -> np.ndarray:
-        """``(n_query,) bool``: the reported reference is within ``tolerance`` of an accepted one."""
+        """``(n_query,) bool``: the reported reference lies within ``tolerance`` of an accepted."""
         return self.nearest(reported)[1] <= tolerance
 
     def candidates_correct(self, candidates: np.ndarray, tolerance: int) -> np.ndarray:
@@ -250,7 +251,9 @@ def _to_index(value: str, names: Mapping[str, int] | None, path: Path, line: int
 
 
 def read_pairs_csv(
-    path: str | Path, n_query: int, n_reference: int,
+    path: str | Path,
+    n_query: int,
+    n_reference: int,
     query_names: Mapping[str, int] | None = None,
     reference_names: Mapping[str, int] | None = None,
 ) -> GroundTruth:
@@ -303,7 +306,9 @@ def _parse_vprbench(obj: Any, path: Path) -> dict[int, list[int]]:
             refs = np.atleast_1d(np.asarray(refs, dtype=np.int64)).tolist()
             out[int(q)] = refs
     except (KeyError, IndexError, TypeError, ValueError) as exc:
-        raise DataError(f"{path}: not a VPR-Bench ground truth ([query, [refs]] pairs): {exc}") from None
+        raise DataError(
+            f"{path}: not a VPR-Bench ground truth ([query, [refs]] pairs): {exc}"
+        ) from None
     return out
 
 
@@ -331,7 +336,8 @@ def read_vprbench(path: str | Path, n_query: int, n_reference: int) -> GroundTru
         log.warning("%s: dropped %d accepted references outside 0..%d", p, dropped, n_reference - 1)
     if len(table) != n_query or (table and max(table) != n_query - 1):
         raise DataError(
-            f"ground truth {p} has {len(table)} queries but the query traversal has {n_query} frames"
+            f"ground truth {p} has {len(table)} queries but the query traversal has "
+            f"{n_query} frames"
         )
     return GroundTruth.from_lists(
         [table.get(q, []) for q in range(n_query)], n_reference, "vprbench", str(p)

@@ -33,7 +33,9 @@ def read_metadata(
     with p.open(newline="", encoding="utf-8") as fh:
         reader = csv.DictReader(fh)
         if not reader.fieldnames or "frame" not in [f.strip() for f in reader.fieldnames]:
-            raise DataError(f"{p}: expected a header with a 'frame' column (frame,timestamp,lat,lon)")
+            raise DataError(
+                f"{p}: expected a header with a 'frame' column (frame,timestamp,lat,lon)"
+            )
         for line, row in enumerate(reader, start=2):
             row = {k.strip(): (v or "").strip() for k, v in row.items() if k is not None}
             key = row.pop("frame")
@@ -51,6 +53,8 @@ def read_metadata(
                 try:
                     values[col] = float(text)
                 except ValueError:
-                    raise DataError(f"{p}:{line}: column {col!r} value {text!r} is not a number") from None
+                    raise DataError(
+                        f"{p}:{line}: column {col!r} value {text!r} is not a number"
+                    ) from None
             out[index] = values
     return out

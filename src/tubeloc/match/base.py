@@ -96,7 +96,8 @@ class MatcherBase:
             descriptor = DESCRIPTORS.create(config.descriptor)
         elif descriptor.name != config.descriptor:
             raise ValueError(
-                f"{self.name}: config names descriptor {config.descriptor!r}, got {descriptor.name!r}"
+                f"{self.name}: config names descriptor {config.descriptor!r}, "
+                f"got {descriptor.name!r}"
             )
         self.descriptor = descriptor
         self.timing: dict[str, float] = {"extract": 0.0, "match": 0.0}

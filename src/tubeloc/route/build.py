@@ -79,8 +79,9 @@ def build_route_map(
             on_frame(frame)
     if not index:
         raise DataError(f"{getattr(frames, 'name', 'source')}: no frames to build a route map from")
-    table = FrameTable(np.array(index), names, np.array(ts), np.array(lat), np.array(lon),
-                       ["unknown"] * len(index))
+    table = FrameTable(
+        np.array(index), names, np.array(ts), np.array(lat), np.array(lon), ["unknown"] * len(index)
+    )
     meta: dict[str, Any] = {
         "build_config": dict(build_config or {}),
         "builder": "descriptors",
@@ -94,6 +95,8 @@ def build_route_map(
     for d in descs:
         data = np.stack(rows[d.key]).astype(d.dtype, copy=False)
         route.add_descriptors(
-            DescriptorSet(d.key, d.name, config_to_dict(d.config), d.metric, data, table.frame_index)
+            DescriptorSet(
+                d.key, d.name, config_to_dict(d.config), d.metric, data, table.frame_index
+            )
         )
     return route

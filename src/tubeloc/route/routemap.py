@@ -9,8 +9,8 @@ Schema (version :data:`SCHEMA_VERSION`):
 
 * ``meta(key TEXT PRIMARY KEY, value TEXT)``: JSON values: ``schema_version``, ``package_version``,
   ``created_utc``, ``build_config``, ``source``, anything else the builder adds.
-* ``frames(row INTEGER PRIMARY KEY, frame_index, name, timestamp, lat, lon, motion)``: every frame of
-  the reference traversal that the builder looked at (``motion`` = ``normal`` / ``stop`` /
+* ``frames(row INTEGER PRIMARY KEY, frame_index, name, timestamp, lat, lon, motion)``: every
+  frame of the reference traversal that the builder looked at (``motion`` = ``normal`` / ``stop`` /
   ``dead_slow`` / ``tunnel`` / ``unknown``).
 * ``descriptor_sets(key PRIMARY KEY, name, config, metric, dtype, n, dim, array)``: one per
   descriptor kind/config; ``array`` names the row-aligned data in ``arrays``; the set's own
@@ -74,7 +74,9 @@ class FrameTable:
         self.lon = np.asarray(self.lon, np.float64)
         for col in ("name", "timestamp", "lat", "lon", "motion"):
             if len(getattr(self, col)) != n:
-                raise ValueError(f"frame table column {col!r} has {len(getattr(self, col))} rows, expected {n}")
+                raise ValueError(
+                    f"frame table column {col!r} has {len(getattr(self, col))} rows, expected {n}"
+                )
         bad = sorted(set(self.motion) - set(MOTION_TYPES))
         if bad:
             raise ValueError(f"unknown motion type {bad[0]!r} (valid: {', '.join(MOTION_TYPES)})")
@@ -180,7 +182,9 @@ class RouteMap:
     def save(self, path: str | Path, overwrite: bool = False) -> Path:
         """Write the map to ``path`` atomically (temp file + rename, one transaction)."""
         meta = dict(self.meta)
-        meta.setdefault("created_utc", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"))
+        meta.setdefault(
+            "created_utc", _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+        )
         meta["schema_version"] = SCHEMA_VERSION
         meta["package_version"] = __version__
         with atomic_path(path, overwrite) as tmp:
@@ -199,8 +203,15 @@ class RouteMap:
                     conn.executemany(
                         "INSERT INTO frames VALUES (?, ?, ?, ?, ?, ?, ?)",
                         [
-                            (i, int(f.frame_index[i]), f.name[i], _num(f.timestamp[i]),
-                             _num(f.lat[i]), _num(f.lon[i]), f.motion[i])
+                            (
+                                i,
+                                int(f.frame_index[i]),
+                                f.name[i],
+                                _num(f.timestamp[i]),
+                                _num(f.lat[i]),
+                                _num(f.lon[i]),
+                                f.motion[i],
+                            )
                             for i in range(len(f))
                         ],
                     )
@@ -210,9 +221,16 @@ class RouteMap:
                         _write_array(conn, arr_name + "/frame_index", dset.frame_index)
                         conn.execute(
                             "INSERT INTO descriptor_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                            (dset.key, dset.name, json.dumps(dset.config, sort_keys=True),
-                             dset.metric, dset.data.dtype.str, dset.data.shape[0],
-                             dset.data.shape[1], arr_name),
+                            (
+                                dset.key,
+                                dset.name,
+                                json.dumps(dset.config, sort_keys=True),
+                                dset.metric,
+                                dset.data.dtype.str,
+                                dset.data.shape[0],
+                                dset.data.shape[1],
+                                arr_name,
+                            ),
                         )
                     for kf in self.keyframes:
                         conn.execute(
@@ -223,8 +241,12 @@ class RouteMap:
                         _write_array(conn, name, arr)
             finally:
                 conn.close()
-        log.info("wrote route map %s (%d frames, %d descriptor sets)", path, len(self.frames),
-                 len(self.descriptor_sets))
+        log.info(
+            "wrote route map %s (%d frames, %d descriptor sets)",
+            path,
+            len(self.frames),
+            len(self.descriptor_sets),
+        )
         return Path(path)
 
     @classmethod
@@ -269,8 +291,12 @@ class RouteMap:
                 "SELECT key, name, config, metric, dtype, n, dim, array FROM descriptor_sets"
             ):
                 dsets[key] = DescriptorSet(
-                    key, name, json.loads(config), metric,
-                    arrays.pop(arr_name), arrays.pop(arr_name + "/frame_index"),
+                    key,
+                    name,
+                    json.loads(config),
+                    metric,
+                    arrays.pop(arr_name),
+                    arrays.pop(arr_name + "/frame_index"),
                 )
             keyframes = [
                 KeyFrame(int(i), int(fi), int(rr), json.loads(attrs))
@@ -297,9 +323,15 @@ class RouteMap:
             "has_timestamps": bool(np.isfinite(self.frames.timestamp).any()),
             "has_positions": bool(np.isfinite(self.frames.lat).any()),
             "descriptors": {
-                d.name: {"key": d.key, "n": len(d), "dim": int(d.data.shape[1]),
-                         "dtype": str(d.data.dtype), "metric": d.metric,
-                         "mbytes": round(d.data.nbytes / 1e6, 3), "config": d.config}
+                d.name: {
+                    "key": d.key,
+                    "n": len(d),
+                    "dim": int(d.data.shape[1]),
+                    "dtype": str(d.data.dtype),
+                    "metric": d.metric,
+                    "mbytes": round(d.data.nbytes / 1e6, 3),
+                    "config": d.config,
+                }
                 for d in self.descriptor_sets.values()
             },
             "keyframes": len(self.keyframes),
