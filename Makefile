@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml | $(PY)
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/tubeloc synth route --preset demo --out $(DEMO)/route --overwrite
+	$(VENV)/bin/tubeloc synth route --preset small --out $(DEMO)/route --overwrite
 	$(VENV)/bin/tubeloc eval --manifest $(DEMO)/route/manifest.toml --pair reference:night_stops \
 		--methods nn,seqslam,ablem --tolerance 2,5 --out $(DEMO)/eval --overwrite
 	@echo "report: $(DEMO)/eval/report.html"

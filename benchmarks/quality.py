@@ -31,7 +31,8 @@ def _rows(label: str, metrics: dict, tols: list[int]) -> list[list[object]]:
         row: list[object] = [label, name]
         row += [m["precision_at_full_recall"][str(t)] for t in tols]
         row += [m["f1_max"][str(t)] for t in tols]
-        row += [m["recall_at_100_precision"][str(tols[0])], m["recall_at_k"].get("1") or "-"]
+        r1 = m["recall_at_k"].get("1")
+        row += [m["recall_at_100_precision"][str(tols[0])], "-" if r1 is None else r1]
         row += [m["ms_per_frame"]["median"]]
         out.append(row)
     return out

@@ -65,6 +65,14 @@ RUNS = [
     ("seqslam reference settings", "seqslam", REFERENCE),
     ("seqslam reference + sigma_floor 1", "seqslam",
      {"sad": REFERENCE["sad"], "seqslam": {**REFERENCE["seqslam"], "sigma_floor": 1.0}}),
+    ("seqslam issue settings, OpenCV 8x8 CLAHE tiles", "seqslam",
+     {"sad": {"clahe": True, "clahe_clip": 20.0},
+      "seqslam": {k: v for k, v in REFERENCE["seqslam"].items() if k != "sigma_floor"}}),
+    ("seqslam issue settings, 8x8 tiles, sigma_floor 0", "seqslam",
+     {"sad": {"clahe": True, "clahe_clip": 20.0}, "seqslam": REFERENCE["seqslam"]}),
+    ("seqslam one full-frame tile + patch norm + floor 1", "seqslam",
+     {"sad": {**REFERENCE["sad"], "patch_norm": "minmax"},
+      "seqslam": {**REFERENCE["seqslam"], "sigma_floor": 1.0}}),
     ("ablem (ldb, default)", "ablem", {}),
 ]  # fmt: skip
 

@@ -128,14 +128,7 @@ def run(args: argparse.Namespace) -> int:
         }
 
     if args.out is None:
-        try:
-            summary = work(sys.stdout)
-        except BrokenPipeError:  # e.g. '| head -3': the reader is gone, that's fine
-            try:
-                sys.stdout = open("/dev/null", "w")
-            except OSError:
-                pass
-            return 0
+        summary = work(sys.stdout)
     else:
         with atomic_open(args.out, "w", overwrite=args.overwrite) as fh:
             summary = work(fh)
