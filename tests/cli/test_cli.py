@@ -226,3 +226,40 @@ def test_localize_pipe_streams_before_end(traversals, tmp_path) -> None:
     proc.stdout.close()  # like `head` exiting
     proc.wait(timeout=60)
     assert "Traceback" not in proc.stderr.read()
+
+
+def test_any_matcher_on_any_descriptor(traversals, tmp_path, capsys) -> None:
+    ref, qry = traversals
+    out = tmp_path / "ev"
+    code = main(
+        [
+            "eval",
+            "--reference",
+            str(ref),
+            "--query",
+            str(qry),
+            "--gt",
+            "synchronized",
+            "--methods",
+            "nn,seqslam,ablem",
+            "--set",
+            "nn.descriptor=hog",
+            "--set",
+            "seqslam.descriptor=ldb",
+            "--set",
+            "ablem.descriptor=sad",
+            "--tolerance",
+            "2",
+            "--out",
+            str(out),
+            "--no-plots",
+            "-q",
+        ]
+    )
+    assert code == 0
+    m = json.loads((out / "metrics.json").read_text())["methods"]
+    assert set(m["nn"]["config"]["descriptors"]) == {"hog"}
+    assert set(m["seqslam"]["config"]["descriptors"]) == {"ldb"}
+    assert set(m["ablem"]["config"]["descriptors"]) == {"sad"}
+    for name in m:
+        assert m[name]["precision_at_full_recall"]["2"] > 0.5, name

@@ -186,6 +186,13 @@ def check_namespaces(overrides: dict[str, dict[str, Any]]) -> None:
             )
 
 
+def checked_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """:func:`resolve_overrides`, with every namespace checked (see :func:`check_namespaces`)."""
+    overrides = resolve_overrides(args)
+    check_namespaces(overrides)
+    return overrides
+
+
 def split_list(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 

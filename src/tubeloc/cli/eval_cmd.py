@@ -51,8 +51,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tubeloc.cli.common import (
-        check_namespaces,
-        resolve_overrides,
+        checked_overrides,
         source_options,
         want_progress,
     )
@@ -61,8 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from tubeloc.io.dataset import load_ground_truth, load_manifest
     from tubeloc.io.frames import open_source
 
-    overrides = resolve_overrides(args)
-    check_namespaces(overrides)
+    overrides = checked_overrides(args)
     methods = split_list(args.methods)
     try:
         tolerances = [int(t) for t in split_list(args.tolerance)]

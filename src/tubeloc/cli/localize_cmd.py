@@ -51,8 +51,7 @@ def _clean(x: float) -> float | None:
 def run(args: argparse.Namespace) -> int:
     from tubeloc.cli.common import (
         Progress,
-        check_namespaces,
-        resolve_overrides,
+        checked_overrides,
         source_options,
         want_progress,
     )
@@ -61,8 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from tubeloc.match import create_matcher
     from tubeloc.route.routemap import RouteMap
 
-    overrides = resolve_overrides(args)
-    check_namespaces(overrides)
+    overrides = checked_overrides(args)
     if args.out is not None:
         check_writable(args.out, args.overwrite)
     matcher = create_matcher(args.method, overrides)

@@ -60,8 +60,7 @@ def descriptors_for(
 def run_build(args: argparse.Namespace) -> int:
     from tubeloc.cli.common import (
         Progress,
-        check_namespaces,
-        resolve_overrides,
+        checked_overrides,
         source_options,
         want_progress,
     )
@@ -70,8 +69,7 @@ def run_build(args: argparse.Namespace) -> int:
     from tubeloc.io.frames import open_source
     from tubeloc.route.build import build_route_map
 
-    overrides = resolve_overrides(args)
-    check_namespaces(overrides)
+    overrides = checked_overrides(args)
     check_writable(args.out, args.overwrite)  # fail before the work, not after
     descs = descriptors_for(
         split_list(args.methods),

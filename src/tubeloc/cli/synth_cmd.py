@@ -118,7 +118,11 @@ def run_route(args: argparse.Namespace) -> int:
     from tubeloc.synth.route import apply_overrides, preset, write_dataset
 
     config = preset(args.preset)
-    overrides: dict[str, Any] = dict(resolve_overrides(args).get("synth", {}))
+    resolved = resolve_overrides(args)
+    other = sorted(set(resolved) - {"synth"})
+    if other:
+        raise ConfigError(f"tubeloc synth takes --set synth.KEY=VALUE only, got {other[0]}.*")
+    overrides: dict[str, Any] = dict(resolved.get("synth", {}))
     if args.size:
         overrides["size"] = _parse_size(args.size)
     for key, value in (
