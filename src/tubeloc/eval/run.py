@@ -213,7 +213,7 @@ def evaluate(
         for name, m in matchers.items():
             t0 = time.perf_counter()
             ans = (
-                m.step_described(described[m.descriptors[0].key])
+                m.step_described(described[m.descriptors[0].key], frame.image)
                 if len(m.descriptors) == 1
                 else m.step(frame.image)
             )

@@ -74,6 +74,8 @@ class Matcher(Protocol):
 
     def step(self, frame: np.ndarray) -> Match: ...
 
+    def step_described(self, query: np.ndarray, frame: np.ndarray | None = None) -> Match: ...
+
     def flush(self) -> list[Match]: ...
 
 
@@ -89,6 +91,7 @@ class MatcherBase:
 
     name: ClassVar[str] = ""
     lookahead: int = 0
+    uses_frame: ClassVar[bool] = False  # True: _match also reads self.frame (see step_described)
 
     def __init__(self, config: Any, descriptor: DescriptorBase | None = None) -> None:
         self.config = config
@@ -103,6 +106,7 @@ class MatcherBase:
         self.timing: dict[str, float] = {"extract": 0.0, "match": 0.0}
         self._query_count = 0
         self._refs: DescriptorSet | None = None
+        self.frame: np.ndarray | None = None
 
     @property
     def descriptors(self) -> list[DescriptorBase]:
@@ -126,15 +130,26 @@ class MatcherBase:
         t0 = time.perf_counter()
         query = self.descriptor.describe_query(frame)
         t1 = time.perf_counter()
-        match = self.step_described(query)
+        match = self.step_described(query, frame)
         self.timing["extract"] = (t1 - t0) * 1e3
         return match
 
-    def step_described(self, query: np.ndarray) -> Match:
-        """Match an already computed query descriptor ``(n_shift, dim)`` or ``(dim,)``."""
+    def step_described(self, query: np.ndarray, frame: np.ndarray | None = None) -> Match:
+        """Match an already computed query descriptor ``(n_shift, dim)`` or ``(dim,)``.
+
+        ``frame`` (the luma frame the descriptor came from) is passed on for matchers that look
+        at more than their descriptor (``uses_frame = True``, e.g. FMPR's motion region and key
+        frame patches); they find it in ``self.frame`` during :meth:`_match`.
+        """
+        if self.uses_frame and frame is None:
+            raise ValueError(f"{self.name} needs the frame too: step_described(query, frame)")
         t0 = time.perf_counter()
         q = np.atleast_2d(query)
-        match = self._match(q, self._query_count)
+        self.frame = frame
+        try:
+            match = self._match(q, self._query_count)
+        finally:
+            self.frame = None
         self.timing["match"] = (time.perf_counter() - t0) * 1e3
         self.timing["extract"] = 0.0
         self._query_count += 1
