@@ -178,7 +178,7 @@ def check_namespaces(overrides: dict[str, dict[str, Any]]) -> None:
     from tubeloc.errors import ConfigError
     from tubeloc.match import MATCHERS
 
-    known = set(MATCHERS.names()) | set(DESCRIPTORS.names()) | {"synth", "eval"}
+    known = set(MATCHERS.names()) | set(DESCRIPTORS.names()) | {"synth", "eval", "fmpr_build"}
     for ns in overrides:
         if ns not in known:
             raise ConfigError(

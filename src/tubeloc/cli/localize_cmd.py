@@ -26,6 +26,12 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--method", default="nn", help="matcher (see 'tubeloc list'; default nn)")
     p.add_argument("--out", type=Path, default=None, help="write results here instead of stdout")
     p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl", help="output format")
+    p.add_argument(
+        "--start-index",
+        type=int,
+        default=None,
+        help="reference frame where the journey starts (FMPR's known start; default 0)",
+    )
     p.add_argument("--progress", action="store_true", help="progress bar even without a terminal")
     add_source_options(p)
     p.set_defaults(func=run)
@@ -61,6 +67,11 @@ def run(args: argparse.Namespace) -> int:
     from tubeloc.route.routemap import RouteMap
 
     overrides = checked_overrides(args)
+    if args.start_index is not None:  # validated by the matcher's config (unknown key = error)
+        overrides = {
+            **overrides,
+            args.method: {**overrides.get(args.method, {}), "start_index": args.start_index},
+        }
     if args.out is not None:
         check_writable(args.out, args.overwrite)
     matcher = create_matcher(args.method, overrides)

@@ -1,4 +1,4 @@
-"""``tubeloc map build`` / ``tubeloc map info``."""
+"""``tubeloc map build`` / ``tubeloc map info`` / ``tubeloc map show``."""
 
 from __future__ import annotations
 
@@ -34,11 +34,33 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         default=DEFAULT_METHODS,
         help=f"store the descriptors these matchers need (default {DEFAULT_METHODS})",
     )
+    b.add_argument(
+        "--method",
+        choices=("descriptors", "fmpr"),
+        default="descriptors",
+        help="descriptors: describe every frame (nn, seqslam, ablem); fmpr: FMPR's offline route "
+        "learning (motion types, reference and key frames, HOG patches; settings: --set "
+        "fmpr_build.KEY=VALUE)",
+    )
     add_source_options(b)
     b.set_defaults(func=run_build)
     i = msub.add_parser("info", parents=[common], help="print what a route map holds (JSON)")
     i.add_argument("route", type=Path, help="route map file")
     i.set_defaults(func=run_info)
+    s = msub.add_parser(
+        "show",
+        parents=[common],
+        help="draw what an FMPR route map learned (key frames, motion types, θ, MCL)",
+        description="Visual explanations of an FMPR map: key frames with effective blocks and "
+        "patches, the motion APD curve with and without tube smoothing, θ_p with the k-means "
+        "split; with --query, the MCL curves of a localization run.",
+    )
+    s.add_argument("route", type=Path, help="FMPR route map file")
+    s.add_argument("--out", type=Path, required=True, help="folder for the PNGs")
+    s.add_argument("--query", default=None, help="also localize this traversal and draw MCL")
+    s.add_argument("--method", default="fmpr", help="FMPR-family matcher for --query")
+    s.add_argument("--max-keyframes", type=int, default=12, help="key frames drawn (default 12)")
+    s.set_defaults(func=run_show)
     p.set_defaults(func=lambda args: (p.print_help(sys.stderr), 2)[1])
 
 
@@ -65,29 +87,47 @@ def run_build(args: argparse.Namespace) -> int:
         want_progress,
     )
     from tubeloc.config import config_to_dict
+    from tubeloc.errors import ConfigError
     from tubeloc.fsutil import check_writable
     from tubeloc.io.frames import open_source
     from tubeloc.route.build import build_route_map
 
     overrides = checked_overrides(args)
     check_writable(args.out, args.overwrite)  # fail before the work, not after
-    descs = descriptors_for(
-        split_list(args.methods),
-        split_list(args.descriptor) if args.descriptor else None,
-        overrides,
-    )
     source = open_source(args.source, source_options(args))
-    bar = Progress(len(source), "describing", want_progress(args))
-    route = build_route_map(
-        source,
-        descs,
-        on_frame=lambda _f: bar.update(),
-        build_config={
-            "descriptors": {d.name: config_to_dict(d.config) for d in descs},
-            "overrides": overrides,
-            "source": str(args.source),
-        },
+    bar = Progress(
+        len(source), "learning" if args.method == "fmpr" else "describing", want_progress(args)
     )
+    if args.method == "fmpr":
+        from tubeloc.describe import DESCRIPTORS
+        from tubeloc.route.builders import fmpr_build_config
+        from tubeloc.route.fmpr import build_fmpr_map
+
+        if args.descriptor and split_list(args.descriptor) != ["lowres"]:
+            raise ConfigError("--method fmpr stores the lowres descriptor only")
+        descs = [DESCRIPTORS.create("lowres", **overrides.get("lowres", {}))]
+        route = build_fmpr_map(
+            source, fmpr_build_config(overrides), lowres=descs[0], on_frame=lambda _f: bar.update()
+        )
+        route.meta.setdefault("build_config", {}).update(
+            {"overrides": overrides, "source": str(args.source)}
+        )
+    else:
+        descs = descriptors_for(
+            split_list(args.methods),
+            split_list(args.descriptor) if args.descriptor else None,
+            overrides,
+        )
+        route = build_route_map(
+            source,
+            descs,
+            on_frame=lambda _f: bar.update(),
+            build_config={
+                "descriptors": {d.name: config_to_dict(d.config) for d in descs},
+                "overrides": overrides,
+                "source": str(args.source),
+            },
+        )
     bar.close()
     route.save(args.out, overwrite=args.overwrite)
     size = Path(args.out).stat().st_size
@@ -97,6 +137,8 @@ def run_build(args: argparse.Namespace) -> int:
                 "route_map": str(args.out),
                 "frames": route.n_frames,
                 "descriptors": [d.name for d in descs],
+                "method": args.method,
+                "keyframes": len(route.keyframes),
                 "bytes": size,
                 "skipped_frames": len(source.skipped),
             }
@@ -110,4 +152,55 @@ def run_info(args: argparse.Namespace) -> int:
 
     route = RouteMap.load(args.route)
     print(json.dumps(route.summary(), indent=2, default=str))
+    return 0
+
+
+def run_show(args: argparse.Namespace) -> int:
+    from tubeloc.cli.common import checked_overrides
+    from tubeloc.eval import fmpr_plots
+    from tubeloc.fsutil import atomic_dir
+    from tubeloc.io.frames import open_source
+    from tubeloc.match import create_matcher
+    from tubeloc.route.fmpr_model import FmprModel
+    from tubeloc.route.routemap import RouteMap
+
+    overrides = checked_overrides(args)
+    route = RouteMap.load(args.route)
+    model = FmprModel.from_route_map(route)
+    size = model.params.get("working_size", [640, 480])
+    row_of = route.frames.row_of()
+    kf_rows = [row_of[kf.frame_index] for kf in model.keyframes if kf.frame_index in row_of]
+    trace: list[Any] = []
+    if args.query:
+        matcher = create_matcher(
+            args.method,
+            {**overrides, args.method: {**overrides.get(args.method, {}), "trace": True}},
+        )
+        matcher.reset(route)
+        for frame in open_source(args.query):
+            matcher.step(frame.image)
+        trace = list(matcher.trace)
+    written = []
+    with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
+        written.append(
+            fmpr_plots.motion_curve(
+                tmp / "motion.png", model, route.frames.motion, keyframe_frames=kf_rows
+            )
+        )
+        written.append(fmpr_plots.theta_plot(tmp / "theta.png", model))
+        for kf in model.keyframes[: args.max_keyframes]:
+            written.append(fmpr_plots.keyframe_overlay(tmp / f"keyframe_{kf.id:03d}.png", kf, size))
+        if trace:
+            mcl = fmpr_plots.mcl_curves(tmp / "mcl.png", trace, max_keyframes=args.max_keyframes)
+            if mcl is not None:
+                written.append(mcl)
+    print(
+        json.dumps(
+            {
+                "out": str(args.out),
+                "files": [p.name for p in written],
+                "keyframes": len(model.keyframes),
+            }
+        )
+    )
     return 0

@@ -34,7 +34,8 @@ from tubeloc.fsutil import atomic_dir
 from tubeloc.io.frames import FrameSource
 from tubeloc.io.groundtruth import GroundTruth
 from tubeloc.match import Match, create_matcher
-from tubeloc.route.build import build_route_map, unique_descriptors
+from tubeloc.route.build import unique_descriptors
+from tubeloc.route.builders import build_maps, builder_of
 
 log = logging.getLogger(__name__)
 
@@ -185,15 +186,24 @@ def evaluate(
     # ---- reference map ---------------------------------------------------------------------
     ref_timings: dict[str, list[float]] = {}
     tick = tick_factory("reference", len(reference))
-    route = build_route_map(reference, descs, on_frame=lambda _f: tick(), timings=ref_timings)
+    maps = build_maps(
+        reference, matchers, overrides, on_frame=lambda _f: tick(), timings=ref_timings
+    )
     n_ref_total = gt.n_reference
     # ---- query pass ------------------------------------------------------------------------
-    for m in matchers.values():
-        m.reset(route)
-    sim_desc = matchers[methods[0]].descriptors[0]
-    sim_refs = route.descriptors(sim_desc.key).data
+    for name, m in matchers.items():
+        m.reset(maps[name])
+    # The distance-matrix image needs a map that describes every reference frame: the first
+    # plain-map method's (FMPR maps hold the normal-motion frames only).
+    plain = [n for n in methods if builder_of(matchers[n]) == "descriptors"]
+    route = maps[plain[0] if plain else methods[0]]
+    sim_desc = matchers[plain[0]].descriptors[0] if plain else None
+    sim_refs = route.descriptors(sim_desc.key).data if sim_desc is not None else None
     keep_matrix = (
-        plots and out_dir is not None and len(query) * len(sim_refs) <= SIMILARITY_MATRIX_MAX
+        plots
+        and out_dir is not None
+        and sim_refs is not None
+        and len(query) * len(sim_refs) <= SIMILARITY_MATRIX_MAX
     )
     sim_rows: list[np.ndarray] = []
     q_indices: list[int] = []
@@ -220,7 +230,7 @@ def evaluate(
             match_ms[name].append((time.perf_counter() - t0) * 1e3)
             if ans.state != "pending":
                 answers[name].append(ans)
-        if keep_matrix:
+        if keep_matrix and sim_desc is not None and sim_refs is not None:
             sim_rows.append(sim_desc.distances(described[sim_desc.key], sim_refs))
         tick()
     if not q_indices:
@@ -302,7 +312,7 @@ def evaluate(
             reference,
             query,
             sim,
-            sim_desc.name,
+            sim_desc.name if sim_desc is not None else "",
             run_info,
             plots,
             n_examples,
