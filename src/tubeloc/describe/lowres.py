@@ -22,7 +22,10 @@ Sizes are ``(width, height)`` as in OpenCV and the spec ("640 × 480"); shifts a
 from __future__ import annotations
 
 import functools
+import math
+import threading
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Any
 
 import cv2
@@ -75,6 +78,9 @@ def resize_to(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         return frame
     shrink = w * h < frame.shape[0] * frame.shape[1]
     return cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+_INT32_LIMIT = 2**31 - 1
 
 
 # ---- pure functions ---------------------------------------------------------------------------
@@ -270,6 +276,221 @@ def _area_sampler(
     return idx, weights
 
 
+@dataclass(frozen=True, eq=False)
+class _IntegerSampler:
+    """Exact integer area sampling of one region at a grid of shifts (see :func:`_int_means`).
+
+    Box edges at working resolution are rational: edge ``k`` of the ``out_height`` row boxes lies
+    at ``row + k · height / out_height = iy_k + m_k / dy`` with ``dy = out_height / gcd``. With
+    the integral image ``I``, ``dy · I(y)`` at a fractional row is ``(dy − m) · I[iy] + m ·
+    I[iy + 1]``: integer weights. So ``dy · dx ·`` (box sum) is an integer combination of
+    integral values and is computed exactly in ``int32``. Intermediate values may wrap around
+    ``2³¹`` (the combination is linear, so modular arithmetic still gives the exact result as
+    long as the *final* value fits, which :func:`_integer_sampler` checks).
+
+    Attributes:
+        rows0, rows1: integral rows at the row edges of every row shift, and the rows below them
+            (``rows1`` is ``None`` when every edge is a whole pixel, ``dy = 1``).
+        cols0, cols1: the same for columns.
+        wy0, wy1: ``(n_edge_rows, 1) int32`` weights of ``rows0`` / ``rows1``; ``wx0, wx1``
+            ``(n_edge_cols, 1)`` of ``cols0`` / ``cols1`` (``None`` with whole-pixel edges).
+        n_rows, n_cols: distinct row / column shifts.
+        scale: ``1 / (dy · dx · box area)`` (box sums to means).
+    """
+
+    rows0: np.ndarray
+    rows1: np.ndarray | None
+    cols0: np.ndarray
+    cols1: np.ndarray | None
+    wy0: np.ndarray | None
+    wy1: np.ndarray | None
+    wx0: np.ndarray | None
+    wx1: np.ndarray | None
+    n_rows: int
+    n_cols: int
+    scale: float
+
+
+def _edges(start: int, length: int, n_out: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Box edges ``start + k · length / n_out`` (k = 0..n_out) as ``(floor, numerator, den)``."""
+    g = math.gcd(length, n_out)
+    den = n_out // g
+    k = np.arange(n_out + 1, dtype=np.int64) * length
+    return start + k // n_out, (k % n_out) // g, den
+
+
+@functools.lru_cache(maxsize=64)
+def _integer_sampler(
+    frame_shape: tuple[int, int],
+    region: RegionSpec,
+    row_shifts: tuple[int, ...],
+    col_shifts: tuple[int, ...],
+) -> _IntegerSampler | None:
+    """The precomputed sampler, or ``None`` when ``int32`` could overflow (huge frames/boxes)."""
+    fh, fw = frame_shape
+    iy, my, dy = _edges(region.row, region.height, region.out_height)
+    ix, mx, dx = _edges(region.col, region.width, region.out_width)
+    box_h = -(-region.height // region.out_height) + 1  # rows a box touches, at most
+    box_w = -(-region.width // region.out_width) + 1
+    if 255 * fh * fw >= _INT32_LIMIT or 255 * box_h * box_w * dy * dx >= _INT32_LIMIT:
+        return None
+    dr = np.asarray(row_shifts, np.int64)
+    dc = np.asarray(col_shifts, np.int64)
+    rows0 = (dr[:, None] + iy[None, :]).ravel().astype(np.intp)
+    cols0 = (dc[:, None] + ix[None, :]).ravel().astype(np.intp)
+
+    def weights(m: np.ndarray, den: int, reps: int) -> tuple[np.ndarray | None, ...]:
+        if den == 1:
+            return None, None
+        w1 = np.tile(m, reps).astype(np.int32)[:, None]
+        return (den - w1).astype(np.int32), w1
+
+    wy0, wy1 = weights(my, dy, len(dr))
+    wx0, wx1 = weights(mx, dx, len(dc))
+    rows1 = np.minimum(rows0 + 1, fh) if dy > 1 else None  # weight 0 where clipped
+    cols1 = np.minimum(cols0 + 1, fw) if dx > 1 else None
+    area = Fraction(region.height * region.width, region.out_height * region.out_width)
+    scale = float(1 / (area * dy * dx))
+    return _IntegerSampler(rows0, rows1, cols0, cols1, wy0, wy1, wx0, wx1, len(dr), len(dc), scale)
+
+
+_WORK = threading.local()  # per-thread scratch arrays of _int_means, one set per sampler
+
+
+def _scratch(key: object, shapes: dict[str, tuple[int, ...]]) -> dict[str, np.ndarray]:
+    """Reused ``int32`` work arrays: fresh ~1 MB temporaries cost more in page faults than the
+    arithmetic on them (measured: about 2x on the 9-shift whole-frame descriptor)."""
+    cache: dict[int, tuple[object, dict[str, np.ndarray]]] | None = getattr(_WORK, "arrays", None)
+    if cache is None:
+        cache = _WORK.arrays = {}
+    entry = cache.get(id(key))
+    if entry is None or entry[0] is not key:
+        if len(cache) > 16:
+            cache.clear()
+        entry = (key, {name: np.empty(shape, np.int32) for name, shape in shapes.items()})
+        cache[id(key)] = entry
+    return entry[1]
+
+
+def _weighted(
+    source: np.ndarray,
+    idx0: np.ndarray,
+    idx1: np.ndarray | None,
+    w0: np.ndarray | None,
+    w1: np.ndarray | None,
+    out: np.ndarray,
+    tmp: np.ndarray,
+) -> np.ndarray:
+    """``w0 · source[idx0] + w1 · source[idx1]`` over rows (or ``source[idx0]``), in ``out``."""
+    np.take(source, idx0, axis=0, out=out)
+    if idx1 is not None and w0 is not None and w1 is not None:
+        np.take(source, idx1, axis=0, out=tmp)
+        np.multiply(out, w0, out=out)
+        np.multiply(tmp, w1, out=tmp)
+        np.add(out, tmp, out=out)
+    return out
+
+
+def _int_means(frame: np.ndarray, region: RegionSpec, sampler: _IntegerSampler) -> np.ndarray:
+    """Area means of ``region`` at every shift of the sampler's grid, in *patch-tile* layout.
+
+    Rows first (weighted integral rows, then strip sums between consecutive edges), a transpose,
+    then columns the same way: both gathers copy whole contiguous rows.
+
+    Returns:
+        ``(n_rows · n_cols, tiles_y, tiles_x, patch²) float32``: shift-grid order (row shifts
+        outer), then the patch tiles row-major, then the pixels of a tile row-major.
+    """
+    s = sampler
+    oh, ow, p = region.out_height, region.out_width, region.patch
+    width = frame.shape[1] + 1
+    ny, nx = len(s.rows0), len(s.cols0)
+    w = _scratch(
+        s,
+        {
+            "integral": (frame.shape[0] + 1, width),
+            "rows": (ny, width),
+            "rows_tmp": (ny, width),
+            "strips": (s.n_rows, oh, width),
+            "cols": (nx, s.n_rows * oh),
+            "cols_tmp": (nx, s.n_rows * oh),
+            "boxes": (s.n_cols, ow, s.n_rows * oh),
+        },
+    )
+    integral = cv2.integral(frame, sum=w["integral"], sdepth=cv2.CV_32S)
+    rows = _weighted(integral, s.rows0, s.rows1, s.wy0, s.wy1, w["rows"], w["rows_tmp"])
+    edges_y = rows.reshape(s.n_rows, oh + 1, width)
+    strips = np.subtract(edges_y[:, 1:], edges_y[:, :-1], out=w["strips"])
+    columns = cv2.transpose(strips.reshape(s.n_rows * oh, width))  # (width, n_rows · oh)
+    cols = _weighted(columns, s.cols0, s.cols1, s.wx0, s.wx1, w["cols"], w["cols_tmp"])
+    edges_x = cols.reshape(s.n_cols, ow + 1, s.n_rows * oh)
+    boxes = np.subtract(edges_x[:, 1:], edges_x[:, :-1], out=w["boxes"])  # exact, int32
+    image = cv2.transpose(boxes.reshape(s.n_cols * ow, s.n_rows * oh))  # [dr·oh + y, dc·ow + x]
+    # -> (dr, dc, tile y, tile x, y in tile, x in tile)
+    tiles = image.reshape(s.n_rows, oh // p, p, s.n_cols, ow // p, p).transpose(0, 3, 1, 4, 2, 5)
+    out = np.empty((s.n_rows, s.n_cols, oh // p, ow // p, p, p), np.float32)
+    # float64 product, one rounding to float32: what patch_normalize sees on the float path.
+    np.multiply(tiles, s.scale, out=out, casting="unsafe")
+    return out.reshape(s.n_rows * s.n_cols, oh // p, ow // p, p * p)
+
+
+_BOX_PATH_MAX_PX = 200_000  # whole-pixel boxes: the all-offsets box map pays off below this
+
+
+@functools.lru_cache(maxsize=64)
+def _box_indices(region: RegionSpec, shifts: tuple[tuple[int, int], ...]) -> tuple[Any, ...] | None:
+    """For whole-pixel boxes: the crop holding every shifted window and, into the map of box
+    sums at every offset of that crop, the flat indices of each output pixel in patch-tile
+    layout. ``None`` when the boxes are fractional or the crop too large."""
+    oh, ow, p = region.out_height, region.out_width, region.patch
+    if region.height % oh or region.width % ow:
+        return None
+    bh, bw = region.height // oh, region.width // ow
+    sh = np.asarray(shifts, np.int64)
+    r0, r1 = region.row + int(sh[:, 0].min()), region.row + region.height + int(sh[:, 0].max())
+    c0, c1 = region.col + int(sh[:, 1].min()), region.col + region.width + int(sh[:, 1].max())
+    if (r1 - r0) * (c1 - c0) > _BOX_PATH_MAX_PX:
+        return None
+    map_w = (c1 - c0) - bw + 1
+    ty, tx = np.arange(oh // p), np.arange(ow // p)
+    py, px = np.arange(p), np.arange(p)
+    y = (ty[:, None, None, None] * p + py[None, None, :, None]) * bh  # (ty, 1, p, 1)
+    x = (tx[None, :, None, None] * p + px[None, None, None, :]) * bw  # (1, tx, 1, p)
+    top = region.row - r0 + sh[:, 0]
+    left = region.col - c0 + sh[:, 1]
+    idx = (top[:, None, None, None, None] + y[None]) * map_w + left[:, None, None, None, None]
+    idx = (idx + x[None]).reshape(len(sh), oh // p, ow // p, p * p).astype(np.intp)
+    return (r0, r1, c0, c1, bh, bw, idx)
+
+
+def _box_means(frame: np.ndarray, region: RegionSpec, plan: tuple[Any, ...]) -> np.ndarray:
+    """Whole-pixel boxes: integral of the crop, box sums at every offset, one gather."""
+    r0, r1, c0, c1, bh, bw, idx = plan
+    integral = cv2.integral(frame[r0:r1, c0:c1], sdepth=cv2.CV_32S)
+    sums = integral[bh:, bw:] - integral[:-bh, bw:] - integral[bh:, :-bw] + integral[:-bh, :-bw]
+    picked = np.take(sums.ravel(), idx)
+    scale = region.out_height * region.out_width / (region.height * region.width)
+    out = np.empty(picked.shape, np.float32)
+    np.multiply(picked, scale, out=out, casting="unsafe")  # float64 product, one rounding
+    return out
+
+
+def _normalize_tiles(tiles: np.ndarray, out_height: int, out_width: int) -> np.ndarray:
+    """:func:`patch_normalize` of images given in patch-tile layout (the same float32
+    arithmetic, so the same bytes), back to row-major images ``(n, out_height · out_width)``."""
+    n, ty, tx, pp = tiles.shape
+    p = out_height // ty
+    flat = tiles.reshape(-1, pp)
+    low = cv2.reduce(flat, 1, cv2.REDUCE_MIN)  # (n_tiles, 1); ~15x faster than numpy's min here
+    span = cv2.reduce(flat, 1, cv2.REDUCE_MAX) - low
+    gain = np.divide(np.float32(255.0), span, out=np.zeros_like(span), where=span > 0)
+    values = np.subtract(flat, low)
+    np.multiply(values, gain, out=values)
+    rounded = cv2.convertScaleAbs(values)  # round half to even, like np.rint; values >= 0
+    images = rounded.reshape(n, ty, tx, p, p).transpose(0, 1, 3, 2, 4)
+    return np.ascontiguousarray(images).reshape(n, out_height * out_width)
+
+
 def region_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray) -> np.ndarray:
     """Cut ``region`` out of ``frame`` at every shift, downsample, patch-normalize (eq. 3.2–3.3).
 
@@ -281,8 +502,13 @@ def region_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray
     is the mean of the input area it covers, fractional edge pixels weighted by coverage), read
     for all shifts at once off one integral image; it equals OpenCV's float ``INTER_AREA`` result
     to ~1e-10, and is patch-normalized before the single rounding to ``uint8`` (OpenCV's ``uint8``
-    resize would round twice). About 1 ms for 9 shifts of a 640 × 480 frame, ~5x faster than
-    nine ``cv2.resize`` calls.
+    resize would round twice). The box sums are computed exactly in integers (the box edges are
+    rational, see :class:`_IntegerSampler`; whole-pixel boxes, like the motion region's, from a
+    map of box sums at every offset of a small crop; a float64 path takes over for frames
+    beyond ~8 Mpx), with the same bytes out as the float64 bilinear reads they replaced:
+    median 0.50 ms against 0.78 ms for the 9 whole-frame shifts of a 640 × 480 frame, about
+    0.2 ms against 0.8 ms for the motion region at 25 shifts, one core here
+    (``benchmarks/fmpr_timing.py``); nine ``cv2.resize`` calls take ~5 ms.
 
     Args:
         frame: ``(h, w) uint8`` luma frame at working resolution.
@@ -301,7 +527,27 @@ def region_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray
         raise ValueError(f"shifts must be an (n_shift, 2) integer array, got shape {shifts.shape}")
     if len(shifts) == 0:
         raise ValueError("at least one shift is needed (the zero shift is [[0, 0]])")
-    fh, fw = frame.shape
+    shifts = shifts.astype(np.int64, copy=False)
+    kind, plan = _plan(frame.shape, region, shifts.tobytes())
+    if kind == "box":
+        tiles = _box_means(frame, region, plan)
+        return _normalize_tiles(tiles, region.out_height, region.out_width)
+    if kind == "float":
+        return _float_descriptors(frame, region, shifts)
+    sampler, order = plan
+    grid = _normalize_tiles(_int_means(frame, region, sampler), region.out_height, region.out_width)
+    return grid if order is None else grid[order]
+
+
+@functools.lru_cache(maxsize=64)
+def _plan(frame_shape: tuple[int, ...], region: RegionSpec, shift_bytes: bytes) -> tuple[str, Any]:
+    """How :func:`region_descriptors` samples ``region`` at these shifts (checked once per
+    frame size, region and shift set): ``("box", ...)`` for whole-pixel boxes over a small
+    crop, ``("int", (sampler, order))`` for the exact integer path (``order`` picks the
+    requested shifts from the sampled grid, ``None`` when they are the grid in
+    :func:`shift_grid` order), ``("float", None)`` where ``int32`` could overflow."""
+    shifts = np.frombuffer(shift_bytes, np.int64).reshape(-1, 2)
+    fh, fw = frame_shape
     rows = region.row + shifts[:, 0]
     cols = region.col + shifts[:, 1]
     if (
@@ -315,6 +561,28 @@ def region_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray
             f"{region.col}..{region.col + region.width - 1} shifted by up to "
             f"{np.abs(shifts).max(axis=0).tolist()} px (row, col) leaves the {fw}x{fh} frame"
         )
+    box = _box_indices(region, tuple(map(tuple, shifts.tolist())))
+    if box is not None:
+        return "box", box
+    row_shifts, row_pos = np.unique(shifts[:, 0], return_inverse=True)
+    col_shifts, col_pos = np.unique(shifts[:, 1], return_inverse=True)
+    sampler = _integer_sampler(
+        (fh, fw), region, tuple(row_shifts.tolist()), tuple(col_shifts.tolist())
+    )
+    if sampler is None:
+        return "float", None
+    order = row_pos.ravel() * len(col_shifts) + col_pos.ravel()
+    full = len(order) == sampler.n_rows * sampler.n_cols
+    return "int", (
+        sampler,
+        None if full and np.array_equal(order, np.arange(len(order))) else order,
+    )
+
+
+def _float_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray) -> np.ndarray:
+    """The float64 path of :func:`region_descriptors` (bilinear reads of a float integral):
+    for frames or boxes too large for the exact ``int32`` path."""
+    fh, fw = frame.shape
     idx, weights = _area_sampler((fh, fw), region)
     padded = cv2.copyMakeBorder(frame, 0, 1, 0, 1, cv2.BORDER_CONSTANT, value=0)
     integral = cv2.integral(padded, sdepth=cv2.CV_64F).ravel()

@@ -242,6 +242,8 @@ def mcl_curves(
         axes = fig.subplots(nrows, ncols, squeeze=False)
         for ax, kf_id in zip(axes.ravel(), ids, strict=False):
             pts = np.array(series[kf_id], float)
+            gaps = np.nonzero(np.diff(pts[:, 0]) > 1)[0] + 1  # break the lines between runs
+            pts = np.insert(pts, gaps, np.nan, axis=0)
             ax.plot(pts[:, 0], pts[:, 1], color="#7F7F7F", linewidth=1.0, label="SS (stage 1)")
             ax.plot(pts[:, 0], pts[:, 2], color="#0072B2", linewidth=1.6, label="MCL")
             if kf_id in hits:

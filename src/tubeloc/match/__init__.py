@@ -18,6 +18,7 @@ MATCHERS: Registry[Any] = Registry("matcher")
 
 # Built-in matchers register themselves on import (explicit list, no scanning).
 from tubeloc.match import ablem as _ablem  # noqa: E402,F401
+from tubeloc.match import fmpr as _fmpr  # noqa: E402,F401
 from tubeloc.match import nn as _nn  # noqa: E402,F401
 from tubeloc.match import seqslam as _seqslam  # noqa: E402,F401
 

@@ -105,6 +105,11 @@ class FmprModel:
             ``avg_d_ref`` (eq. 3.4), ``l_key`` (eq. 3.5), ``kmeans_centres`` ([low, high], §5),
             ``working_size`` [w, h], ``descriptor_key`` (the lowres set the matcher must use),
             ``build_config`` (the builder's resolved config) and anything else the builder adds.
+            Read by the online matcher (:mod:`tubeloc.match.fmpr`) when present: the motion
+            settings ``motion_max_shift``, ``motion_shift_step``, ``motion_window``,
+            ``motion_region`` (a :class:`~tubeloc.describe.lowres.RegionSpec` as a dict), and
+            ``frame_size`` [w, h] (optional: the reference traversal's original frame size; the
+            matcher warns when query frames differ from it).
         motion_d: ``(n_frames,) float32`` ``d_i`` of frame ``i`` against ``i − 1`` (NaN for 0).
         motion_d_tube: ``(n_frames,) float32`` tube-smoothed ``d_{i,tube}``.
         mean_intensity: ``(n_frames,) float32`` (tunnel detection).
