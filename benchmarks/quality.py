@@ -40,8 +40,8 @@ def _rows(label: str, metrics: dict, tols: list[int]) -> list[list[object]]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--methods", default="nn,seqslam,ablem")
-    ap.add_argument("--tolerance", default="2,5")
+    ap.add_argument("--methods", default="fmpr,fmpr_nokf,nn,seqslam,ablem")
+    ap.add_argument("--tolerance", default="2,5,15")
     ap.add_argument("--data-root", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--cache", type=Path, default=REPO / "benchmarks" / ".cache")
     ap.add_argument("--skip-synthetic", action="store_true")
@@ -66,30 +66,32 @@ def main(argv: list[str] | None = None) -> int:
         jobs.append(
             ("Corridor", REPO / "datasets" / "corridor.toml", "ref", "query", args.data_root)
         )
-        resampled = args.cache / "gp_night_nordland"
-        if not (resampled / "manifest.toml").is_file():
-            from tubeloc.io.dataset import load_manifest as _lm
-            from tubeloc.synth import resample_traversal
+        from tubeloc.io.dataset import load_manifest as _lm
+        from tubeloc.synth import resample_traversal
 
-            ds = _lm(gp, root=args.data_root)
-            resample_traversal(
-                ds.traversal("night_right").path,
-                "synchronized",
-                ds.traversal("day_right").path,
-                "nordland:spring",
-                resampled,
-                name="query",
-                overwrite=True,
+        ds = _lm(gp, root=args.data_root)
+        for pair in ("day_left:day_right", "day_right:night_right", "day_left:night_right"):
+            ref, q = pair.split(":")
+            resampled = args.cache / f"gp_{q}_on_{ref}_nordland_spring"
+            if not (resampled / "manifest.toml").is_file():
+                resample_traversal(
+                    ds.traversal(q).path,
+                    "synchronized",
+                    ds.traversal(ref).path,
+                    "nordland:spring",
+                    resampled,
+                    name="query",
+                    overwrite=True,
+                )
+            jobs.append(
+                (
+                    f"GardensPoint {ref}->{q}, Nordland spring speed",
+                    resampled / "manifest.toml",
+                    "reference",
+                    "query",
+                    None,
+                )
             )
-        jobs.append(
-            (
-                "GardensPoint day_right->night_right, Nordland spring speed",
-                resampled / "manifest.toml",
-                "reference",
-                "query",
-                None,
-            )
-        )
     else:
         print(f"real data not found at {args.data_root}; skipping it", file=sys.stderr)
     if not args.skip_synthetic:
@@ -102,6 +104,22 @@ def main(argv: list[str] | None = None) -> int:
             jobs.append(
                 (f"synthetic demo: reference->{q}", synth / "manifest.toml", "reference", q, None)
             )
+        if (args.data_root / "vpr" / "nordland_gps").is_dir():
+            nord = args.cache / "synth_nordland"
+            if not (nord / "manifest.toml").is_file():
+                from tubeloc.synth import write_dataset
+
+                write_dataset("nordland", nord, overwrite=True)
+            for q in ("nordland_spring", "nordland_winter"):
+                jobs.append(
+                    (
+                        f"synthetic street, {q} speed log: reference->{q}",
+                        nord / "manifest.toml",
+                        "reference",
+                        q,
+                        None,
+                    )
+                )
     rows: list[list[object]] = []
     for label, manifest, ref, query, root in jobs:
         ds = load_manifest(manifest, root=root)
