@@ -26,6 +26,9 @@ COMMANDS: list[tuple[str, str]] = [
     ("localize", "tubeloc.cli.localize_cmd"),
     ("eval", "tubeloc.cli.eval_cmd"),
     ("list", "tubeloc.cli.list_cmd"),
+    ("train", "tubeloc.cli.train_cmd"),
+    ("inpaint", "tubeloc.cli.inpaint_cmd"),
+    ("clean", "tubeloc.cli.clean_cmd"),
 ]
 
 
