@@ -147,9 +147,34 @@ def sweep(
     return head, rows
 
 
+# A run where the track drifts: no lost-track re-localization and a narrow fixed search range,
+# so only key-frame recognition can pull a wrong track back.
+DRIFT = {"relocalize": False, "zeta": 3, "adaptive_zeta": False}
+
+
+def keyframe_studies() -> list[tuple[str, list[tuple[str, dict, dict, str]], int]]:
+    """Does key-frame recognition pay off: the source's recognition, our verification of a
+    confirmed peak, per-key-frame SS bounds, the tube after a recognition; with the defaults and
+    in the drift setting (:data:`DRIFT`)."""
+    variants: list[tuple[str, dict, dict, str]] = [
+        ("fmpr_nokf (tracking only)", {}, {}, "fmpr_nokf"),
+        ("key frames as the source (no verification)",
+         {}, {"keyframe_verify": False, "keyframe_reset": "keyframe"}, "fmpr"),
+        ("key frames + verification (default)", {}, {}, "fmpr"),
+        ("+ per-key-frame SS bounds", {}, {"ss_bounds": "keyframe"}, "fmpr"),
+        ("+ verification over 5 frames", {}, {"verify_frames": 5}, "fmpr"),
+        ("+ tube shifted, not restarted", {}, {"keyframe_tube": "shift"}, "fmpr"),
+    ]  # fmt: skip
+    drift = [(label, b, {**m, **DRIFT}, meth) for label, b, m, meth in variants[:4]]
+    return [
+        ("Key frames with the default settings (tolerance 5)", variants, 5),
+        ("Key frames in the drift setting: relocalize off, zeta 3 fixed (tolerance 5)", drift, 5),
+    ]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--study", choices=("tube", "all"), default="all")
+    ap.add_argument("--study", choices=("tube", "keyframes", "all"), default="all")
     ap.add_argument("--quick", action="store_true", help="fewer datasets (a smoke run)")
     ap.add_argument("--data-root", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--cache", type=Path, default=REPO / "benchmarks" / ".cache")
@@ -172,6 +197,10 @@ def main(argv: list[str] | None = None) -> int:
             5,
         ),
     ]
+    if args.study == "keyframes":
+        studies = []
+    if args.study in ("keyframes", "all"):
+        studies += keyframe_studies()
     if args.study == "all":
         studies += [
             (

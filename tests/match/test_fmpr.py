@@ -427,17 +427,65 @@ def test_keyframe_stage_two_uses_the_patches(refs: np.ndarray) -> None:
 
 def test_fixed_ss_bounds_saturate_below_their_scale(refs: np.ndarray) -> None:
     """A known limit (see FmprConfig.ss_lower): the textures' APDs lie below the source's 70,
-    SS is 1 for unrelated frames and stage 1 alone 'recognizes' the key frame at once; bounds
-    on the data's scale recognize it where it is."""
+    SS is 1 for unrelated frames and stage 1 alone 'recognizes' the key frame at once (the
+    source, without our verification); the verification rejects that early peak; bounds on the
+    data's scale recognize it where it is."""
     route = make_map(refs, [keyframe(refs, 20, 0, [(1, 1, 2, 2)])])
-    fixed = matcher(trace=True, relocalize=False)
-    run(fixed, route, refs[:30])
-    assert fixed.trace[0]["keyframes"][0]["ss"] == 1.0
-    assert [t["state"] for t in fixed.trace].index("keyframe:0") < 10  # early: wrong
+    source = matcher(trace=True, relocalize=False, keyframe_verify=False, keyframe_reset="keyframe")
+    out = run(source, route, refs[:30])
+    assert source.trace[0]["keyframes"][0]["ss"] == 1.0
+    assert [t["state"] for t in source.trace].index("keyframe:0") < 10  # early: wrong
+    assert not np.array_equal(reported(out), np.arange(30))  # and the track jumps to row 20
+    verified = matcher(trace=True, relocalize=False)
+    out = run(verified, route, refs[:30])
+    checked = [t["keyframes"][0] for t in verified.trace if "verified" in t["keyframes"].get(0, {})]
+    assert checked and not checked[0]["verified"]
+    assert "keyframe:0" not in [t["state"] for t in verified.trace[:20]]
+    assert np.array_equal(reported(out), np.arange(30))
     scaled = matcher(trace=True, relocalize=False, ss_lower=10.0, ss_upper=60.0)
     out = run(scaled, route, refs[:30])
     assert [t["state"] for t in scaled.trace].index("keyframe:0") == 23  # peak 20, +3 frames
     assert np.array_equal(reported(out), np.arange(30))
+
+
+def test_keyframe_ss_bounds_come_from_the_route(refs: np.ndarray) -> None:
+    """ss_bounds = "keyframe": each key frame's own apd_near / apd_far replace 70 / 120."""
+    kf = keyframe(refs, 20, 0, [(1, 1, 2, 2)])
+    kf.apd_near, kf.apd_far = 10.0, 60.0
+    route = make_map(refs, [kf])
+    m = matcher(trace=True, relocalize=False, ss_bounds="keyframe")
+    run(m, route, refs[:30])
+    assert [t["state"] for t in m.trace].index("keyframe:0") == 23  # as with 10 / 60 fixed
+    apd = m.trace[0]["keyframes"][0]
+    assert apd["ss"] < 1.0
+    kf.apd_near = kf.apd_far = math.nan  # unknown: the fixed bounds again
+    m = matcher(trace=True, relocalize=False, ss_bounds="keyframe")
+    run(m, make_map(refs, [kf]), refs[:5])
+    assert m.trace[0]["keyframes"][0]["ss"] == 1.0
+
+
+def test_verify_keyframe_known_answers() -> None:
+    apd = np.array([50.0, 40.0, 20.0, 25.0, 45.0, 30.0])  # rows 10..15
+    ok, row, gap = fmpr.verify_keyframe(apd, 10, keyframe_row=12, tolerance=1, margin=0.0)
+    assert (ok, row, gap) == (True, 12, 10.0)  # best 20 at 12; best outside 11..13: 30
+    assert not fmpr.verify_keyframe(apd, 10, 12, 1, margin=15.0)[0]  # gap 10 < 15
+    ok, row, _ = fmpr.verify_keyframe(apd, 10, keyframe_row=14, tolerance=0, margin=0.0)
+    assert (ok, row) == (False, 12)  # the best row is 2 rows away from the key frame
+    assert fmpr.verify_keyframe(apd[:3], 10, 11, 5, 0.0)[2] == math.inf
+    with pytest.raises(ValueError, match="outside"):
+        fmpr.verify_keyframe(apd, 10, 30, 1, 0.0)
+
+
+@pytest.mark.parametrize("tube", ["restart", "shift"])
+@pytest.mark.parametrize("frames", [1, 5])
+def test_drift_reset_with_verification_variants(refs: np.ndarray, tube: str, frames: int) -> None:
+    kf = keyframe(refs, 35, 0, [(1, 1, 2, 3), (2, 2, 3, 4)])
+    truth, shown = drift_query(refs)
+    m = matcher(adaptive_zeta=False, zeta=3, relocalize=False, keyframe_radius=None,
+                keyframe_skip=100, ss_lower=10.0, ss_upper=60.0, peak_lookahead=1,
+                keyframe_tube=tube, verify_frames=frames)  # fmt: skip
+    got = reported(run(m, make_map(refs, [kf]), refs[shown]))
+    assert np.array_equal(got[37:], truth[37:])
 
 
 def test_relocalization_recovers_from_a_wrong_start(refs: np.ndarray, route: RouteMap) -> None:

@@ -94,6 +94,7 @@ def test_map_contents(reference_map) -> None:
         assert k.effective.shape == (15, 20) and not k.effective[0].any()
         assert np.isnan(k.e_mixed[0, 0]) and np.nanmax(k.e_mixed) == pytest.approx(1.0)
         assert k.thumbnail.shape == (120, 160)
+        assert 0 < k.apd_near < k.apd_far  # the same place is nearer than another place
         covered = np.zeros((15, 20), bool)
         for p in k.patches:
             r0, c0, r1, c1 = p.bbox_blocks
@@ -116,6 +117,7 @@ def test_round_trip_through_the_file(reference_map, tmp_path) -> None:
     for ka, kb in zip(a.keyframes, b.keyframes, strict=True):
         assert (ka.id, ka.ref_row, ka.frame_index) == (kb.id, kb.ref_row, kb.frame_index)
         assert np.array_equal(ka.effective, kb.effective)
+        assert (ka.apd_near, ka.apd_far) == (kb.apd_near, kb.apd_far)
         assert [p.bbox_blocks for p in ka.patches] == [p.bbox_blocks for p in kb.patches]
         for pa, pb in zip(ka.patches, kb.patches, strict=True):
             assert np.array_equal(pa.shifted, pb.shifted)

@@ -9,6 +9,7 @@ import pytest
 
 from tubeloc.describe.base import l1_distances
 from tubeloc.route.fmpr_keyframes import (
+    apd_scales,
     average_d_ref,
     candidate_distances,
     keyframe_spacing,
@@ -113,3 +114,16 @@ def test_kmeans_two_moves_centres_from_their_start() -> None:
     low, centres = kmeans_two(np.array([0.0, 4.0, 6.0, 10.0]))
     assert low.tolist() == [True, True, False, False]
     assert centres == pytest.approx([2.0, 8.0])
+
+
+def test_apd_scales_near_and_far_means() -> None:
+    d = np.array([[0.0, 10.0, 20.0, 80.0, 90.0, 100.0], [30.0, 0.0, 12.0, 14.0, 70.0, 50.0]])
+    near, far = apd_scales(d, np.array([0, 1]), near_radius=1, far_radius=2)
+    assert near.tolist() == [10.0, 21.0]  # row 0: its neighbour 1; row 1: rows 0 and 2
+    assert far.tolist() == [90.0, 60.0]  # |i - p| > 2: rows 3.. for row 0, rows 4.. for row 1
+    near, far = apd_scales(d[:1, :2], np.array([0]), 1, 5)
+    assert near.tolist() == [10.0] and math.isnan(far[0])  # nothing far enough: NaN
+    with pytest.raises(ValueError):
+        apd_scales(d, np.array([0]), 1, 2)
+    with pytest.raises(ValueError):
+        apd_scales(d, np.array([0, 1]), 0, 2)

@@ -146,6 +146,7 @@ __all__ = [
     "sequence_scores",
     "shift_weights",
     "similarity_score",
+    "verify_keyframe",
 ]
 
 log = logging.getLogger(__name__)
@@ -224,9 +225,16 @@ class FmprConfig:
     # lie lower (the synthetic streets: 45-60 for the same place) SS saturates at 1 on many
     # frames around a key frame; per-key-frame bounds from quantiles of its APD to the rest of
     # the route were tried and measured no better (0.529 against 0.520 on the 9 pairings of
-    # benchmarks/fmpr_timing.py --quality), so the source's values stay.
+    # benchmarks/fmpr_timing.py --quality), so the source's values stay (see ss_bounds).
     ss_lower: float = 70.0
     ss_upper: float = 120.0
+    # Where the SS bounds come from: "fixed" = ss_lower / ss_upper for every key frame (the
+    # source); "keyframe" = each key frame's own APD scale learned offline (lower = its
+    # apd_near, upper = its apd_far, KeyFrameModel; maps without them fall back to fixed).
+    # Measured (benchmarks/fmpr_params.py --study keyframes, 13 pairings, P@R=1 tol 5):
+    # 0.764 against 0.762 fixed (GP day_left->day_right 0.870 against 0.835), but in the
+    # drift setting 0.385 against 0.392 (fewer recognitions): "fixed" stays the default.
+    ss_bounds: Literal["fixed", "keyframe"] = "fixed"
     # Decision thresholds of eq. 3.22 (not published): SS > t_matched = recognized by stage 1
     # alone (MCL = SS); SS < t_unmatched = not this key frame (MCL = 0); else stage 2.
     # t_matched 0.95 / 1.0 (stage 2 always) measured within noise of 0.9, t_unmatched 0.3 /
@@ -244,6 +252,34 @@ class FmprConfig:
     # noise); a key frame counts as missed once the track is keyframe_skip rows past it.
     keyframe_radius: int | None = 30
     keyframe_skip: int = 30
+    # Our addition: verify a confirmed MCL peak before it moves the track. The query frame of
+    # the peak is compared (APD with search window) with every reference row from
+    # min(key-frame row, tracked row at the peak) - verify_radius to max(..) + verify_radius;
+    # the recognition stands only when the best row lies within verify_tolerance rows of the
+    # key frame and beats every row more than verify_tolerance rows from it by verify_margin
+    # (APD units). A rejected peak is forgotten and the key frame stays expected. One
+    # apd_rows call over ~2 * verify_radius + |drift| rows per confirmed peak. Measured
+    # (fmpr_params.py --study keyframes, P@R=1 tol 5, mean of 13 pairings): the source's
+    # recognition without it 0.751 (synthetic day_varying 0.902: false recognitions), with it
+    # 0.762 (day_varying 1.000), tracking only 0.761; drift setting 0.312 / 0.392 / 0.383.
+    keyframe_verify: bool = True
+    verify_radius: int = 10
+    verify_tolerance: int = 2
+    verify_margin: float = 0.0
+    # Query frames the verification compares (our addition): 1 = the peak's frame alone; k > 1
+    # = up to k matched frames around the peak (the look-ahead frames after it included), each
+    # against the row the tube's slope puts it at relative to the candidate row, APDs averaged
+    # (a short sequence match: one frame that happens to resemble another place does not
+    # decide).
+    verify_frames: int = 1
+    # Row the track is reset to on a recognition: "keyframe" = the key frame's row (§7);
+    # "refined" = the best row of the verification (within verify_tolerance of the key frame;
+    # needs keyframe_verify).
+    keyframe_reset: Literal["keyframe", "refined"] = "refined"
+    # What happens to the tube on a recognition: "restart" = one point (peak clock, reset
+    # row), slope = the last fitted one (§7-§8.5); "shift" = every tube point moved by the
+    # correction (reset row - tracked row at the peak), so the speed estimate is kept.
+    keyframe_tube: Literal["restart", "shift"] = "restart"
     # Our addition: lost-track detection + global sequence re-localization (off measured
     # 0.513 / 0.607 / 0.632 against 0.563 / 0.675 / 0.667; with the other defaults 0.499 /
     # 0.585 / 0.628 against 0.585 / 0.684 / 0.700).
@@ -289,6 +325,10 @@ class FmprConfig:
             peak_lookahead=0,
             keyframe_radius=0,
             keyframe_skip=0,
+            verify_radius=0,
+            verify_tolerance=0,
+            verify_margin=0,
+            verify_frames=1,
             lost_window=1,
             lost_offset=1,
             lost_margin=0,
@@ -502,7 +542,9 @@ class PeakDetector:
     stage 1 alone matches) are ranked by ``tiebreak`` (the matcher passes ``−apd``: the frame
     most similar to the key frame is where the vehicle passed it); a plateau with equal
     tie-breaks too is reported at its middle frame. ``lookahead = 0`` reports the first value
-    above the threshold.
+    above the threshold. The ``payload`` given with the value that became the peak (the
+    matcher passes the query descriptor, for the verification) is kept in :attr:`payload`,
+    its clock in :attr:`payload_clock`.
     """
 
     def __init__(self, threshold: float, lookahead: int) -> None:
@@ -512,9 +554,11 @@ class PeakDetector:
         self.first = (-1, -1)  # (clock, query) where the peak (plateau) starts
         self.last = (-1, -1)  # ... and ends
         self.since = 0
+        self.payload: Any = None
+        self.payload_clock = -1
 
     def update(
-        self, mcl: float, clock: int, query: int, tiebreak: float = 0.0
+        self, mcl: float, clock: int, query: int, tiebreak: float = 0.0, payload: Any = None
     ) -> tuple[float, int, int] | None:
         """Feed one MCL value; ``(peak MCL, its clock, its query index)`` when confirmed."""
         eps = 1e-9
@@ -524,6 +568,8 @@ class PeakDetector:
             self.best = (mcl, tiebreak)
             self.first = self.last = (clock, query)
             self.since = 0
+            self.payload = payload.copy() if isinstance(payload, np.ndarray) else payload
+            self.payload_clock = clock
         elif equal and abs(tiebreak - key) <= eps and self.since == 0:
             self.last = (clock, query)  # an exact plateau goes on
         elif value > -math.inf:
@@ -533,6 +579,36 @@ class PeakDetector:
             query_mid = (self.first[1] + self.last[1]) // 2
             return self.best[0], clock_mid, query_mid
         return None
+
+
+def verify_keyframe(
+    apd: np.ndarray, first_row: int, keyframe_row: int, tolerance: int, margin: float
+) -> tuple[bool, int, float]:
+    """The verification of a recognized key frame (our addition to §7).
+
+    Args:
+        apd: ``(m,)`` APD of the query frame at the MCL peak to the reference rows
+            ``first_row .. first_row + m − 1`` (a window around the key frame and the track).
+        first_row: the window's first reference row.
+        keyframe_row: the key frame's reference row (inside the window).
+        tolerance: rows either side of the key frame that count as "the key frame's place".
+        margin: how much lower (APD units) the best row must be than every row farther than
+            ``tolerance`` from the key frame.
+
+    Returns:
+        ``(accepted, best row, gap)``: accepted when the window's best row lies within
+        ``tolerance`` of the key frame and ``gap`` = (best APD farther away) − (best APD near
+        the key frame) ``>= margin``; ``gap = inf`` when no row is farther away.
+    """
+    rows = first_row + np.arange(apd.shape[0])
+    near = np.abs(rows - keyframe_row) <= tolerance
+    if not near.any():
+        raise ValueError(f"key-frame row {keyframe_row} is outside the window")
+    j = int(np.argmin(apd))
+    best_near = float(apd[near].min())
+    gap = float(apd[~near].min()) - best_near if (~near).any() else math.inf
+    accepted = bool(near[j]) and gap >= margin
+    return accepted, int(first_row + j), gap
 
 
 def apd_rows(query: np.ndarray, references: np.ndarray) -> np.ndarray:
@@ -686,6 +762,10 @@ class _KeyFrame:
         self.row = int(kf.ref_row)
         self.bboxes = [p.bbox_px for p in kf.patches]
         self.shifted = [np.ascontiguousarray(p.shifted, np.float32) for p in kf.patches]
+        near = float(getattr(kf, "apd_near", math.nan))
+        far = float(getattr(kf, "apd_far", math.nan))
+        known = math.isfinite(near) and math.isfinite(far) and near < far
+        self.scale = (near, far) if known else None
         for p, s in zip(kf.patches, self.shifted, strict=True):
             if s.shape[0] != n_shift:
                 raise ConfigError(
@@ -806,6 +886,11 @@ class FmprMatcher(MatcherBase):
         self._next_search = 0
         self._lost = self._start_row is None
         self._detectors: dict[int, PeakDetector] = {}
+        self._finals: deque[tuple[int, int]] = deque(maxlen=64)  # (clock, row) of recent frames
+        # (clock, query shifts) of the last matched frames, for the sequence verification
+        self._recent: deque[tuple[int, np.ndarray]] = deque(
+            maxlen=max(1, cfg.verify_frames + cfg.peak_lookahead)
+        )
         start = 0 if self._start_row is None else self._start_row
         self._expected = int(np.searchsorted(self._kf_rows, start))
         self.trace = []
@@ -863,6 +948,8 @@ class FmprMatcher(MatcherBase):
             return m
         query = np.ascontiguousarray(query, np.uint8)
         self._history.append(query[self._zero_shift].copy())
+        if cfg.keyframes and cfg.keyframe_verify and cfg.verify_frames > 1:
+            self._recent.append((self._clock, query.copy()))
         if self._lost:
             m = self._search_start(query, query_index, rec)
         else:
@@ -934,6 +1021,7 @@ class FmprMatcher(MatcherBase):
         cfg: FmprConfig = self.config
         t0 = time.perf_counter()
         clock = self._clock
+        n_ref = len(self._data)
         i_est, zeta, slope = self._predict(clock)
         tested = self._tested_keyframes(i_est) if cfg.keyframes else []
         probes = self._probe_rows(i_est) if cfg.relocalize else []
@@ -947,12 +1035,18 @@ class FmprMatcher(MatcherBase):
                        apd_calc=float(window[i_calc - lo]))  # fmt: skip
         if tested:
             hit = self._keyframe_step(
-                work, tested, extra_apd[: len(tested)], clock, query_index, rec
+                work, query, tested, extra_apd[: len(tested)], clock, query_index, final, rec
             )
             if hit is not None:
-                kf, peak_clock = hit
-                self._tube.clear()
-                self._tube.append((peak_clock, kf.row))
+                kf, peak_clock, row, tracked = hit
+                if cfg.keyframe_tube == "shift" and self._tube:
+                    delta = row - tracked
+                    moved = [(c, min(max(r + delta, 0), n_ref - 1)) for c, r in self._tube]
+                    self._tube.clear()
+                    self._tube.extend(moved)
+                else:
+                    self._tube.clear()
+                    self._tube.append((peak_clock, row))
                 i_est, zeta, _ = self._predict(clock)  # one point: the slope fitted before
                 i_calc, final, window, lo, apd_est, _ = self._search(query, i_est, zeta, [])
                 state = f"keyframe:{kf.id}"
@@ -963,6 +1057,7 @@ class FmprMatcher(MatcherBase):
                 if rec is not None:
                     rec.update(i_est=i_est, i_calc=i_calc, zeta=zeta)
         self._tube.append((clock, final))
+        self._finals.append((clock, final))
         self._skip_passed_keyframes(final)
         apd_final = float(window[final - lo])
         if probes:
@@ -1043,20 +1138,24 @@ class FmprMatcher(MatcherBase):
     def _keyframe_step(
         self,
         work: np.ndarray,
+        query: np.ndarray,
         tested: list[_KeyFrame],
         apds: np.ndarray,
         clock: int,
         query_index: int,
+        final: int,
         rec: dict[str, Any] | None,
-    ) -> tuple[_KeyFrame, int] | None:
-        """Stages 1–2 and peak detection for the tested key frames; the recognized one."""
+    ) -> tuple[_KeyFrame, int, int, int] | None:
+        """Stages 1–2, peak detection and verification for the tested key frames: the
+        recognized one as ``(key frame, clock of its peak, reset row, tracked row at the
+        peak)``, or ``None``. ``final`` is this frame's tracked row (the peak may be now)."""
         cfg: FmprConfig = self.config
         t0 = time.perf_counter()
         stage2 = 0.0
-        best: tuple[float, _KeyFrame, int] | None = None
+        best: tuple[float, _KeyFrame, int, int, int] | None = None
         ss_of: dict[int, float] = {}
         for kf, apd in zip(tested, apds.tolist(), strict=True):
-            ss = similarity_score(apd, cfg.ss_lower, cfg.ss_upper)
+            ss = similarity_score(apd, *self._ss_bounds(kf))
             ss_of[kf.id] = ss
             decision = keyframe_decision(ss, cfg.t_matched, cfg.t_unmatched)
             wcl = math.nan
@@ -1075,18 +1174,77 @@ class FmprMatcher(MatcherBase):
                 detector = self._detectors[kf.id] = PeakDetector(
                     cfg.peak_threshold, cfg.peak_lookahead
                 )
-            peak = detector.update(mcl, clock, query_index, -apd)
-            if peak is not None and (best is None or peak[0] > best[0]):
-                best = (peak[0], kf, peak[1])
+            peak = detector.update(mcl, clock, query_index, -apd, query if cfg.keyframe_verify
+                                   else None)  # fmt: skip
             if rec is not None:
                 rec["keyframes"][kf.id] = {"ss": ss, "mcl": mcl, "wcl": wcl, "stage": decision}
+            if peak is None:
+                continue
+            tracked = self._tracked_at(peak[1], clock, final)
+            row = kf.row
+            if cfg.keyframe_verify:
+                ok, refined, gap = self._verify(kf, detector, clock, final)
+                if rec is not None:
+                    rec["keyframes"][kf.id].update(verified=ok, best_row=refined, gap=gap)
+                if not ok:
+                    del self._detectors[kf.id]  # forget this peak; a later one may come
+                    continue
+                if cfg.keyframe_reset == "refined":
+                    row = refined
+            if best is None or peak[0] > best[0]:
+                best = (peak[0], kf, peak[1], row, tracked)
         if rec is not None:
             ids = [k.id for k in self._keyframes[self._expected : self._expected + 2]]
             rec["ss_current"] = ss_of.get(ids[0], math.nan) if ids else math.nan
             rec["ss_next"] = ss_of.get(ids[1], math.nan) if len(ids) > 1 else math.nan
         self.timing["kf_stage1"] = (time.perf_counter() - t0 - stage2) * 1e3
         self.timing["kf_stage2"] = stage2 * 1e3
-        return None if best is None else (best[1], best[2])
+        return None if best is None else best[1:]
+
+    def _ss_bounds(self, kf: _KeyFrame) -> tuple[float, float]:
+        cfg: FmprConfig = self.config
+        if cfg.ss_bounds == "keyframe" and kf.scale is not None:
+            return kf.scale
+        return cfg.ss_lower, cfg.ss_upper
+
+    def _tracked_at(self, peak_clock: int, clock: int, final: int) -> int:
+        """The tracked row at ``peak_clock`` (this frame's ``final`` when it is now)."""
+        if peak_clock >= clock:
+            return final
+        for c, r in reversed(self._finals):
+            if c <= peak_clock:
+                return r
+        return self._finals[0][1] if self._finals else final
+
+    def _verify(
+        self, kf: _KeyFrame, detector: PeakDetector, clock: int, final: int
+    ) -> tuple[bool, int, float]:
+        """:func:`verify_keyframe` of the peak's query frame (or of the ``verify_frames``
+        matched frames around it, along the tube's slope) over the rows around the key frame
+        and the track at the peak."""
+        cfg: FmprConfig = self.config
+        peak = detector.payload_clock
+        tracked = self._tracked_at(peak, clock, final)
+        radius = cfg.verify_radius
+        n_ref = len(self._data)
+        lo = max(0, min(kf.row, tracked) - radius)
+        hi = min(n_ref - 1, max(kf.row, tracked) + radius)
+        frames = [(c, q) for c, q in self._recent if abs(c - peak) <= cfg.verify_frames // 2]
+        if len(frames) < 2:
+            apd = apd_rows(detector.payload, self._data[lo : hi + 1])
+        else:
+            # row of frame c on the line through candidate row r at the peak: r + slope (c - peak)
+            apd = np.zeros(hi - lo + 1, np.float64)
+            count = np.zeros(hi - lo + 1, np.float64)
+            for c, q in frames:
+                off = math.floor(self._slope * (c - peak) + 0.5)
+                a, b = max(0, lo + off), min(n_ref - 1, hi + off)
+                if a > b:
+                    continue
+                apd[a - off - lo : b - off - lo + 1] += apd_rows(q, self._data[a : b + 1])
+                count[a - off - lo : b - off - lo + 1] += 1
+            apd = np.where(count > 0, apd / np.maximum(count, 1), np.inf)
+        return verify_keyframe(apd, lo, kf.row, cfg.verify_tolerance, cfg.verify_margin)
 
     def _skip_passed_keyframes(self, position: int) -> None:
         """The current key frame counts as missed once the track is ``keyframe_skip`` rows past

@@ -54,6 +54,7 @@ from tubeloc.describe.lowres import (
 from tubeloc.errors import DataError
 from tubeloc.io.frames import Frame, FrameSource
 from tubeloc.route.fmpr_keyframes import (
+    apd_scales,
     average_d_ref,
     candidate_distances,
     keyframe_spacing,
@@ -160,6 +161,12 @@ class FmprBuildConfig:
     # radius chosen by measurement: d_{p,i} reaches 92 % (synthetic demo, 10 fps) and 96 %
     # (GardensPoint) of its far-away level 10 rows from p, 54 % / 80 % at 1 row.
     neighbourhood_radius: int = 10
+    # Rows either side of a key frame whose APD to it is "the same place" on this route (its
+    # apd_near, fmpr_keyframes.apd_scales), stored for per-key-frame SS bounds (eq. 3.21, the
+    # matcher's ss_bounds = "keyframe"). Our addition; 2: d_{p,i} at 1 / 2 rows lies at
+    # ~35-45 / ~47-60 on the synthetic demo street, where queries of the same place under other
+    # light give 47-84.
+    ss_near_radius: int = 2
     # w_b of eq. 3.10: linear from `top` (first RoI block row) to `bottom` (last RoI row). Not
     # published ("grows towards the bottom rows"); our choice.
     bottom_weight: tuple[float, float] = (0.5, 1.0)
@@ -194,6 +201,8 @@ class FmprBuildConfig:
             raise ValueError(
                 f"working_size {w}x{h} must be multiples of {BLOCK} px, at least 3 blocks each way"
             )
+        if self.ss_near_radius < 1:
+            raise ValueError(f"ss_near_radius must be >= 1, got {self.ss_near_radius}")
         if min(self.motion_max_shift, self.stop_offset, self.neighbourhood_radius) < 0:
             raise ValueError("motion_max_shift, stop_offset, neighbourhood_radius must be >= 0")
         if min(self.motion_shift_step, self.motion_window, self.global_stride) < 1:
@@ -530,6 +539,16 @@ def _learn(
     keyframes = _analyse_keyframes(
         official, candidates, thetas, d_ref, ref_rows, seen, store, reader, config, timer
     )
+    if keyframes:
+        position = {c: i for i, c in enumerate(candidates.tolist())}
+        near, far = apd_scales(
+            dist[[position[k.ref_row] for k in keyframes]],
+            np.array([k.ref_row for k in keyframes]),
+            config.ss_near_radius,
+            config.neighbourhood_radius,
+        )
+        for kf, lo, hi in zip(keyframes, near.tolist(), far.tolist(), strict=True):
+            kf.apd_near, kf.apd_far = lo, hi
     params: dict[str, Any] = {
         "t_stop": labels.t_stop,
         "t_dead_slow": labels.t_dead_slow,

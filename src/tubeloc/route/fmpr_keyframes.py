@@ -7,7 +7,10 @@
   potential key frame and every reference frame (one vectorized ``l1_distances`` call);
 * :func:`theta` (eq. 3.6–3.8) — ``θ_p = VAR d_p / AVG d_p`` over the frames outside ``p``'s own
   neighbourhood (our choice, see :func:`neighbourhood_mask`);
-* :func:`kmeans_two` — 1-D k-means with k = 2 (initial centres: min and max), the split of §5.
+* :func:`kmeans_two` — 1-D k-means with k = 2 (initial centres: min and max), the split of §5;
+* :func:`apd_scales` — per key frame, the APD of "the same place" (its immediate neighbours) and
+  of "another place" (``AVG d_p``): the route's own scale for the SS bounds of eq. 3.21 (our
+  addition; the source's fixed 70 / 120 saturate on routes whose APDs lie lower).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import numpy as np
 from tubeloc.describe.base import l1_distances
 
 __all__ = [
+    "apd_scales",
     "average_d_ref",
     "candidate_distances",
     "keyframe_spacing",
@@ -176,3 +180,36 @@ def kmeans_two(values: np.ndarray, max_iter: int = 100) -> tuple[np.ndarray, np.
             break
         low = new_low
     return low, centres
+
+
+def apd_scales(
+    distances: np.ndarray, rows: np.ndarray, near_radius: int, far_radius: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of ``distances``: the mean APD to the frames right around it and far from it.
+
+    ``near`` = mean ``d_{p,i}`` over ``1 <= |i − p| <= near_radius`` (the same place seen one or
+    two frames apart: how low an APD to ``p`` gets on this route); ``far`` = ``AVG d_p`` over
+    ``|i − p| > far_radius`` (eq. 3.6 with :func:`neighbourhood_mask`: another place). Our
+    addition, for per-key-frame SS bounds (eq. 3.21).
+
+    Args:
+        distances: ``(n, n_ref)`` ``d_{p,i}`` (:func:`candidate_distances`).
+        rows: ``(n,)`` the reference row ``p`` of each distance row.
+        near_radius: >= 1; far_radius: >= 0.
+
+    Returns:
+        ``near (n,) float64`` and ``far (n,) float64``; NaN where no frame qualifies.
+    """
+    d = np.asarray(distances, np.float64)
+    r = np.asarray(rows, np.int64)
+    if d.ndim != 2 or d.shape[0] != r.shape[0]:
+        raise ValueError(f"distances must be (len(rows), n_ref), got {d.shape} for {r.shape}")
+    if near_radius < 1 or far_radius < 0:
+        raise ValueError(f"need near_radius >= 1, far_radius >= 0, got {near_radius}, {far_radius}")
+    offset = np.abs(np.arange(d.shape[1])[None, :] - r[:, None])
+    out = []
+    for mask in ((offset >= 1) & (offset <= near_radius), offset > far_radius):
+        count = mask.sum(axis=1)
+        total = np.where(mask, d, 0.0).sum(axis=1)
+        out.append(np.divide(total, count, out=np.full(len(r), np.nan), where=count > 0))
+    return out[0], out[1]

@@ -23,6 +23,7 @@ Shared geometry (used identically offline and online, so the two sides compare l
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,6 +82,12 @@ class KeyFrameModel:
         e_local, e_global, e_mixed: ``(15, 20) float32`` effectiveness maps (NaN outside the RoI).
         effective: ``(15, 20) bool`` the effective blocks.
         thumbnail: ``(h, w) uint8`` small luma image for visual explanations (may be empty).
+        apd_near: mean ``d_{p,i}`` (whole-frame APD with search window, 0..255) to the reference
+            rows right around it (``1 <= |i − p| <=`` the builder's ``ss_near_radius``): the
+            APD scale of "the same place" on this route (per-key-frame SS bounds, eq. 3.21).
+            NaN when unknown (maps built before it was stored).
+        apd_far: ``AVG d_p`` over the rows outside its neighbourhood (eq. 3.6): the APD scale of
+            "another place". NaN when unknown.
     """
 
     id: int
@@ -94,6 +101,8 @@ class KeyFrameModel:
     e_mixed: np.ndarray = field(default_factory=lambda: np.full(GRID, np.nan, np.float32))
     effective: np.ndarray = field(default_factory=lambda: np.zeros(GRID, bool))
     thumbnail: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), np.uint8))
+    apd_near: float = math.nan
+    apd_far: float = math.nan
 
 
 @dataclass
@@ -146,6 +155,9 @@ class FmprModel:
             attrs = {
                 "d_r": float(kf.d_r),
                 "theta": float(kf.theta),
+                # None where unknown: the JSON stays standard
+                "apd_near": _finite_or_none(kf.apd_near),
+                "apd_far": _finite_or_none(kf.apd_far),
                 "patches": [
                     {"id": p.id, "bbox_blocks": list(map(int, p.bbox_blocks)),
                      "effectiveness": float(p.effectiveness)}
@@ -188,10 +200,20 @@ class FmprModel:
                     route.arrays[f"{base}/e_local"], route.arrays[f"{base}/e_global"],
                     route.arrays[f"{base}/e_mixed"], route.arrays[f"{base}/effective"].astype(bool),
                     route.arrays[f"{base}/thumbnail"],
+                    _float_or_nan(kf.attrs.get("apd_near")),
+                    _float_or_nan(kf.attrs.get("apd_far")),
                 ))  # fmt: skip
         except KeyError as exc:
             raise DataError(f"route map's FMPR model is incomplete (missing {exc})") from None
         return cls(dict(route.meta["fmpr"]), keyframes=keyframes, **arrays)
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def _float_or_nan(value: Any) -> float:
+    return math.nan if value is None else float(value)
 
 
 def _bbox(values: Any) -> tuple[int, int, int, int]:
