@@ -589,3 +589,11 @@ def test_config_validation() -> None:
         0.75,
         1.0,
     ]
+
+
+def test_candidates_start_with_the_answer(refs: np.ndarray, route: RouteMap) -> None:
+    truth, shown = drift_query(refs)
+    for m in (matcher(top_k=4), matcher(start_index=None, top_k=4)):
+        out = run(m, route, refs[shown])
+        for a in out:
+            assert a.candidates[0] == a.ref_index and len(set(a.candidates.tolist())) == 4

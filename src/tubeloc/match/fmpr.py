@@ -68,8 +68,8 @@ tests):
 Every frame is answered (recall 1). ``Match.score`` is the confidence (``score``):
 ``"similarity"`` = ``1 − apd_final / 255`` (default; ``SS`` ranks the same but is clipped to
 0 or 1 outside its bounds, which ties many answers in a PR sweep), or ``"ss"``. ``Match.distance``
-is the final APD, ``Match.candidates`` the ``top_k`` rows of the search window by APD (original
-frame indices).
+is the final APD, ``Match.candidates`` the reported row followed by the other ``top_k − 1`` rows
+of the search window by APD (original frame indices).
 
 With ``trace = True`` every step appends a dict to :attr:`FmprMatcher.trace`: ``query``,
 ``clock``, ``state``, ``motion`` (type), ``motion_d``, ``motion_d_tube``, ``i_est``, ``i_calc``,
@@ -1074,11 +1074,17 @@ class FmprMatcher(MatcherBase):
                 apd_final = float(apd_rows(query, self._data[final : final + 1])[0])
                 if rec is not None:
                     rec["final"] = final
-        order = np.argsort(window, kind="stable")[: cfg.top_k]
-        cands = self._frames[lo + order]
+        cands = self._answer_first(final, lo + np.argsort(window, kind="stable"))
         return Match(
             int(self._frames[final]), self._score(apd_final), state, query_index, cands, apd_final
         )
+
+    def _answer_first(self, answer: int, ranked: np.ndarray) -> np.ndarray:
+        """``top_k`` candidates (original frame indices): the reported row first (so recall@1
+        equals the answer's precision), then ``ranked`` (rows, best first) without it."""
+        cfg: FmprConfig = self.config
+        rest = ranked[ranked != answer][: max(cfg.top_k - 1, 0)]
+        return self._frames[np.concatenate([[answer], rest]).astype(np.int64)]
 
     def _score(self, apd: float) -> float:
         cfg: FmprConfig = self.config
@@ -1335,7 +1341,7 @@ class FmprMatcher(MatcherBase):
             self._tube.append((self._clock, best))
         if rec is not None:
             rec.update(final=best, relocalization={"best": best, "jump": not self._lost})
-        cands = self._frames[np.argsort(scores, kind="stable")[: cfg.top_k]]
+        cands = self._answer_first(best, np.argsort(scores, kind="stable"))
         return Match(int(self._frames[best]), self._score(apd), state, query_index, cands, apd)
 
 
