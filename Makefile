@@ -26,7 +26,7 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/tubeloc synth route --preset small --out $(DEMO)/route --overwrite
 	$(VENV)/bin/tubeloc eval --manifest $(DEMO)/route/manifest.toml --pair reference:night_stops \
-		--methods nn,seqslam,ablem --tolerance 2,5 --out $(DEMO)/eval --overwrite
+		--methods fmpr,nn,seqslam,ablem --tolerance 2,5 --out $(DEMO)/eval --overwrite
 	@echo "report: $(DEMO)/eval/report.html"
 
 test: $(STAMP)
