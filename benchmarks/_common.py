@@ -6,6 +6,7 @@ import os
 import platform
 import statistics
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -77,3 +78,17 @@ def header(title: str, command: str) -> str:
         f"### {title}\n\nMachine: {machine()}. Date: {time.strftime('%Y-%m-%d')}. "
         f"Commit: {git_hash()}. Command: `{command}`.\n"
     )
+
+
+def command_line(script: str, argv: Sequence[str] | None) -> str:
+    """The command as the tables print it: ``python benchmarks/SCRIPT ARGS``."""
+    args = list(argv) if argv is not None else sys.argv[1:]
+    return " ".join(["python", f"benchmarks/{script}", *args]).strip()
+
+
+def emit(text: str, out: Path | None) -> int:
+    """Print a benchmark's markdown and, with ``out``, also write it there; exit status 0."""
+    print(text)
+    if out:
+        out.write_text(text, encoding="utf-8")
+    return 0

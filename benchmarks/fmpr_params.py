@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from _common import REPO, header, single_thread, table
+from _common import REPO, command_line, emit, header, single_thread, table
 
 TOLS = (2, 5, 15)
 
@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     single_thread()
     args.cache.mkdir(parents=True, exist_ok=True)
     prepared = [Prepared(*job) for job in datasets(args.data_root, args.cache, args.quick)]
-    cmd = "python benchmarks/fmpr_params.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    cmd = command_line("fmpr_params.py", argv)
     text = header("FMPR parameter study (precision at recall 1)", cmd.strip()) + "\n"
     studies: list[tuple[str, list[tuple[str, dict, dict, str]], int]] = [
         (
@@ -265,10 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         head, rows = sweep(prepared, variants, tol)
         text += f"\n#### {title}\n\n" + table(head, rows) + "\n"
         print(text.split("####")[-1], file=sys.stderr)
-    print(text)
-    if args.out:
-        args.out.write_text(text, encoding="utf-8")
-    return 0
+    return emit(text, args.out)
 
 
 if __name__ == "__main__":

@@ -43,7 +43,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from _common import REPO, header, single_thread, table  # noqa: E402
+from _common import REPO, command_line, emit, header, single_thread, table  # noqa: E402
 
 PARTS = ("extract", "motion", "tracking", "kf_stage1", "kf_stage2", "relocalize")
 
@@ -403,14 +403,11 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.ERROR)
     import tubeloc.match.fmpr  # noqa: F401  (registers fmpr, fmpr_nokf)
 
-    cmd = "python benchmarks/fmpr_timing.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    cmd = command_line("fmpr_timing.py", argv)
     title = "FMPR quality variants" if args.quality else "FMPR online timing"
     body = quality(args) if args.quality else timing(args)
     text = header(title, cmd.strip()) + "\n" + body
-    print(text)
-    if args.out:
-        args.out.write_text(text, encoding="utf-8")
-    return 0
+    return emit(text, args.out)
 
 
 if __name__ == "__main__":

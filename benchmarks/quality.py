@@ -22,7 +22,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from _common import REPO, header, single_thread, table
+from _common import REPO, command_line, emit, header, single_thread, table
 
 
 def _rows(label: str, metrics: dict, tols: list[int]) -> list[list[object]]:
@@ -138,13 +138,10 @@ def main(argv: list[str] | None = None) -> int:
         f"R@1 t{tols[0]}",
         "ms/frame",
     ]
-    cmd = "python benchmarks/quality.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    cmd = command_line("quality.py", argv)
     text = header("Quality of every method (precision at recall 1, F1, R@100P, R@1)", cmd.strip())
     text += "\n" + table(head, rows) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text, encoding="utf-8")
-    return 0
+    return emit(text, args.out)
 
 
 if __name__ == "__main__":
