@@ -402,7 +402,13 @@ def _frame_rate(timestamps: np.ndarray, config: FmprBuildConfig, source: FrameSo
         step = float(np.median(np.diff(ts)))
         if step > 0:
             return 1.0 / step
-    return config.fps / max(1, int(getattr(source.opts, "step", 1)))
+    step = max(1, int(getattr(source.opts, "step", 1)))
+    log.info(
+        "no frame timestamps (give --metadata CSV for an image folder): assuming %g fps "
+        "(fmpr_build.fps), %g fps after --step %d, for the key-frame spacing (eq. 3.5)",
+        config.fps, config.fps / step, step,
+    )  # fmt: skip
+    return config.fps / step
 
 
 def learn_route(
