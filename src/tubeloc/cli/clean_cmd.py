@@ -1,10 +1,184 @@
-"""Scaffold: filled in by the work on this command."""
+"""``tubeloc clean``: remove objects from a frame sequence, frame by frame, by inpainting.
+
+Interface::
+
+    tubeloc clean FRAMES (--masks DIR | --persons) -o OUT [--model telea|ns|biharmonic|deepgin|mdfb
+                  --strategy auto --weights PATH --dilate PX --invert --resize-mask --ext png]
+
+``FRAMES`` is a folder of images or a video file (its frames are numbered ``frame_000000``...).
+With ``--masks DIR`` each frame's mask is ``DIR/<frame stem>.*`` (or ``<stem>_mask.*``); a frame
+without a mask has nothing to remove and is copied unchanged (counted in the summary). With
+``--persons`` the masks come from mediapipe's selfie segmentation (optional extra, see
+:mod:`tubeloc.inpaint.persons`); ``--save-masks`` writes them next to the cleaned frames.
+The cleaned folder is written atomically (complete or not at all).
+"""
 
 from __future__ import annotations
 
 import argparse
+import logging
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
+
+from tubeloc.cli.inpaint_cmd import (
+    LOSSY_SUFFIXES,
+    VIDEO_SUFFIXES,
+    add_mask_options,
+    add_model_options,
+    encode_image,
+    load_user_mask,
+)
+
+log = logging.getLogger(__name__)
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
-    return None
+    p = sub.add_parser(
+        "clean",
+        parents=[common],
+        help="remove objects (masks or persons) from a frame sequence",
+        description="Inpaint every frame of FRAMES under its mask (from --masks DIR, or "
+        "automatic person masks with --persons) and write the cleaned frames to OUT.",
+    )
+    p.add_argument("frames", type=Path, metavar="FRAMES", help="image folder or video file")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--masks", type=Path, metavar="DIR", help="mask per frame, paired by stem")
+    src.add_argument(
+        "--persons", action="store_true", help="person masks from mediapipe (optional extra)"
+    )
+    p.add_argument(
+        "--person-threshold", type=float, default=0.5, help="person probability threshold"
+    )
+    p.add_argument(
+        "--person-model", type=int, default=0, choices=(0, 1), help="0 general, 1 landscape"
+    )
+    p.add_argument("--save-masks", action="store_true", help="also write the masks used")
+    add_mask_options(p, required=False)
+    add_model_options(p)
+    p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    p.add_argument("--ext", default="png", help="output image format (default png, lossless)")
+    p.add_argument("--progress", action="store_true", help="progress bar even without a terminal")
+    p.set_defaults(func=run)
+
+
+def iter_frames(source: Path) -> tuple[int, Iterator[tuple[str, Any]]]:
+    """``(count, iterator of (stem, uint8 RGB frame))`` for a folder or a video file.
+
+    Raises:
+        DataError: missing source, empty folder, unreadable video.
+    """
+    import cv2
+
+    from tubeloc.errors import DataError
+    from tubeloc.inpaint.data import list_images, read_image
+
+    if source.is_dir():
+        files = list_images(source, recursive=False)
+        if not files:
+            raise DataError(f"frame folder {source} holds no images")
+        return len(files), ((p.stem, read_image(p)) for p in files)
+    if not source.is_file():
+        raise DataError(f"frames {source} not found")
+    if source.suffix.lower() not in VIDEO_SUFFIXES:
+        raise DataError(f"{source} is neither a folder nor a video ({', '.join(VIDEO_SUFFIXES)})")
+    capture = cv2.VideoCapture(str(source))
+    if not capture.isOpened():
+        raise DataError(f"video {source} cannot be opened")
+    count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+
+    def frames() -> Iterator[tuple[str, Any]]:
+        index = 0
+        try:
+            while True:
+                ok, bgr = capture.read()
+                if not ok:
+                    break
+                yield f"frame_{index:06d}", bgr[:, :, ::-1].copy()
+                index += 1
+        finally:
+            capture.release()
+
+    return count, frames()
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from tubeloc.cli.common import progress, want_progress
+    from tubeloc.cli.inpaint_cmd import _check_out_dir
+    from tubeloc.errors import ConfigError, DataError
+    from tubeloc.fsutil import atomic_dir
+    from tubeloc.inpaint.api import MODELS, STRATEGY_NAMES, inpaint, make_inpainter
+    from tubeloc.inpaint.data import list_images
+    from tubeloc.inpaint.mask_io import write_mask
+
+    if args.model not in MODELS:
+        raise ConfigError(f"unknown model {args.model!r} (valid: {', '.join(MODELS)})")
+    if args.strategy not in STRATEGY_NAMES:
+        raise ConfigError(
+            f"unknown strategy {args.strategy!r} (valid: {', '.join(STRATEGY_NAMES)})"
+        )
+    ext = "." + args.ext.lstrip(".")
+    encode_image(Path("x" + ext), np.zeros((1, 1, 3), np.uint8))  # unknown format fails now
+    if ext.lower() in LOSSY_SUFFIXES:
+        log.warning("%s output is lossy: valid pixels will not stay exact on disk", ext)
+    _check_out_dir(args.out, args.overwrite)
+    count, frames = iter_frames(args.frames)
+    segmenter: Any = None
+    masks: dict[str, Path] = {}
+    if args.persons:
+        from tubeloc.inpaint.persons import PersonConfig, PersonSegmenter, mediapipe_available
+
+        if not mediapipe_available():
+            raise DataError(
+                "--persons needs mediapipe 0.10.14 (the 'persons' extra: "
+                "pip install mediapipe==0.10.14), which is not installed"
+            )
+        try:
+            segmenter = PersonSegmenter(
+                PersonConfig(args.person_model, args.person_threshold, args.dilate)
+            )
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    else:
+        if not args.masks.is_dir():
+            raise DataError(f"mask folder {args.masks} not found")
+        for p in list_images(args.masks, recursive=False):
+            masks.setdefault(p.stem, p)
+            if p.stem.endswith("_mask"):
+                masks.setdefault(p.stem[: -len("_mask")], p)
+        if not masks:
+            raise DataError(f"mask folder {args.masks} holds no images")
+    model = make_inpainter(args.model, weights=args.weights, device=args.device)
+    cleaned = unchanged = 0
+    hole_total = 0.0
+    with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
+        for stem, rgb in progress(frames, count or None, "clean", want_progress(args)):
+            if segmenter is not None:
+                mask = segmenter(rgb)
+            elif stem in masks:
+                mask = load_user_mask(masks[stem], rgb.shape, args)
+            else:
+                mask = np.zeros(rgb.shape[:2], bool)
+            if mask.any():
+                result = inpaint(rgb, mask, model=model, strategy=args.strategy)
+                cleaned += 1
+                hole_total += float(mask.mean())
+            else:
+                result = rgb
+                unchanged += 1
+            (tmp / (stem + ext)).write_bytes(encode_image(tmp / (stem + ext), result))
+            if args.save_masks:
+                (tmp / "masks").mkdir(exist_ok=True)
+                write_mask(tmp / "masks" / f"{stem}.png", mask)
+        if cleaned + unchanged == 0:
+            raise DataError(f"no frames read from {args.frames}")
+    if segmenter is not None:
+        segmenter.close()
+    mean_hole = 100 * hole_total / max(cleaned, 1)
+    print(
+        f"{cleaned} frame(s) cleaned (mean hole {mean_hole:.1f} %), {unchanged} without a hole "
+        f"copied unchanged → {args.out}"
+    )
+    return 0
