@@ -1,0 +1,27 @@
+"""Inpainting networks (torch): DeepGIN, the gated MDFB model, the EN/DE autoencoder and the
+discriminators (spec ``inpaint.md`` §2-§4). Importing this package imports torch."""
+
+from __future__ import annotations
+
+from tubeloc.inpaint.nets.autoencoder import Autoencoder, AutoencoderConfig
+from tubeloc.inpaint.nets.deepgin import DeepGIN, DeepGINConfig
+from tubeloc.inpaint.nets.discriminators import (
+    DeepGINDiscriminator,
+    DiscriminatorConfig,
+    SNPatchGAN,
+)
+from tubeloc.inpaint.nets.layers import count_parameters
+from tubeloc.inpaint.nets.mdfb import MDFBConfig, MDFBGenerator
+
+__all__ = [
+    "Autoencoder",
+    "AutoencoderConfig",
+    "DeepGIN",
+    "DeepGINConfig",
+    "DeepGINDiscriminator",
+    "DiscriminatorConfig",
+    "MDFBConfig",
+    "MDFBGenerator",
+    "SNPatchGAN",
+    "count_parameters",
+]
