@@ -52,6 +52,18 @@ def test_non_local_starts_as_identity_and_learns() -> None:
     assert block.out.weight.grad is not None and block.out.weight.grad.abs().sum() > 0
 
 
+def test_non_local_in_row_chunks_equals_the_full_matrix(monkeypatch) -> None:
+    torch.manual_seed(0)
+    block = NonLocalBlock(4)
+    torch.nn.init.normal_(block.out.weight)  # not the identity, so attention shows
+    x = torch.rand(2, 4, 6, 5)  # 30 positions: 900 entries
+    full = block(x)
+    monkeypatch.setattr(NonLocalBlock, "max_elements", 64)  # 2 query rows per chunk
+    chunked = block(x)
+    assert not torch.equal(full, x)
+    assert torch.allclose(chunked, full, atol=1e-6)
+
+
 def test_small_init_scales_weights_and_keeps_zero_init() -> None:
     torch.manual_seed(0)
     net = torch.nn.Sequential(torch.nn.Conv2d(64, 64, 3), NonLocalBlock(4))

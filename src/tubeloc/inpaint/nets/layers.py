@@ -135,7 +135,15 @@ class NonLocalBlock(nn.Module):
     the output 1 × 1 conv back to ``C`` is zero-initialized; residual connection.
 
     Shapes: ``(B, C, H, W)`` → ``(B, C, H, W)``.
+
+    The ``(HW, HW)`` attention matrix is computed ``chunk`` query rows at a time once it would
+    exceed :attr:`max_elements` entries per image (our choice, 2**24 = 64 MB in float32): the
+    result is the same (softmax runs over the keys of each query row), the memory bounded — a
+    1024 × 1024 image in one pass puts 65 536 positions into DeepGIN's 64-scale block, whose
+    full matrix would need 17 GB.
     """
+
+    max_elements = 1 << 24
 
     def __init__(self, channels: int) -> None:
         super().__init__()
@@ -155,8 +163,14 @@ class NonLocalBlock(nn.Module):
         theta = self.theta(x).flatten(2).transpose(1, 2)  # (B, HW, C/2)
         phi = self.phi(x).flatten(2)  # (B, C/2, HW)
         g = self.g(x).flatten(2).transpose(1, 2)  # (B, HW, C/2)
-        attention = torch.softmax(theta @ phi, dim=-1)  # (B, HW, HW)
-        y = (attention @ g).transpose(1, 2).reshape(b, -1, h, w)
+        n = h * w
+        if n * n <= self.max_elements:
+            attended = torch.softmax(theta @ phi, dim=-1) @ g  # (B, HW, HW) @ (B, HW, C/2)
+        else:
+            step = max(1, self.max_elements // n)
+            rows = [theta[:, i : i + step] for i in range(0, n, step)]
+            attended = torch.cat([torch.softmax(r @ phi, dim=-1) @ g for r in rows], dim=1)
+        y = attended.transpose(1, 2).reshape(b, -1, h, w)
         return x + self.out(y)
 
 
