@@ -1,0 +1,225 @@
+"""The learned CALC-style descriptor (``deep.md`` §1) as a registered plug-in: ``"calc"``.
+
+A frame (``uint8`` luma, any size) is resized to 160 × 120 (``INTER_AREA`` when shrinking),
+scaled to [0, 1] and run through the trained encoder (:class:`tubeloc.nn.calc.CalcEncoder`); the
+1 064 outputs are L2-normalized and compared by cosine distance (``1 − q · p``, the matchers'
+``"cosine"`` metric; ``deep.md`` §1's similarity is ``C(a, b) = a · b = 1 − distance``).
+
+Weights: a shipped model name (``"ours"``: trained with the full pairs of ``deep.md`` §2;
+``"warp"``: CALC-style perspective warps only; see ``docs/models/calc_*.md``) or a path to a
+``.pt`` encoder file (:func:`tubeloc.nn.weights.save_encoder`, or a training checkpoint) or an
+``.onnx`` export. Nothing is loaded in the constructor: the model loads on first use.
+
+Backends: ``"onnxruntime"`` (default: measured faster on one thread, see
+``benchmarks/calc_timing.py``) or ``"torch"``. ONNX Runtime with a ``.pt`` file exports the
+encoder in memory first (needs torch); the torch backend needs a ``.pt`` file.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from tubeloc.describe import DESCRIPTORS
+from tubeloc.describe.base import DescriptorBase
+from tubeloc.describe.lowres import check_luma, resize_to
+from tubeloc.errors import ConfigError, DataError
+
+__all__ = ["CalcConfig", "CalcDescriptor", "check_onnx_input", "ort_session"]
+
+INPUT_SIZE = (160, 120)  # (width, height) of the encoder input (deep.md §1)
+DIM = 1064  # 4 x 14 x 19 (deep.md §1)
+
+
+@dataclass(frozen=True)
+class CalcConfig:
+    """The learned descriptor (``deep.md`` §1)."""
+
+    # shipped model name ("ours": full deep.md §2 pairs; "warp": CALC-style warps only) or a
+    # path to a .pt encoder / training checkpoint or an .onnx export.
+    weights: str = "ours"
+    # inference engine: "onnxruntime" or "torch"; default chosen by measurement (one thread,
+    # 120x160 frame: see benchmarks/calc_timing.py and docs/_drafts/calc.md).
+    backend: Literal["onnxruntime", "torch"] = "onnxruntime"
+    # CPU threads of the engine (1 = the real-time budget of one core, the project's target).
+    threads: int = 1
+    # frames per engine call in describe_batch (not published; any value gives the same result).
+    batch: int = 32
+    # histogram-equalize the 160x120 luma before scaling to [0, 1]. Not in the source (its input
+    # is the plain image, deep.md §1), so off by default; an option because it helps across
+    # illumination: on training-side places (GardensPoint 60-99, day_right -> night_right,
+    # recall@1 within 2 frames) it raised an early calc_ours from 0.12 to 0.23 and an untrained
+    # encoder from 0.15 to 0.40 (see docs/_drafts/calc.md).
+    equalize: bool = False
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("onnxruntime", "torch"):
+            raise ValueError(f"backend must be 'onnxruntime' or 'torch', got {self.backend!r}")
+        if self.threads < 1 or self.batch < 1:
+            raise ValueError(f"threads and batch must be >= 1, got {self.threads}, {self.batch}")
+
+
+def ort_session(model: str | bytes, threads: int) -> Any:
+    """An ONNX Runtime CPU session with ``threads`` intra-op threads (sequential execution)."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.log_severity_level = 3
+    try:
+        return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # ORT raises its own types on bad files
+        what = "the model" if isinstance(model, bytes) else model
+        raise DataError(f"{what}: not a loadable ONNX model ({str(exc).splitlines()[0]})") from None
+
+
+def check_onnx_input(session: Any, expected: tuple[int, ...], where: str) -> str:
+    """Check the session's single input against ``expected = (c, h, w)`` (NCHW, any batch).
+
+    Returns:
+        the input's name.
+
+    Raises:
+        DataError: naming the expected and the declared shape.
+    """
+    inputs = session.get_inputs()
+    if len(inputs) != 1:
+        raise DataError(f"{where}: model has {len(inputs)} inputs, expected 1 image input")
+    shape = list(inputs[0].shape)
+    ok = len(shape) == len(expected) + 1 and all(
+        not isinstance(d, int) or d in (e, -1) for d, e in zip(shape[1:], expected, strict=True)
+    )
+    batch = shape[0] if shape else None
+    if ok and isinstance(batch, int) and batch not in (1, -1):
+        ok = False
+    if not ok:
+        want = ", ".join(str(e) for e in expected)
+        raise DataError(
+            f"{where}: model input {inputs[0].name!r} has shape {shape}, expected (n, {want})"
+        )
+    return str(inputs[0].name)
+
+
+@DESCRIPTORS.register("calc", CalcConfig)
+class CalcDescriptor(DescriptorBase):
+    """Learned CALC-style descriptor: 1 064 L2-normalized values, cosine distance (deep.md §1)."""
+
+    metric = "cosine"
+
+    def __init__(self, config: CalcConfig) -> None:
+        super().__init__(config)
+        self.dim = DIM
+        self.dtype = np.dtype(np.float32)
+        self._run: Any = None
+        self._lock = threading.Lock()
+        self.source: str = ""  # the weights file in use, once loaded
+
+    # --- loading (first use only) --------------------------------------------------------------
+    def _load(self) -> Any:
+        if self._run is not None:
+            return self._run
+        with self._lock:
+            if self._run is None:
+                self._run = self._make_runner()
+        return self._run
+
+    def _make_runner(self) -> Any:
+        from tubeloc.nn.weights import SHIPPED, resolve_weights
+
+        cfg = self.config
+        name = cfg.weights
+        is_onnx = name not in SHIPPED and Path(name).suffix.lower() == ".onnx"
+        if cfg.backend == "torch":
+            if is_onnx:
+                raise ConfigError(
+                    f"calc backend 'torch' needs .pt weights, got {name!r} "
+                    "(use --set calc.backend=onnxruntime)"
+                )
+            return self._torch_runner(resolve_weights(name, ".pt"))
+        if is_onnx:
+            path = resolve_weights(name, ".onnx")
+            self.source = str(path)
+            session = ort_session(str(path), cfg.threads)
+        elif name in SHIPPED:
+            path = resolve_weights(name, ".onnx")
+            self.source = str(path)
+            session = ort_session(str(path), cfg.threads)
+        else:  # a user's .pt: export it in memory
+            from tubeloc.nn.export import onnx_bytes
+            from tubeloc.nn.weights import load_encoder
+
+            path = resolve_weights(name, ".pt")
+            encoder, _ = load_encoder(path)
+            self.source = str(path)
+            session = ort_session(onnx_bytes(encoder), cfg.threads)
+        input_name = check_onnx_input(session, (1, INPUT_SIZE[1], INPUT_SIZE[0]), self.source)
+
+        def run(x: np.ndarray) -> np.ndarray:
+            return np.asarray(session.run(None, {input_name: x})[0])
+
+        return run
+
+    def _torch_runner(self, path: Path) -> Any:
+        import torch
+
+        from tubeloc.nn.weights import load_encoder
+
+        encoder, _ = load_encoder(path)
+        self.source = str(path)
+        threads = self.config.threads
+
+        def run(x: np.ndarray) -> np.ndarray:
+            if torch.get_num_threads() != threads:
+                torch.set_num_threads(threads)
+            with torch.inference_mode():
+                return np.asarray(encoder(torch.from_numpy(x)).numpy())
+
+        return run
+
+    # --- description ---------------------------------------------------------------------------
+    def preprocess(self, frames: list[np.ndarray]) -> np.ndarray:
+        """Luma frames → the encoder input ``(n, 1, 120, 160) float32`` in [0, 1]."""
+        import cv2
+
+        out = np.empty((len(frames), 1, INPUT_SIZE[1], INPUT_SIZE[0]), np.float32)
+        for k, frame in enumerate(frames):
+            small = resize_to(check_luma(frame), INPUT_SIZE)
+            if self.config.equalize:
+                small = cv2.equalizeHist(np.ascontiguousarray(small))
+            np.multiply(small, np.float32(1.0 / 255.0), out=out[k, 0])
+        return out
+
+    def _describe(self, frames: list[np.ndarray]) -> np.ndarray:
+        x = self.preprocess(frames)  # validates the frames before anything is loaded
+        run = self._load()
+        raw = np.asarray(run(x), np.float32).reshape(len(frames), -1)
+        if raw.shape[1] != DIM:
+            raise DataError(
+                f"calc weights {self.source}: the model gives {raw.shape[1]} values, expected {DIM}"
+            )
+        norm = np.maximum(np.linalg.norm(raw, axis=1, keepdims=True), np.float32(1e-12))
+        return raw / norm
+
+    def describe(self, frame: np.ndarray) -> np.ndarray:
+        """Descriptor of one ``(h, w) uint8`` frame → ``(1064,) float32``, unit length."""
+        return self._describe([frame])[0]
+
+    def describe_batch(self, frames: Any) -> np.ndarray:
+        """Descriptors of many frames → ``(n, 1064) float32`` (``config.batch`` per call)."""
+        rows: list[np.ndarray] = []
+        chunk: list[np.ndarray] = []
+        for frame in frames:
+            chunk.append(frame)
+            if len(chunk) == self.config.batch:
+                rows.append(self._describe(chunk))
+                chunk = []
+        if chunk:
+            rows.append(self._describe(chunk))
+        return np.concatenate(rows) if rows else np.zeros((0, DIM), np.float32)

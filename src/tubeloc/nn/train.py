@@ -1,0 +1,420 @@
+"""Self-supervised training of the CALC-style autoencoder (``deep.md`` §1–2).
+
+Loop: every step draws a batch of pairs (:mod:`tubeloc.nn.pairs`), computes the HOG targets of
+the partners (:mod:`tubeloc.nn.hog_target`), and minimizes CALC's Euclidean loss
+``1/(2n) Σ ‖decoder(encoder(x)) − hog(y)‖²`` (Caffe's ``EuclideanLoss``). Each epoch ends with
+the validation recall@1 of the encoder on held-out places (:func:`validation_recall`).
+
+Reproducibility: the weights start from ``torch.manual_seed(seed)``; the image order of epoch
+``e`` comes from ``default_rng([seed, e])`` and the pairs of step ``s`` of it from
+``default_rng([seed, e, s])``, so a resumed run draws exactly what the uninterrupted run would
+have drawn, and on the CPU the resumed weights equal the uninterrupted ones bit for bit.
+Checkpoints (``checkpoint.pt``: model, optimizer, position, history, config) are written
+temp-then-rename every ``checkpoint_every`` steps and at every epoch end, so an interruption
+never leaves a corrupt one.
+
+Outputs in ``out``: ``config.json`` (resolved config, seed, data summary, versions),
+``checkpoint.pt``, ``history.json`` (loss per step window, validation per epoch),
+``encoder.pt`` (last), ``encoder_best.pt`` (best validation recall@1).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from tubeloc.errors import ConfigError, DataError
+from tubeloc.nn.data import STORE_SIZE, TrainingData, load_sources
+from tubeloc.nn.pairs import PairConfig, PairSampler, make_pair
+
+log = logging.getLogger(__name__)
+
+__all__ = ["TrainConfig", "TrainResult", "encode", "train", "validation_recall"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Settings of ``tubeloc train descriptor``."""
+
+    # passes over the training images; source (CALC): ~42 epochs of Places365. Ours: small data,
+    # many augmented passes; not published for the source's fine-tuning.
+    epochs: int = 30
+    # images per step; source (CALC): 256. Ours: 64 (a CPU step of 256 takes ~8 s here).
+    batch: int = 64
+    # "sgd" (CALC: lr 0.0009, momentum 0.9, weight decay 0.0005) or "adam". Default adam: at
+    # our scale (a few thousand steps on a CPU) SGD at CALC's rate barely leaves the start
+    # (not published for the source's fine-tuning; our choice).
+    optimizer: Literal["adam", "sgd"] = "adam"
+    # learning rate; CALC's SGD: 0.0009. Adam: 3e-4 (our choice).
+    lr: float = 3e-4
+    # SGD momentum; source (CALC): 0.9.
+    momentum: float = 0.9
+    # L2 weight decay; source (CALC): 0.0005.
+    weight_decay: float = 5e-4
+    # training pairs: "full" (deep.md §2) or "warp" (CALC-style).
+    augment: Literal["full", "warp"] = "full"
+    # largest inward corner move of the warp (fraction of the side); source (CALC): 1/4.
+    max_shift: float = 0.25
+    # gamma range of eq. 3.26; source: [0.1, 2.5].
+    gamma_range: tuple[float, float] = (0.1, 2.5)
+    # share of the places of each source held out for validation (not published; our choice).
+    val_fraction: float = 0.1
+    # validation: a match is right within this many positions along its source (our choice,
+    # the tolerance VPR-Bench uses on GardensPoint: +-2).
+    val_tolerance: int = 2
+    # steps between checkpoints (and an epoch end always writes one).
+    checkpoint_every: int = 50
+    # stop after this many steps in total (0 = run all epochs); a later --resume continues.
+    max_steps: int = 0
+    # stop after this many minutes of this run (0 = no limit); a later --resume continues.
+    max_minutes: float = 0.0
+    # torch CPU threads (1 keeps a shared machine usable).
+    threads: int = 1
+    # "auto" = CUDA when present, else CPU; or "cpu" / "cuda".
+    device: str = "auto"
+    # HOG target backend: "opencv" (measured faster) or "numpy".
+    hog_backend: Literal["opencv", "numpy"] = "opencv"
+    # random seed of weights, order, pairs.
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch < 1:
+            raise ConfigError(f"epochs and batch must be >= 1, got {self.epochs}, {self.batch}")
+        if self.optimizer not in ("adam", "sgd"):
+            raise ConfigError(f"optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
+        if not self.lr > 0:
+            raise ConfigError(f"lr must be > 0, got {self.lr}")
+        if self.checkpoint_every < 1 or self.threads < 1:
+            raise ConfigError("checkpoint_every and threads must be >= 1")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ConfigError(f"device must be auto, cpu or cuda, got {self.device!r}")
+        self.pairs  # noqa: B018  # builds (and so validates) the pair settings
+
+    @property
+    def pairs(self) -> PairConfig:
+        return PairConfig(self.augment, self.max_shift, tuple(self.gamma_range))  # type: ignore[arg-type]
+
+
+@dataclass
+class TrainResult:
+    """What a training run produced."""
+
+    out: Path
+    steps: int
+    finished: bool  # all epochs done (False: stopped by max_steps / max_minutes)
+    history: dict[str, Any]
+    encoder: Path | None
+    best_encoder: Path | None
+
+
+def encode(encoder: Any, images: np.ndarray, device: str = "cpu", batch: int = 128) -> np.ndarray:
+    """L2-normalized descriptors of ``(n, 120, 160) uint8`` images → ``(n, 1064) float32``."""
+    import torch
+
+    out = np.empty((len(images), 1064), np.float32)
+    encoder.eval()
+    with torch.inference_mode():
+        for start in range(0, len(images), batch):
+            x = torch.from_numpy(images[start : start + batch]).to(device).float().div_(255.0)
+            out[start : start + batch] = encoder(x[:, None]).cpu().numpy()
+    norm = np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+    return out / norm
+
+
+def _validation_set(val: TrainingData, config: TrainConfig) -> dict[str, np.ndarray]:
+    """References (member 0 of each held-out place) and queries (its other recordings; for a
+    place seen once, a fixed random §2 transform of it)."""
+    import cv2
+
+    size = config.pairs.output_size
+    small = np.stack([cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in val.images])
+    ref = np.flatnonzero(val.member == 0)
+    multi = np.flatnonzero(val.member > 0)
+    has_partner = np.isin(val.place[ref], val.place[multi])
+    single = ref[~has_partner]
+    rng = np.random.default_rng([config.seed, 7919])
+    full = PairConfig("full", config.max_shift, tuple(config.gamma_range))  # type: ignore[arg-type]
+    made = [make_pair(val.images[i], val.images[i], full, rng)[0] for i in single]
+    queries = np.concatenate([small[multi], np.stack(made)]) if made else small[multi]
+    q_index = np.concatenate([multi, single])
+    return {
+        "ref_images": small[ref],
+        "ref_source": val.source[ref],
+        "ref_position": val.position[ref],
+        "query_images": queries,
+        "query_source": val.source[q_index],
+        "query_position": val.position[q_index],
+    }
+
+
+def validation_recall(
+    encoder: Any, vset: dict[str, np.ndarray], tolerance: int, device: str = "cpu"
+) -> tuple[float, float]:
+    """Recall@1 of the encoder on a validation set (right = same source, |Δposition| ≤ tol).
+
+    Returns:
+        ``(recall@1, active)``: ``active`` = share of descriptor values > 0 (a dead encoder,
+        all ReLUs at 0, shows as 0).
+    """
+    if len(vset["query_images"]) == 0 or len(vset["ref_images"]) == 0:
+        return math.nan, math.nan
+    ref = encode(encoder, vset["ref_images"], device)
+    query = encode(encoder, vset["query_images"], device)
+    best = np.argmax(query @ ref.T, axis=1)
+    right = (vset["ref_source"][best] == vset["query_source"]) & (
+        np.abs(vset["ref_position"][best] - vset["query_position"]) <= tolerance
+    )
+    return float(right.mean()), float((ref > 0).mean())
+
+
+def _versions() -> dict[str, str]:
+    import torch
+
+    from tubeloc import __version__
+
+    return {"tubeloc": __version__, "torch": torch.__version__, "numpy": np.__version__}
+
+
+def _save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    import torch
+
+    from tubeloc.fsutil import atomic_path
+
+    with atomic_path(path, overwrite=True) as tmp:
+        torch.save(payload, tmp)
+
+
+def train(
+    data: list[str] | TrainingData,
+    out: str | Path,
+    config: TrainConfig | None = None,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: Callable[[int, int, float], None] | None = None,
+    callback: Callable[[int, float], None] | None = None,
+) -> TrainResult:
+    """Train the autoencoder; see the module docstring for outputs and reproducibility.
+
+    Args:
+        data: source specs (:func:`tubeloc.nn.data.load_sources`) or loaded data.
+        out: output folder.
+        config: settings (defaults: :class:`TrainConfig`).
+        resume: continue from ``out/checkpoint.pt`` (its config must match, except the stop
+            limits ``epochs``, ``max_steps``, ``max_minutes``, ``threads``, ``device``).
+        overwrite: allow a fresh run into a folder that already holds a run.
+        progress: ``progress(step, total_steps, loss)`` after every step (e.g. a tqdm bar).
+        callback: ``callback(step, loss)`` after every step and its checkpoint (tests use it to
+            interrupt a run).
+
+    Raises:
+        ConfigError: bad settings; resuming with another config; a fresh run over an existing
+            one without ``overwrite``.
+        DataError: no usable data, or a corrupt checkpoint.
+    """
+    import torch
+
+    from tubeloc.fsutil import write_text
+    from tubeloc.nn.calc import CalcAutoencoder
+    from tubeloc.nn.hog_target import hog_targets
+    from tubeloc.nn.weights import save_encoder
+
+    config = config or TrainConfig()
+    out = Path(out)
+    ckpt_path = out / "checkpoint.pt"
+    if not resume and ckpt_path.exists() and not overwrite:
+        raise ConfigError(f"{out} already holds a training run (use --resume or --overwrite)")
+    if resume and not ckpt_path.is_file():
+        raise ConfigError(f"nothing to resume: {ckpt_path} does not exist")
+    torch.set_num_threads(config.threads)
+    device = "cuda" if config.device == "auto" and torch.cuda.is_available() else config.device
+    if device == "auto":
+        device = "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device 'cuda' asked for but torch sees no CUDA device")
+
+    loaded = data if isinstance(data, TrainingData) else load_sources(list(data), STORE_SIZE)
+    train_set, val_set = loaded.split(config.val_fraction)
+    if len(train_set) < config.batch:
+        raise DataError(
+            f"only {len(train_set)} training images after the validation split; need at least "
+            f"one batch ({config.batch})"
+        )
+    groups = train_set.groups()
+    sampler = PairSampler(list(train_set.images), groups, config.pairs)
+    vset = _validation_set(val_set, config) if len(val_set) else None
+    steps_per_epoch = len(train_set) // config.batch
+    total_steps = steps_per_epoch * config.epochs
+    if config.max_steps:
+        total_steps = min(total_steps, config.max_steps)
+
+    torch.manual_seed(config.seed)
+    model = CalcAutoencoder().to(device)
+    if config.optimizer == "adam":
+        optimizer: torch.optim.Optimizer = torch.optim.Adam(
+            model.parameters(), lr=config.lr, weight_decay=config.weight_decay
+        )
+    else:
+        optimizer = torch.optim.SGD(
+            model.parameters(),
+            lr=config.lr,
+            momentum=config.momentum,
+            weight_decay=config.weight_decay,
+        )
+    # the decoder starts at the mean HOG of a fixed sample of pairs (CalcDecoder.init_output)
+    init_rng = np.random.default_rng([config.seed, 104729])
+    sample = init_rng.choice(len(train_set), size=min(len(train_set), 256), replace=False)
+    mean_hog = hog_targets(sampler.batch(sample, init_rng)[1], config.hog_backend).mean(axis=0)
+    model.decoder.init_output(torch.from_numpy(mean_hog).to(device))
+    cfg_dict = dataclasses.asdict(config)
+    limits = {"epochs", "max_steps", "max_minutes", "threads", "device"}
+    history: dict[str, Any] = {"loss": [], "val": []}
+    step = 0
+    best = -1.0
+    if resume:
+        try:
+            ckpt = torch.load(ckpt_path, map_location=device, weights_only=True)
+        except Exception as exc:
+            raise DataError(
+                f"{ckpt_path}: unreadable checkpoint ({exc.__class__.__name__})"
+            ) from None
+        old = dict(ckpt["config"])
+        diff = sorted(
+            k
+            for k in cfg_dict
+            if k not in limits and json.dumps(old.get(k)) != json.dumps(cfg_dict[k])
+        )
+        if diff:
+            raise ConfigError(
+                f"cannot resume {out} with other settings: {', '.join(diff)} differ "
+                f"(checkpoint {diff[0]}={old.get(diff[0])!r}, now {cfg_dict[diff[0]]!r})"
+            )
+        if int(ckpt["n_train"]) != len(train_set):
+            raise ConfigError(
+                f"cannot resume {out}: the data changed ({ckpt['n_train']} training images in "
+                f"the checkpoint, {len(train_set)} now)"
+            )
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        step = int(ckpt["step"])
+        history = json.loads(ckpt["history"])
+        best = float(ckpt["best"])
+    run_info = {
+        "config": cfg_dict,
+        "seed": config.seed,
+        "device": device,
+        "data": loaded.sources,
+        "skipped_images": loaded.skipped,
+        "train_images": len(train_set),
+        "train_places": len(np.unique(train_set.place)),
+        "val_images": len(val_set),
+        "steps_per_epoch": steps_per_epoch,
+        "versions": _versions(),
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    write_text(out / "config.json", json.dumps(run_info, indent=2) + "\n", overwrite=True)
+
+    wall_before = float(history.get("wall_s", 0.0))
+
+    def checkpoint() -> None:
+        history["wall_s"] = wall_before + time.perf_counter() - t_start
+        _save_checkpoint(
+            ckpt_path,
+            {
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "step": step,
+                "config": cfg_dict,
+                "n_train": len(train_set),
+                "history": json.dumps(history),
+                "best": best,
+            },
+        )
+
+    meta_base = {"data": loaded.sources, "config": cfg_dict, "device": device}
+    t_start = time.perf_counter()
+    window: list[float] = []
+    model.train()
+    while step < total_steps:
+        epoch, in_epoch = divmod(step, steps_per_epoch)
+        order = np.random.default_rng([config.seed, epoch]).permutation(len(train_set))
+        index = order[in_epoch * config.batch : (in_epoch + 1) * config.batch]
+        rng = np.random.default_rng([config.seed, epoch, in_epoch])
+        inputs, partners = sampler.batch(index, rng)
+        targets = hog_targets(partners, config.hog_backend)
+        x = torch.from_numpy(inputs).to(device).float().div_(255.0)[:, None]
+        y = torch.from_numpy(targets).to(device)
+        model.train()
+        loss = 0.5 * ((model(x) - y) ** 2).sum(dim=1).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        step += 1
+        value = float(loss.detach())
+        window.append(value)
+        if len(window) == 10 or step == total_steps:
+            history["loss"].append({"step": step, "loss": float(np.mean(window))})
+            window = []
+        epoch_end = step % steps_per_epoch == 0
+        if epoch_end:
+            recall, active = (
+                validation_recall(model.encoder, vset, config.val_tolerance, device)
+                if vset
+                else (math.nan, math.nan)
+            )
+            history["val"].append(
+                {
+                    "epoch": step // steps_per_epoch,
+                    "step": step,
+                    "recall_at_1": recall,
+                    "active": active,
+                    "wall_s": wall_before + time.perf_counter() - t_start,
+                }
+            )
+            log.info(
+                "epoch %d: loss %.4f, val recall@1 %.3f, active %.3f",
+                step // steps_per_epoch,
+                value,
+                recall,
+                active,
+            )
+            if active == 0:
+                log.warning("the encoder is dead (every descriptor value is 0): lower the lr")
+            meta = {**meta_base, "step": step, "val_recall_at_1": recall}
+            save_encoder(out / "encoder.pt", model.encoder, meta, overwrite=True)
+            if not math.isnan(recall) and recall > best:
+                best = recall
+                save_encoder(out / "encoder_best.pt", model.encoder, meta, overwrite=True)
+            model.train()
+        if epoch_end or step % config.checkpoint_every == 0 or step == total_steps:
+            checkpoint()
+        if progress is not None:
+            progress(step, total_steps, value)
+        if callback is not None:
+            callback(step, value)
+        if config.max_minutes and (time.perf_counter() - t_start) > 60 * config.max_minutes:
+            if step % config.checkpoint_every and not epoch_end:
+                checkpoint()
+            break
+    history["wall_s"] = wall_before + time.perf_counter() - t_start
+    write_text(out / "history.json", json.dumps(history, indent=2) + "\n", overwrite=True)
+    finished = step >= steps_per_epoch * config.epochs
+    if not (out / "encoder.pt").exists() or not finished:
+        save_encoder(out / "encoder.pt", model.encoder, {**meta_base, "step": step}, overwrite=True)
+    return TrainResult(
+        out,
+        step,
+        finished,
+        history,
+        out / "encoder.pt",
+        out / "encoder_best.pt" if (out / "encoder_best.pt").exists() else None,
+    )

@@ -1,0 +1,104 @@
+"""Encoder weight files: save, load (with an architecture check), shipped model names.
+
+Format: ``torch.save`` of ``{"format": "tubeloc.calc-encoder", "version": 1, "state_dict":
+{name: tensor}, "meta": {...}}`` (``meta``: JSON-able facts about the training), loaded with
+``weights_only=True``. Shipped models live in ``tubeloc/weights/calc_<name>.pt`` (+ ``.onnx``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from tubeloc.errors import ConfigError, DataError
+
+__all__ = ["FORMAT", "SHIPPED", "load_encoder", "resolve_weights", "save_encoder", "weights_dir"]
+
+FORMAT = "tubeloc.calc-encoder"
+SHIPPED = ("ours", "warp")  # calc_ours: full §2 pairs; calc_warp: CALC-style warps only
+
+
+def weights_dir() -> Path:
+    """The package folder of shipped weights."""
+    return Path(__file__).resolve().parent.parent / "weights"
+
+
+def resolve_weights(name_or_path: str, suffix: str) -> Path:
+    """A shipped model name (``"ours"``, ``"warp"``) or a path → an existing file.
+
+    Args:
+        name_or_path: shipped name or a ``.pt`` / ``.onnx`` path.
+        suffix: ``".pt"`` or ``".onnx"``: which file of a shipped model is wanted.
+
+    Raises:
+        ConfigError: an empty name; DataError: the file does not exist.
+    """
+    if not name_or_path:
+        raise ConfigError("calc.weights is empty: give a shipped model name or a .pt/.onnx path")
+    if name_or_path in SHIPPED:
+        path = weights_dir() / f"calc_{name_or_path}{suffix}"
+        if not path.is_file():
+            raise DataError(f"shipped calc model {name_or_path!r} is missing its file {path}")
+        return path
+    path = Path(name_or_path).expanduser()
+    if not path.is_file():
+        raise DataError(
+            f"calc weights {name_or_path!r}: no such file (shipped names: {', '.join(SHIPPED)})"
+        )
+    return path
+
+
+def save_encoder(path: str | Path, encoder: Any, meta: dict[str, Any], overwrite: bool) -> Path:
+    """Write an encoder's weights atomically (see module docstring)."""
+    import torch
+
+    from tubeloc.fsutil import atomic_path
+
+    state = {k: v.detach().cpu().clone() for k, v in encoder.state_dict().items()}
+    payload = {"format": FORMAT, "version": 1, "state_dict": state, "meta": meta}
+    with atomic_path(path, overwrite) as tmp:
+        torch.save(payload, tmp)
+    return Path(path)
+
+
+def load_encoder(path: str | Path) -> tuple[Any, dict[str, Any]]:
+    """Load a :class:`~tubeloc.nn.calc.CalcEncoder` from a weights file (or a checkpoint).
+
+    Returns:
+        ``(encoder in eval mode on the CPU, meta)``.
+
+    Raises:
+        DataError: unreadable file, another format, or the wrong architecture (naming the
+            parameter, the expected and the found shape).
+    """
+    import torch
+
+    from tubeloc.nn.calc import CalcEncoder, check_encoder_state
+
+    p = Path(path)
+    try:
+        payload = torch.load(p, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise DataError(f"weights file not found: {p}") from None
+    except Exception as exc:  # torch raises many kinds on a corrupt file
+        raise DataError(
+            f"{p}: not a readable torch weights file ({exc.__class__.__name__})"
+        ) from None
+    meta: dict[str, Any] = {}
+    if isinstance(payload, dict) and payload.get("format") == FORMAT:
+        state, meta = payload["state_dict"], dict(payload.get("meta", {}))
+    elif isinstance(payload, dict) and "model" in payload and "optimizer" in payload:
+        # a training checkpoint: take the encoder half of the autoencoder
+        state = {
+            k[len("encoder.") :]: v for k, v in payload["model"].items() if k.startswith("encoder.")
+        }
+        meta = {"from_checkpoint": str(p), "step": payload.get("step")}
+    elif isinstance(payload, dict) and all(hasattr(v, "shape") for v in payload.values()):
+        state = payload  # a bare state dict
+    else:
+        raise DataError(f"{p}: not a CALC encoder weights file (format {FORMAT!r} expected)")
+    check_encoder_state(state, str(p))
+    encoder = CalcEncoder()
+    encoder.load_state_dict(state)
+    encoder.eval()
+    return encoder, meta

@@ -1,0 +1,117 @@
+"""``tubeloc train pairs|descriptor|export`` through ``main()``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+pytest.importorskip("onnxruntime")
+
+from tubeloc.cli import main
+
+
+@pytest.fixture
+def folder(tmp_path: Path, rng: np.random.Generator) -> Path:
+    out = tmp_path / "imgs"
+    out.mkdir()
+    for k in range(10):
+        noise = rng.integers(0, 256, (60, 80), dtype=np.uint8)
+        cv2.imwrite(str(out / f"f{k:02d}.png"), cv2.resize(noise, (320, 240)))
+    (out / "bad.png").write_bytes(b"not a png")
+    return out
+
+
+def test_pairs_writes_png_grids(folder: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "pairs"
+    assert (
+        main(
+            [
+                "train",
+                "pairs",
+                "--data",
+                str(folder),
+                "--show",
+                "5",
+                "--per-grid",
+                "3",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+    grids = sorted(out.glob("pairs_*.png"))
+    assert len(grids) == 2
+    image = cv2.imread(str(grids[0]), cv2.IMREAD_GRAYSCALE)
+    assert image.shape == (3 * 120 + 2 * 4, 2 * 160 + 4)
+    # the same seed draws the same pairs; existing files are not replaced without --overwrite
+    assert (
+        main(
+            [
+                "train",
+                "pairs",
+                "--data",
+                str(folder),
+                "--show",
+                "5",
+                "--per-grid",
+                "3",
+                "--out",
+                str(out),
+            ]
+        )
+        == 1
+    )
+    assert "exists" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_descriptor_then_resume_then_export(folder: Path, tmp_path: Path, capsys) -> None:
+    run = tmp_path / "run"
+    args = [
+        "train",
+        "descriptor",
+        "--data",
+        str(folder),
+        "--out",
+        str(run),
+        "--batch",
+        "2",
+        "--epochs",
+        "2",
+        "--max-steps",
+        "2",
+        "--val-fraction",
+        "0.2",
+        "-q",
+    ]
+    assert main(args) == 0
+    assert "stopped (resume with --resume) after 2 steps" in capsys.readouterr().out
+    info = json.loads((run / "config.json").read_text())
+    assert info["skipped_images"] == 1 and info["config"]["max_steps"] == 2
+    assert main(args) == 2  # a second fresh run into the same folder is refused
+    assert "already holds a training run" in capsys.readouterr().err
+    resumed = [
+        a if a != "2" or i != args.index("--max-steps") + 1 else "5" for i, a in enumerate(args)
+    ]
+    assert main([*resumed, "--resume"]) == 0
+    assert "after 5 steps" in capsys.readouterr().out  # 9 usable images: 7 train, 3 steps/epoch
+    onnx_path = tmp_path / "enc.onnx"
+    assert main(["train", "export", str(run / "encoder.pt"), "--out", str(onnx_path)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["max_abs_diff"] < 1e-4 and onnx_path.is_file()
+
+
+def test_missing_data_is_a_one_line_error(tmp_path: Path, capsys) -> None:
+    code = main(
+        ["train", "descriptor", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "run")]
+    )
+    assert code == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no such folder or manifest" in err[0]
+    assert main(["train", "descriptor", "--data", "synth:nosuch", "--out", str(tmp_path)]) == 2

@@ -1,0 +1,73 @@
+"""The CALC-style network: shapes pinned by the spec, gradients, architecture checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from tubeloc.errors import DataError  # noqa: E402
+from tubeloc.nn.calc import (  # noqa: E402
+    DESCRIPTOR_DIM,
+    HOG_DIM,
+    CalcAutoencoder,
+    CalcEncoder,
+    check_encoder_state,
+)
+
+
+def test_descriptor_is_1064_and_hog_3648() -> None:
+    assert DESCRIPTOR_DIM == 1064 == 4 * 14 * 19
+    model = CalcAutoencoder()
+    x = torch.rand(2, 1, 120, 160)
+    code = model.encoder(x)
+    assert code.shape == (2, 1064)
+    assert model(x).shape == (2, HOG_DIM) == (2, 3648)
+
+
+def test_intermediate_sizes_use_ceil_mode_pooling() -> None:
+    enc = CalcEncoder()
+    x = torch.rand(1, 1, 120, 160)
+    a = enc.pool1(torch.relu(enc.conv1(x)))
+    assert a.shape[2:] == (31, 41)
+    b = enc.pool2(torch.relu(enc.conv2(enc.norm1(a))))
+    assert b.shape[2:] == (16, 21)
+    assert enc.conv3(b).shape[1:] == (4, 14, 19)
+
+
+def test_decoder_output_is_a_sigmoid() -> None:
+    with torch.no_grad():
+        out = CalcAutoencoder()(torch.rand(3, 1, 120, 160))
+    assert float(out.min()) > 0.0 and float(out.max()) < 1.0
+
+
+def test_one_backward_step_reaches_every_parameter() -> None:
+    torch.manual_seed(0)
+    model = CalcAutoencoder()
+    loss = ((model(torch.rand(2, 1, 120, 160)) - torch.rand(2, 3648)) ** 2).sum()
+    loss.backward()
+    for name, p in model.named_parameters():
+        assert p.grad is not None and float(p.grad.abs().sum()) > 0, name
+
+
+def test_wrong_architecture_names_expected_and_found_shapes() -> None:
+    state = {k: v.clone() for k, v in CalcEncoder().state_dict().items()}
+    state["conv2.weight"] = torch.zeros(64, 64, 4, 4)
+    with pytest.raises(DataError, match=r"conv2\.weight has shape \(64, 64, 4, 4\), expected"):
+        check_encoder_state(state, "w.pt")
+    del state["conv3.bias"]
+    with pytest.raises(DataError, match=r"missing conv3\.bias"):
+        check_encoder_state(state, "w.pt")
+
+
+def test_lrn_matches_caffe_formula() -> None:
+    """b = a / (1 + α/n Σ a²)^β over 5 neighbouring channels (Caffe's ACROSS_CHANNELS)."""
+    enc = CalcEncoder()
+    a = torch.rand(1, 7, 3, 3) * 4
+    got = enc.norm1(a).numpy()
+    x = a.numpy()
+    sq = np.pad(x**2, ((0, 0), (2, 2), (0, 0), (0, 0)))
+    window = sum(sq[:, i : i + 7] for i in range(5))
+    want = x / (1.0 + 1e-4 / 5 * window) ** 0.75
+    np.testing.assert_allclose(got, want, rtol=1e-5)
