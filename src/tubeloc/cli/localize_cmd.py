@@ -47,6 +47,8 @@ _FIELDS = (
     "ref_timestamp",
     "ref_lat",
     "ref_lon",
+    "tube",
+    "ratio",
 )
 
 
@@ -94,6 +96,9 @@ def run(args: argparse.Namespace) -> int:
             rec["ref_timestamp"] = _clean(float(route.frames.timestamp[row]))
             rec["ref_lat"] = _clean(float(route.frames.lat[row]))
             rec["ref_lon"] = _clean(float(route.frames.lon[row]))
+        # matcher-specific values (tubing: tube size, ratio-test value)
+        extra = getattr(m, "extra", None) or {}
+        rec.update({k: _clean(float(v)) for k, v in extra.items()})
         if args.format == "jsonl":
             stream.write(json.dumps(rec) + "\n")
         else:

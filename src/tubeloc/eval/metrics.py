@@ -474,3 +474,88 @@ def evaluate_method(
     out["n_answered"] = n_answered
     out["n_with_match"] = int(gt.has_match.sum())
     return out
+
+
+# ---- initialization precision (eval.md) ------------------------------------------------------
+
+# States of an answer given before a matcher has localized itself (``tubing`` while
+# initializing, FMPR's unknown-start "lost", sequence matchers' "warmup"); any other answered
+# state counts as initialized.
+UNINITIALIZED_STATES = frozenset(
+    {"initializing", "reinitializing", "warmup", "lost", "pending", "rejected"}
+)
+
+
+def is_initialized(match: Any) -> bool:
+    """Whether a :class:`~tubeloc.match.base.Match` is an initialized answer.
+
+    Answered (``ref_index >= 0``) in a state not in :data:`UNINITIALIZED_STATES`. Matchers
+    without an initialization phase (``nn``: state ``"matched"``) are initialized on their
+    first answer.
+    """
+    return bool(match.ref_index >= 0 and match.state not in UNINITIALIZED_STATES)
+
+
+def init_starts(gt: GroundTruth, n_starts: int, seed: int) -> np.ndarray:
+    """Seeded random start rows (sorted, distinct) among the queries that have a true match.
+
+    Returns ``(min(n_starts, n_with_match),) int64`` query rows (positions in ``gt``).
+    """
+    if n_starts < 0:
+        raise ValueError(f"n_starts must be >= 0, got {n_starts}")
+    pool = np.nonzero(gt.has_match)[0]
+    if pool.size == 0 or n_starts == 0:
+        return np.zeros(0, np.int64)
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(pool.size, size=min(n_starts, pool.size), replace=False)
+    return np.sort(pool[pick]).astype(np.int64)
+
+
+def initialization_metrics(
+    starts: np.ndarray,
+    answered_query: np.ndarray,
+    answered_ref: np.ndarray,
+    frames_needed: np.ndarray,
+    gt: GroundTruth,
+    tolerance: int = 5,
+) -> dict[str, Any]:
+    """Initialization precision and mean tube size (``eval.md``, source table 3.5).
+
+    Args:
+        starts: ``(S,) int64`` start query rows.
+        answered_query: ``(S,)`` query row of each run's first initialized answer, ``-1`` when
+            the run never initialized.
+        answered_ref: ``(S,)`` its reference frame index.
+        frames_needed: ``(S,)`` query frames fed until that answer (the tube size).
+        gt: ground truth over the query rows.
+        tolerance: frames; the source uses 5.
+
+    Returns:
+        ``init_precision`` (correct runs / S; a run that never initialized is a failure; None
+        without starts), ``init_frames`` (mean ``frames_needed`` over the runs that
+        initialized; None if none did) and ``init`` (per-run details).
+    """
+    tol = _check_tolerance(tolerance)
+    n = int(starts.shape[0])
+    correct = np.zeros(n, bool)
+    done = answered_query >= 0
+    if done.any():
+        rep = np.full(gt.n_query, -1, np.int64)
+        for i in np.nonzero(done)[0]:
+            rep[:] = -1
+            rep[answered_query[i]] = answered_ref[i]
+            ok = gt.is_correct(rep, tol)
+            correct[i] = bool(ok[answered_query[i]])
+    return {
+        "init_precision": float(correct.mean()) if n else None,
+        "init_frames": float(frames_needed[done].mean()) if done.any() else None,
+        "init": {
+            "tolerance": tol,
+            "starts": starts.tolist(),
+            "initialized": done.tolist(),
+            "correct": correct.tolist(),
+            "frames": frames_needed.tolist(),
+            "answered_query": answered_query.tolist(),
+            "answered_reference": answered_ref.tolist(),
+        },
+    }

@@ -21,7 +21,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ from tubeloc.errors import ConfigError, DataError
 from tubeloc.fsutil import atomic_dir
 from tubeloc.io.frames import FrameSource
 from tubeloc.io.groundtruth import GroundTruth
-from tubeloc.match import Match, create_matcher
+from tubeloc.match import MATCHERS, Match, create_matcher
 from tubeloc.route.build import unique_descriptors
 from tubeloc.route.builders import build_maps, builder_of
 
@@ -145,6 +145,9 @@ def evaluate(
     n_examples: int = 6,
     seed: int = 0,
     command: Sequence[str] | None = None,
+    init_starts: int = 10,
+    init_tolerance: int = 5,
+    init_max_frames: int | None = None,
 ) -> EvalRun:
     """Run ``methods`` on ``query`` against a map of ``reference``; metrics, plots, report.
 
@@ -156,6 +159,14 @@ def evaluate(
         tolerances: frame tolerances for the metrics (``eval.md``).
         out_dir: where to write the outputs; ``None`` computes metrics only.
         progress: ``progress(label, total) -> tick`` factory for progress bars.
+        init_starts: initialization precision (``eval.md``): this many seeded random start
+            frames (``seed``) among the query frames that have a true match; each method runs
+            again from each start with a fresh state (its unknown-start mode: a config field
+            ``start_index`` is set to ``None``) until its first *initialized* answer
+            (:func:`tubeloc.eval.metrics.is_initialized`), correct within ``init_tolerance``
+            frames. Adds ``init_precision``, ``init_frames`` and ``init`` to each method's
+            entry. 0 skips it.
+        init_max_frames: at most this many frames per start (``None``: to the sequence's end).
 
     Raises:
         ConfigError: unknown method/key, empty method list, bad tolerances.
@@ -211,6 +222,7 @@ def evaluate(
     answers: dict[str, list[Match]] = {name: [] for name in methods}
     extract_ms: dict[str, list[float]] = {d.key: [] for d in descs}
     match_ms: dict[str, list[float]] = {name: [] for name in methods}
+    stored: dict[str, list[np.ndarray]] = {d.key: [] for d in descs}
     tick = tick_factory("query", len(query))
     for frame in query:
         q_indices.append(frame.index)
@@ -220,6 +232,8 @@ def evaluate(
             t0 = time.perf_counter()
             described[d.key] = d.describe_query(frame.image)
             extract_ms[d.key].append((time.perf_counter() - t0) * 1e3)
+            if init_starts > 0:
+                stored[d.key].append(described[d.key])
         for name, m in matchers.items():
             t0 = time.perf_counter()
             ans = (
@@ -274,6 +288,23 @@ def evaluate(
             "descriptors": {d.name: config_to_dict(d.config) for d in m.descriptors},
         }
         entry["states"] = {s: states.count(s) for s in sorted(set(states))}
+        if init_starts > 0:
+            entry.update(
+                _initialization(
+                    name,
+                    overrides,
+                    maps[name],
+                    stored,
+                    query,
+                    q_indices,
+                    gt_sel,
+                    init_starts,
+                    init_tolerance,
+                    init_max_frames,
+                    seed,
+                    tick_factory,
+                )
+            )
         method_metrics[name] = entry
     ref_ms = {k: _median(np.asarray(v)) for k, v in ref_timings.items()}
     metrics: dict[str, Any] = {
@@ -320,6 +351,66 @@ def evaluate(
         )
     run.files = {k: Path(out_dir) / v.relative_to(tmp) for k, v in files.items()}
     return run
+
+
+def _initialization(
+    name: str,
+    overrides: Mapping[str, Mapping[str, Any]],
+    route_map: Any,
+    stored: Mapping[str, list[np.ndarray]],
+    query: FrameSource,
+    q_indices: list[int],
+    gt: GroundTruth,
+    n_starts: int,
+    tolerance: int,
+    max_frames: int | None,
+    seed: int,
+    progress: Callable[[str, int | None], Callable[[], None]] | None = None,
+) -> dict[str, Any]:
+    """Initialization precision of one method (see :func:`evaluate`, ``init_starts``).
+
+    Query descriptors come from the main pass (``stored``); methods that read the frame too
+    (FMPR) or run on several descriptors re-read the frames from ``query``.
+    """
+    from tubeloc.eval.metrics import init_starts as pick_starts
+    from tubeloc.eval.metrics import initialization_metrics, is_initialized
+
+    entry = MATCHERS.entry(name)
+    ov = {k: dict(v) for k, v in overrides.items()}
+    if "start_index" in {f.name for f in fields(entry.config_cls)}:
+        ov[name] = {**ov.get(name, {}), "start_index": None}
+    matcher = create_matcher(name, ov)
+    starts = pick_starts(gt, n_starts, seed)
+    tick = progress(f"init {name}", len(starts)) if progress and len(starts) else (lambda: None)
+    n_query = len(q_indices)
+    keys = [d.key for d in matcher.descriptors]
+    reads_frame = len(keys) != 1 or bool(getattr(matcher, "uses_frame", False))
+    answered_q = np.full(starts.shape[0], -1, np.int64)
+    answered_ref = np.full(starts.shape[0], -1, np.int64)
+    frames_needed = np.zeros(starts.shape[0], np.int64)
+    for i, start in enumerate(starts.tolist()):
+        matcher.reset(route_map)
+        stop = n_query if max_frames is None else min(n_query, start + max_frames)
+        found: Match | None = None
+        fed = 0
+        for j in range(start, stop):
+            if reads_frame:
+                image = query.read(q_indices[j]).image
+                ans = matcher.step(image)
+            else:
+                ans = matcher.step_described(stored[keys[0]][j])
+            fed += 1
+            if ans.state != "pending" and is_initialized(ans):
+                found = ans
+                break
+        if found is None:
+            found = next((a for a in matcher.flush() if is_initialized(a)), None)
+        if found is not None:
+            answered_q[i] = start + found.query_index
+            answered_ref[i] = found.ref_index
+            frames_needed[i] = fed
+        tick()
+    return initialization_metrics(starts, answered_q, answered_ref, frames_needed, gt, tolerance)
 
 
 def _write_outputs(

@@ -21,6 +21,7 @@ from tubeloc.match import ablem as _ablem  # noqa: E402,F401
 from tubeloc.match import fmpr as _fmpr  # noqa: E402,F401
 from tubeloc.match import nn as _nn  # noqa: E402,F401
 from tubeloc.match import seqslam as _seqslam  # noqa: E402,F401
+from tubeloc.match import tubing as _tubing  # noqa: E402,F401
 
 
 def create_matcher(name: str, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Any:

@@ -43,6 +43,8 @@ class Match:
         query_index: the query frame (0-based count of ``step`` calls) this answers.
         candidates: optional ``(K,) int64`` best reference frame indices, best first (Recall@K).
         distance: the descriptor distance of the answer (lower = more similar), NaN if unknown.
+        extra: optional named values a matcher adds to its answer (e.g. ``tubing``'s ``tube``
+            size and ratio-test value ``ratio``); ``None`` when it has none.
     """
 
     ref_index: int
@@ -51,6 +53,7 @@ class Match:
     query_index: int = -1
     candidates: np.ndarray | None = None
     distance: float = math.nan
+    extra: Mapping[str, float] | None = None
 
     @property
     def answered(self) -> bool:
