@@ -592,7 +592,7 @@ def test_config_validation() -> None:
 
 
 def test_candidates_start_with_the_answer(refs: np.ndarray, route: RouteMap) -> None:
-    truth, shown = drift_query(refs)
+    _, shown = drift_query(refs)
     for m in (matcher(top_k=4), matcher(start_index=None, top_k=4)):
         out = run(m, route, refs[shown])
         for a in out:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
 
 import numpy as np
@@ -211,3 +211,23 @@ def similarity_from_distance(distance: np.ndarray | float, metric: Metric) -> np
     if metric == "cosine":
         return 1.0 - np.clip(d / 2.0, 0.0, 1.0)
     return 1.0 - np.clip(d, 0.0, 1.0)
+
+
+def describe_in_chunks(
+    frames: Any, size: int, describe: Callable[[list[np.ndarray]], np.ndarray], dim: int
+) -> np.ndarray:
+    """``describe`` over ``frames`` in lists of ``size`` frames; rows concatenated.
+
+    For descriptors whose engine takes a batch (ONNX Runtime, torch): ``(n, dim) float32``,
+    ``(0, dim)`` for no frames.
+    """
+    rows: list[np.ndarray] = []
+    chunk: list[np.ndarray] = []
+    for frame in frames:
+        chunk.append(frame)
+        if len(chunk) == size:
+            rows.append(describe(chunk))
+            chunk = []
+    if chunk:
+        rows.append(describe(chunk))
+    return np.concatenate(rows) if rows else np.zeros((0, dim), np.float32)

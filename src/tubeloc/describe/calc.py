@@ -25,7 +25,7 @@ from typing import Any, Literal
 import numpy as np
 
 from tubeloc.describe import DESCRIPTORS
-from tubeloc.describe.base import DescriptorBase
+from tubeloc.describe.base import DescriptorBase, describe_in_chunks
 from tubeloc.describe.lowres import check_luma, resize_to
 from tubeloc.errors import ConfigError, DataError
 
@@ -213,13 +213,4 @@ class CalcDescriptor(DescriptorBase):
 
     def describe_batch(self, frames: Any) -> np.ndarray:
         """Descriptors of many frames → ``(n, 1064) float32`` (``config.batch`` per call)."""
-        rows: list[np.ndarray] = []
-        chunk: list[np.ndarray] = []
-        for frame in frames:
-            chunk.append(frame)
-            if len(chunk) == self.config.batch:
-                rows.append(self._describe(chunk))
-                chunk = []
-        if chunk:
-            rows.append(self._describe(chunk))
-        return np.concatenate(rows) if rows else np.zeros((0, DIM), np.float32)
+        return describe_in_chunks(frames, self.config.batch, self._describe, DIM)

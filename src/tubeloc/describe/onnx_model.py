@@ -22,7 +22,7 @@ from typing import Any, Literal
 import numpy as np
 
 from tubeloc.describe import DESCRIPTORS
-from tubeloc.describe.base import DescriptorBase
+from tubeloc.describe.base import DescriptorBase, describe_in_chunks
 from tubeloc.describe.lowres import check_luma, resize_to
 from tubeloc.errors import ConfigError, DataError
 
@@ -187,13 +187,4 @@ class OnnxDescriptor(DescriptorBase):
 
     def describe_batch(self, frames: Any) -> np.ndarray:
         """Descriptors of many frames → ``(n, dim) float32``."""
-        rows: list[np.ndarray] = []
-        chunk: list[np.ndarray] = []
-        for frame in frames:
-            chunk.append(frame)
-            if len(chunk) == self.config.batch:
-                rows.append(self._describe(chunk))
-                chunk = []
-        if chunk:
-            rows.append(self._describe(chunk))
-        return np.concatenate(rows) if rows else np.zeros((0, self.dim), np.float32)
+        return describe_in_chunks(frames, self.config.batch, self._describe, self.dim)
