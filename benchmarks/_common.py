@@ -83,7 +83,16 @@ def header(title: str, command: str) -> str:
 def command_line(script: str, argv: Sequence[str] | None) -> str:
     """The command as the tables print it: ``python benchmarks/SCRIPT ARGS``."""
     args = list(argv) if argv is not None else sys.argv[1:]
-    return " ".join(["python", f"benchmarks/{script}", *args]).strip()
+    shown: list[str] = []
+    skip = False
+    for a in args:  # --out only says where a copy of the table went
+        if skip:
+            skip = False
+        elif a == "--out":
+            skip = True
+        elif not a.startswith("--out="):
+            shown.append(a)
+    return " ".join(["python", f"benchmarks/{script}", *shown]).strip()
 
 
 def emit(text: str, out: Path | None) -> int:

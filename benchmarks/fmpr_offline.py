@@ -147,7 +147,7 @@ def section_timing(args: argparse.Namespace) -> str:
     rows.append(["total (wall)", total, 1e3 * total / n])
     motion = route.summary()["motion"]
     out = [
-        f"Route: {folder} ({n} frames, 640 x 480, motion {motion}); "
+        f"Route: {_shown(folder)} ({n} frames, 640 x 480, motion {motion}); "
         f"{len(route.keyframes)} key frames, {patches} patches; single thread.\n",
         table(["stage", "seconds", "ms / frame"], rows),
         "",
@@ -515,6 +515,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         args.out.write_text("\n".join(text), encoding="utf-8")
     return 0
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the repository when inside it (no machine-specific prefixes)."""
+    try:
+        return str(Path(path).resolve().relative_to(REPO))
+    except ValueError:
+        return str(path)
 
 
 if __name__ == "__main__":
