@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import REPO, header, median_ms, single_thread, table
+from _common import REPO, command_line, header, median_ms, single_thread, table
 
 
 def frames(n: int) -> list[np.ndarray]:
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append([f"HOG target ({backend}, training only)", float("nan"), t / len(images)])
     text = header(
         "calc descriptor extraction, one core (ms per 120 x 160 frame, median)",
-        "python benchmarks/calc_timing.py " + " ".join(argv or sys.argv[1:]),
+        command_line("calc_timing.py", argv),
     )
     text += "\n" + table(
         ["descriptor", "streaming (1 frame / call)", f"batch ({args.batch} / call)"], rows

@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from _common import REPO, header, machine, single_thread, table
+from _common import REPO, command_line, header, machine, single_thread, table
 
 TOL = 5
 
@@ -261,10 +261,8 @@ def _tables(
     args: argparse.Namespace,
     argv: list[str] | None,
 ) -> str:
-    cmd = "python benchmarks/deep_quality.py " + " ".join(
-        argv if argv is not None else sys.argv[1:]
-    )
-    text = header("Deep variant: max F1, initialization precision, time per frame", cmd.strip())
+    cmd = command_line("deep_quality.py", argv)
+    text = header("Deep variant: max F1, initialization precision, time per frame", cmd)
     text += (
         f"\nDescriptor of ours / ours*: `{args.descriptor}`. Tolerance {TOL} frames; max F1 under "
         "convention (B) (the source's tables); initialization precision over "

@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import REPO, header, single_thread, table
+from _common import REPO, command_line, header, single_thread, table
 
 SECTIONS = ("timing", "stops", "stride", "keyframes")
 SHIFTS = ((0, 1), (2, 1), (4, 2), (4, 1))  # motion search (max_shift, step) candidates
@@ -503,8 +503,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted(set(sections) - set(SECTIONS))
     if unknown:
         ap.error(f"unknown section {unknown[0]!r} (valid: {', '.join(SECTIONS)})")
-    text = [header("FMPR offline route learning", "python benchmarks/fmpr_offline.py " +
-                   " ".join(sys.argv[1:]))]  # fmt: skip
+    text = [header("FMPR offline route learning", command_line("fmpr_offline.py", argv))]
     funcs = {"timing": section_timing, "stops": section_stops, "stride": section_stride,
              "keyframes": section_keyframes}  # fmt: skip
     for name in sections:

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from _common import REPO, header, single_thread, table
+from _common import REPO, command_line, header, single_thread, table
 
 CLASSICAL = ("telea", "ns", "biharmonic")
 STRATEGIES = ("direct", "resize", "crop", "tile", "subsample")
@@ -148,8 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         notes.append("deep models not measured (--no-deep)")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    command = "python benchmarks/inpaint_timing.py " + " ".join(argv or sys.argv[1:])
-    text = header("Inpainting time per image (CPU, single thread)", command.strip())
+    text = header(
+        "Inpainting time per image (CPU, single thread)", command_line("inpaint_timing.py", argv)
+    )
     text += "\n" + table(
         ["method", "strategy", "size", "hole", "wall ms", "CPU ms", "py peak MiB"], rows
     )

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _common import REPO, header, table
+from _common import REPO, command_line, header, table
 from tubeloc.match.seqslam import REFERENCE_RUN
 
 REFERENCE = REFERENCE_RUN  # the overrides that reproduce the reference run (see its docstring)
@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     parts = [
         header(
             "SeqSLAM reference check and baseline table",
-            "benchmarks/seqslam_reference_check.py " + " ".join(argv or sys.argv[1:]),
+            command_line("seqslam_reference_check.py", argv),
         )
     ]
     parts.append(f"Reference run overrides: `{as_flags(REFERENCE)}`\n")
