@@ -21,6 +21,7 @@ no valid pixel at all (a tile inside a large hole) is filled with mid-gray.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -79,18 +80,12 @@ class OpenCVInpainter:
         self.config = config
 
     def __call__(self, images: np.ndarray, masks: np.ndarray) -> np.ndarray:
-        images, masks = check_batch(images, masks)
-        out = images.copy()
-        for i in range(len(images)):
-            if not masks[i].any():
-                continue
-            if masks[i].all():  # nothing known to propagate (e.g. a tile inside a big hole)
-                out[i] = 0.5
-                continue
-            u8 = np.clip(np.rint(images[i] * 255.0), 0, 255).astype(np.uint8)
-            filled = cv2.inpaint(u8, masks[i].astype(np.uint8), self.config.radius, self.flag)
-            out[i][masks[i]] = filled[masks[i]].astype(np.float32) / 255.0
-        return out
+        return _each_image(images, masks, self._fill)
+
+    def _fill(self, image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        u8 = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
+        filled = cv2.inpaint(u8, mask.astype(np.uint8), self.config.radius, self.flag)
+        return filled.astype(np.float32) / 255.0
 
 
 @CLASSICAL.register("telea", OpenCVConfig)
@@ -127,19 +122,31 @@ class BiharmonicInpainter:
     def __call__(self, images: np.ndarray, masks: np.ndarray) -> np.ndarray:
         from skimage.restoration import inpaint_biharmonic
 
-        images, masks = check_batch(images, masks)
-        out = images.copy()
-        for i in range(len(images)):
-            if not masks[i].any():
-                continue
-            if masks[i].all():  # nothing known to propagate (e.g. a tile inside a big hole)
-                out[i] = 0.5
-                continue
+        def fill(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
             filled = inpaint_biharmonic(
-                images[i].astype(np.float64),
-                masks[i],
+                image.astype(np.float64),
+                mask,
                 split_into_regions=self.config.split_into_regions,
                 channel_axis=-1,
             )
-            out[i][masks[i]] = np.clip(filled[masks[i]], 0.0, 1.0).astype(np.float32)
-        return out
+            return np.clip(filled, 0.0, 1.0).astype(np.float32)
+
+        return _each_image(images, masks, fill)
+
+
+def _each_image(
+    images: np.ndarray, masks: np.ndarray, fill: Callable[[np.ndarray, np.ndarray], np.ndarray]
+) -> np.ndarray:
+    """``fill(image (H, W, 3) float32, mask (H, W) bool) -> (H, W, 3)`` over a checked batch;
+    only hole pixels are taken from it. An all-hole image has nothing known to propagate (e.g.
+    a tile inside a big hole) and becomes mid-gray; an image without holes is returned as is."""
+    images, masks = check_batch(images, masks)
+    out = images.copy()
+    for i in range(len(images)):
+        if not masks[i].any():
+            continue
+        if masks[i].all():
+            out[i] = 0.5
+            continue
+        out[i][masks[i]] = fill(images[i], masks[i])[masks[i]]
+    return out
