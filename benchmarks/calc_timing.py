@@ -1,6 +1,7 @@
 """Descriptor extraction time of the learned ``calc`` descriptor per 120 x 160 frame, one core.
 
-ONNX Runtime (``intra_op_num_threads = 1``) against torch (``torch.set_num_threads(1)``), for
+ONNX Runtime (``intra_op_num_threads = 1``; float and the shipped static int8 export,
+``calc.precision``) against torch (``torch.set_num_threads(1)``), for
 streaming (one frame per call, what a vehicle does) and batch (``--batch`` frames per call, map
 building), medians over repeats after a warm-up; the raw low-res descriptor (``lowres``) is timed
 in the same run as the baseline, and the HOG training target (OpenCV vs. numpy) per image. Frames
@@ -50,12 +51,18 @@ def main(argv: list[str] | None = None) -> int:
     images = frames(args.batch)
     rows = []
     results: dict[str, float] = {}
-    for backend in ("onnxruntime", "torch"):
-        d = DESCRIPTORS.create("calc", weights=args.weights, backend=backend, batch=args.batch)
+    variants = [("onnxruntime", "fp32"), ("onnxruntime", "int8"), ("torch", "fp32")]
+    if args.weights not in ("ours", "warp"):  # int8 is shipped for the shipped models only
+        variants.remove(("onnxruntime", "int8"))
+    for backend, precision in variants:
+        d = DESCRIPTORS.create(
+            "calc", weights=args.weights, backend=backend, batch=args.batch, precision=precision
+        )
         stream = median_ms(lambda d=d: d.describe(images[0]), args.repeats, warmup=5)
         batch = median_ms(lambda d=d: d.describe_batch(images), max(5, args.repeats // 5))
-        results[backend] = stream
-        rows.append([f"calc ({backend})", stream, batch / len(images)])
+        name = backend if precision == "fp32" else f"{backend} {precision}"
+        results[name] = stream
+        rows.append([f"calc ({name})", stream, batch / len(images)])
     low = DESCRIPTORS.create("lowres")
     stream = median_ms(lambda: low.describe_query(images[0]), args.repeats)
     batch = median_ms(lambda: [low.describe(im) for im in images], max(5, args.repeats // 5))
@@ -72,9 +79,10 @@ def main(argv: list[str] | None = None) -> int:
         ["descriptor", "streaming (1 frame / call)", f"batch ({args.batch} / call)"], rows
     )
     faster = min(results, key=results.__getitem__)
+    ratios = ", ".join(f"{results[k] / results['onnxruntime']:.2f}x {k}" for k in results)
     text += (
-        f"\n\nFaster on one thread (streaming): {faster} "
-        f"({results['torch'] / results['onnxruntime']:.2f}x torch/onnxruntime). Target: <= 3 ms.\n"
+        f"\n\nFastest on one thread (streaming): {faster}. Streaming time relative to "
+        f"onnxruntime fp32: {ratios}. Target: <= 3 ms.\n"
     )
     print(text)
     if args.out:

@@ -105,6 +105,15 @@ def test_descriptor_then_resume_then_export(folder: Path, tmp_path: Path, capsys
     assert main(["train", "export", str(run / "encoder.pt"), "--out", str(onnx_path)]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["max_abs_diff"] < 1e-4 and onnx_path.is_file()
+    int8_path = tmp_path / "enc_int8.onnx"
+    export = ["train", "export", str(run / "encoder.pt"), "--out", str(int8_path)]
+    assert main([*export, "--int8"]) == 2  # no calibration frames
+    assert "--calibration" in capsys.readouterr().err
+    assert main([*export, "--int8", "--calibration", str(folder)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["int8"] and report["calibration_frames"] == 10 and int8_path.is_file()
+    assert report["min_cosine_vs_fp32"] > 0.95
+    assert main([*export, "--int8", "--calibration", str(folder)]) == 1  # exists: not replaced
 
 
 def test_missing_data_is_a_one_line_error(tmp_path: Path, capsys) -> None:

@@ -161,3 +161,31 @@ def test_equalize_option_changes_dark_frames_only_through_contrast(
     d_plain = plain.distances(plain.describe_query(dark), plain.describe(frame)[None])[0]
     assert d_eq < d_plain
     assert eq.key != plain.key
+
+
+def test_int8_precision_is_for_shipped_models_only(encoder_file: Path) -> None:
+    with pytest.raises(ConfigError, match="int8"):
+        DESCRIPTORS.create("calc", weights=str(encoder_file), precision="int8").describe(
+            np.zeros((120, 160), np.uint8)
+        )
+    with pytest.raises(ConfigError, match="int8"):
+        DESCRIPTORS.create("calc", backend="torch", precision="int8").describe(
+            np.zeros((120, 160), np.uint8)
+        )
+    with pytest.raises(ConfigError):
+        DESCRIPTORS.create("calc", precision="fp16")
+
+
+@pytest.mark.parametrize("name", ["ours", "warp"])
+def test_shipped_int8_models_agree_with_fp32(name: str, rng: np.random.Generator) -> None:
+    import cv2
+
+    frames = [
+        cv2.GaussianBlur(rng.integers(0, 256, (120, 160), dtype=np.uint8), (9, 9), 3)
+        for _ in range(4)
+    ]
+    fp32 = DESCRIPTORS.create("calc", weights=name).describe_batch(frames)
+    int8 = DESCRIPTORS.create("calc", weights=name, precision="int8").describe_batch(frames)
+    cos = (fp32 * int8).sum(axis=1)
+    assert cos.min() > 0.99, cos
+    assert not np.array_equal(fp32, int8)  # really the other model

@@ -64,10 +64,30 @@ def test_wrong_architecture_names_expected_and_found_shapes() -> None:
 def test_lrn_matches_caffe_formula() -> None:
     """b = a / (1 + α/n Σ a²)^β over 5 neighbouring channels (Caffe's ACROSS_CHANNELS)."""
     enc = CalcEncoder()
-    a = torch.rand(1, 7, 3, 3) * 4
+    a = torch.rand(1, 64, 3, 3) * 40
     got = enc.norm1(a).numpy()
     x = a.numpy()
     sq = np.pad(x**2, ((0, 0), (2, 2), (0, 0), (0, 0)))
-    window = sum(sq[:, i : i + 7] for i in range(5))
+    window = sum(sq[:, i : i + 64] for i in range(5))
     want = x / (1.0 + 1e-4 / 5 * window) ** 0.75
     np.testing.assert_allclose(got, want, rtol=1e-5)
+    assert np.abs(got - x).max() > 1e-3  # the normalization is not a no-op at this scale
+
+
+def test_channel_lrn_equals_torch_lrn_forward_and_backward() -> None:
+    """The banded-convolution LRN is torch's LocalResponseNorm, values and gradients."""
+    from tubeloc.nn.calc import ChannelLRN
+
+    torch.manual_seed(0)
+    x1 = (torch.rand(2, 128, 5, 6) * 30).requires_grad_()
+    x2 = x1.detach().clone().requires_grad_()
+    ours = ChannelLRN(128, 5, alpha=1e-4, beta=0.75, k=1.0)
+    ref = torch.nn.LocalResponseNorm(5, alpha=1e-4, beta=0.75, k=1.0)
+    y1, y2 = ours(x1), ref(x2)
+    torch.testing.assert_close(y1, y2, rtol=1e-5, atol=1e-6)
+    w = torch.rand_like(y1)
+    (y1 * w).sum().backward()
+    (y2 * w).sum().backward()
+    torch.testing.assert_close(x1.grad, x2.grad, rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="odd"):
+        ChannelLRN(8, 4)

@@ -32,3 +32,48 @@ def test_export_refuses_to_overwrite(tmp_path: Path) -> None:
     with pytest.raises(OutputExistsError):
         export_onnx(CalcEncoder(), target)
     assert target.read_bytes() == b"user file"
+
+
+def _calibration(n: int = 6) -> np.ndarray:
+    """Smooth seeded images (a natural-ish range of activations), ``(n, 1, 120, 160)``."""
+    import cv2
+
+    rng = np.random.default_rng(5)
+    out = np.empty((n, 1, 120, 160), np.float32)
+    for k in range(n):
+        noise = rng.integers(0, 256, (120, 160), dtype=np.uint8)
+        out[k, 0] = cv2.GaussianBlur(noise, (7, 7), 2).astype(np.float32) / 255.0
+    return out
+
+
+def test_int8_quantization_stays_close_and_is_really_int8(tmp_path: Path) -> None:
+    import onnx
+
+    from tubeloc.nn.export import agreement, onnx_bytes, quantize_int8
+
+    torch.manual_seed(2)
+    encoder = CalcEncoder()
+    fp32 = onnx_bytes(encoder)
+    inputs = _calibration()
+    path = quantize_int8(fp32, inputs, tmp_path / "int8.onnx")
+    ops = [n.op_type for n in onnx.load(str(path)).graph.node]
+    assert ops.count("QLinearConv") == 3  # conv1-3; the LRN's band convolutions stay float
+    assert ops.count("Conv") == 2
+    assert agreement(fp32, path, _calibration(3)) > 0.99
+    with pytest.raises(Exception, match="exists"):
+        quantize_int8(fp32, inputs, path)  # never overwrites without being told
+
+
+def test_int8_refuses_bad_inputs_and_foreign_models(tmp_path: Path) -> None:
+    from tubeloc.errors import DataError
+    from tubeloc.nn.export import onnx_bytes, quantize_int8
+
+    fp32 = onnx_bytes(CalcEncoder())
+    with pytest.raises(DataError, match="calibration inputs"):
+        quantize_int8(fp32, np.zeros((2, 1, 60, 80), np.float32), tmp_path / "a.onnx")
+    conv = torch.nn.Conv2d(1, 2, 3)
+    other = tmp_path / "other.onnx"
+    torch.onnx.export(conv, (torch.zeros(1, 1, 120, 160),), str(other), dynamo=False)
+    with pytest.raises(DataError, match="not a CALC encoder"):
+        quantize_int8(other, _calibration(2), tmp_path / "b.onnx")
+    assert not (tmp_path / "a.onnx").exists() and not (tmp_path / "b.onnx").exists()

@@ -6,7 +6,7 @@
     tubeloc train descriptor --data SPEC [...] --out DIR [--epochs E --batch B --lr LR
                              --optimizer adam|sgd --augment full|warp --resume --threads T
                              --max-steps S --max-minutes M --device auto|cpu|cuda]
-    tubeloc train export WEIGHTS.pt --out MODEL.onnx
+    tubeloc train export WEIGHTS.pt --out MODEL.onnx [--int8 --calibration DATA]
 
 ``SPEC`` = an image folder, a dataset manifest (``.toml``), either with ``@START:STOP``, or
 ``synth:PRESET[@SEED]`` (see :mod:`tubeloc.nn.data`). torch is imported only when they run.
@@ -78,6 +78,19 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     e.add_argument("weights", help="encoder .pt, checkpoint.pt, or a shipped name (ours, warp)")
     e.add_argument("--out", "-o", type=Path, required=True, help="the .onnx file to write")
+    e.add_argument(
+        "--int8",
+        action="store_true",
+        help="write a static int8 model instead (needs --calibration; see calc.precision)",
+    )
+    e.add_argument(
+        "--calibration",
+        action="append",
+        default=[],
+        metavar="DATA",
+        help="training-side frames for the int8 activation ranges (as --data; repeatable)",
+    )
+    e.add_argument("--calibration-frames", type=int, default=64, help="frames used (default 64)")
     e.set_defaults(func=run_export)
 
 
@@ -186,12 +199,26 @@ def run_descriptor(args: argparse.Namespace) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
+    from tubeloc.fsutil import check_writable
     from tubeloc.nn.export import export_onnx, parity
     from tubeloc.nn.weights import load_encoder, resolve_weights
 
+    if args.int8 != bool(args.calibration):
+        raise ConfigError("--int8 and --calibration DATA go together")
     path = resolve_weights(args.weights, ".pt")
     encoder, _ = load_encoder(path)
-    out = export_onnx(encoder, args.out, overwrite=args.overwrite)
-    diff = parity(encoder, out)
-    print(json.dumps({"onnx": str(out), "from": str(path), "max_abs_diff": diff}))
+    if not args.int8:
+        out = export_onnx(encoder, args.out, overwrite=args.overwrite)
+        diff = parity(encoder, out)
+        print(json.dumps({"onnx": str(out), "from": str(path), "max_abs_diff": diff}))
+        return 0
+    from tubeloc.nn.export import agreement, calibration_inputs, onnx_bytes, quantize_int8
+
+    check_writable(args.out, args.overwrite)
+    inputs = calibration_inputs(args.calibration, args.calibration_frames)
+    fp32 = onnx_bytes(encoder)
+    out = quantize_int8(fp32, inputs, args.out, overwrite=args.overwrite)
+    cos = agreement(fp32, out, inputs)
+    info = {"onnx": str(out), "from": str(path), "int8": True, "calibration_frames": len(inputs)}
+    print(json.dumps({**info, "min_cosine_vs_fp32": cos}))
     return 0

@@ -55,10 +55,18 @@ class CalcConfig:
     # recall@1 within 2 frames) it raised an early calc_ours from 0.12 to 0.23 and an untrained
     # encoder from 0.15 to 0.40 (see docs/_drafts/calc.md).
     equalize: bool = False
+    # "fp32", or "int8": the shipped model's static int8 export (tubeloc.nn.export.quantize_int8;
+    # ONNX Runtime only). Not in the source; an option because it is ~2x faster on a CPU with
+    # VNNI at descriptors within cosine 0.9999 of fp32 (benchmarks/calc_timing.py), but fp32 by
+    # default: the accuracy tables are measured with it. Your own model: quantize it with
+    # ``tubeloc train export W.pt --int8 --calibration DATA -o M.onnx`` and pass the .onnx.
+    precision: Literal["fp32", "int8"] = "fp32"
 
     def __post_init__(self) -> None:
         if self.backend not in ("onnxruntime", "torch"):
             raise ValueError(f"backend must be 'onnxruntime' or 'torch', got {self.backend!r}")
+        if self.precision not in ("fp32", "int8"):
+            raise ValueError(f"precision must be 'fp32' or 'int8', got {self.precision!r}")
         if self.threads < 1 or self.batch < 1:
             raise ValueError(f"threads and batch must be >= 1, got {self.threads}, {self.batch}")
 
@@ -136,6 +144,13 @@ class CalcDescriptor(DescriptorBase):
         cfg = self.config
         name = cfg.weights
         is_onnx = name not in SHIPPED and Path(name).suffix.lower() == ".onnx"
+        if cfg.precision == "int8" and (cfg.backend != "onnxruntime" or name not in SHIPPED):
+            raise ConfigError(
+                "calc.precision=int8 selects a shipped model's int8 export with the onnxruntime "
+                f"backend (got weights={name!r}, backend={cfg.backend!r}); quantize your own "
+                "with 'tubeloc train export W.pt --int8 --calibration DATA -o M.onnx' and pass "
+                "calc.weights=M.onnx"
+            )
         if cfg.backend == "torch":
             if is_onnx:
                 raise ConfigError(
@@ -148,7 +163,7 @@ class CalcDescriptor(DescriptorBase):
             self.source = str(path)
             session = ort_session(str(path), cfg.threads)
         elif name in SHIPPED:
-            path = resolve_weights(name, ".onnx")
+            path = resolve_weights(name, "_int8.onnx" if cfg.precision == "int8" else ".onnx")
             self.source = str(path)
             session = ort_session(str(path), cfg.threads)
         else:  # a user's .pt: export it in memory

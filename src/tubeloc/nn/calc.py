@@ -12,8 +12,11 @@ conv3  3 / 1 / 0            4             ReLU, flatten → 4 × 14 × 19 = 1 06
 
 Spatial sizes: 120 × 160 → conv1 62 × 82 → pool 31 × 41 → conv2 32 × 42 → pool 16 × 21 →
 conv3 14 × 19 (Caffe's ceil-mode pooling; floor mode would give 13 × 18).
-``torch.nn.LocalResponseNorm`` divides ``alpha`` by the window size as Caffe's LRN does, so the
-published (size 5, α 1e-4, β 0.75, k 1) carry over unchanged.
+The LRN divides ``alpha`` by the window size as Caffe's LRN (and ``torch.nn.LocalResponseNorm``)
+does, so the published (size 5, α 1e-4, β 0.75, k 1) carry over unchanged; it is computed as a
+fixed banded 1 × 1 convolution over the squared activations (:class:`ChannelLRN`), equal to
+``torch.nn.LocalResponseNorm`` to float rounding (tested) and 2-3× faster to train on a CPU,
+and it exports to plain ONNX ``Conv``/``Pow``/``Div`` nodes.
 
 Decoder (training only): fc 1 064 → sigmoid → fc 2 048 → sigmoid → fc ``D_hog`` → sigmoid; the
 loss is the (squared) Euclidean distance to the HOG vector of the paired image
@@ -37,6 +40,7 @@ __all__ = [
     "CalcAutoencoder",
     "CalcDecoder",
     "CalcEncoder",
+    "ChannelLRN",
     "check_encoder_state",
     "encoder_shapes",
 ]
@@ -44,6 +48,32 @@ __all__ = [
 INPUT_SIZE = (160, 120)  # (width, height) of the network input (deep.md §1)
 DESCRIPTOR_DIM = 4 * 14 * 19  # 1 064 values (deep.md §1)
 HOG_DIM = 3648  # CALC's HOG target length on 160 × 120 (deep.md §1)
+
+
+class ChannelLRN(nn.Module):
+    """Cross-channel local response normalization as a banded 1 × 1 convolution.
+
+    ``y = x / (k + alpha / size * sum_{|c' - c| <= size // 2} x_{c'}^2) ** beta`` — the same
+    function as ``torch.nn.LocalResponseNorm(size, alpha, beta, k)`` (zero padding over the
+    channel axis, odd ``size``); the window sum is one matrix product with a fixed ``(C, C)``
+    band instead of torch's padded 3-D average pool, whose backward pass dominated a CPU
+    training step. The band is a non-persistent buffer: weights files are unchanged.
+    """
+
+    def __init__(
+        self, channels: int, size: int = 5, alpha: float = 1e-4, beta: float = 0.75, k: float = 1.0
+    ) -> None:
+        super().__init__()
+        if size % 2 != 1:
+            raise ValueError(f"LRN size must be odd, got {size}")
+        idx = torch.arange(channels)
+        band = ((idx[:, None] - idx[None, :]).abs() <= size // 2).float() * (alpha / size)
+        self.register_buffer("band", band.view(channels, channels, 1, 1), persistent=False)
+        self.size, self.alpha, self.beta, self.k = size, alpha, beta, k
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        band: torch.Tensor = self.band.to(dtype=x.dtype)  # type: ignore[assignment]
+        return x / (self.k + nn.functional.conv2d(x * x, band)).pow(self.beta)
 
 
 class CalcEncoder(nn.Module):
@@ -57,10 +87,10 @@ class CalcEncoder(nn.Module):
         super().__init__()
         self.conv1 = nn.Conv2d(1, 64, kernel_size=5, stride=2, padding=4)
         self.pool1 = nn.MaxPool2d(kernel_size=3, stride=2, ceil_mode=True)
-        self.norm1 = nn.LocalResponseNorm(5, alpha=1e-4, beta=0.75, k=1.0)
+        self.norm1 = ChannelLRN(64, 5, alpha=1e-4, beta=0.75, k=1.0)
         self.conv2 = nn.Conv2d(64, 128, kernel_size=4, stride=1, padding=2)
         self.pool2 = nn.MaxPool2d(kernel_size=3, stride=2, ceil_mode=True)
-        self.norm2 = nn.LocalResponseNorm(5, alpha=1e-4, beta=0.75, k=1.0)
+        self.norm2 = ChannelLRN(128, 5, alpha=1e-4, beta=0.75, k=1.0)
         self.conv3 = nn.Conv2d(128, 4, kernel_size=3, stride=1, padding=0)
         # He-normal weights, zero biases (not published; our choice by measurement: with
         # PyTorch's default init all four conv3 channels died (ReLU output 0 for every input)

@@ -28,7 +28,7 @@ def resolve_weights(name_or_path: str, suffix: str) -> Path:
 
     Args:
         name_or_path: shipped name or a ``.pt`` / ``.onnx`` path.
-        suffix: ``".pt"`` or ``".onnx"``: which file of a shipped model is wanted.
+        suffix: ``".pt"``, ``".onnx"`` or ``"_int8.onnx"``: which file of a shipped model.
 
     Raises:
         ConfigError: an empty name; DataError: the file does not exist.
