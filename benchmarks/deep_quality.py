@@ -4,8 +4,9 @@ Runs ``tubeloc.eval.run.evaluate`` (the harness of ``tubeloc eval``) for these m
 
 * ``ours*``: ``tubing`` over the learned descriptor (``--descriptor``, ``calc`` when registered);
 * ``ours``: ``nn`` (single nearest neighbour) over the same descriptor;
-* ``CALC-style``: ``nn`` over the warp-only model (``--warp-set``, e.g. ``calc.weights=warp``);
-  skipped when the descriptor is not ``calc``;
+* ``CALC-style``: ``nn`` over the warp-only model (``--warp-set``, e.g. ``calc.weights=warp``),
+  and ``tubing`` over it (is the gain the tubing's or the pairs'?); skipped when the descriptor
+  is not ``calc``;
 * ``raw low-res``: ``nn`` over ``lowres`` (the source's "downsampled image"), and ``tubing`` over
   ``lowres`` (what the tubing adds to a hand-made descriptor);
 * ``SeqSLAM`` (its defaults), ``ABLE-M`` with ``l = 1`` and the longest ``l`` that fits
@@ -23,7 +24,7 @@ frame split into extraction and search. Run::
 
     .venv/bin/python benchmarks/deep_quality.py [--descriptor calc] [--warp-set calc.weights=warp]
         [--data-root ../shared/data] [--cache benchmarks/.cache] [--skip-synthetic]
-        [--only gp_test] [--out docs/_drafts/deep_quality.md]   # also writes the .json beside
+        [--only gp_test] [--out out/deep_quality.md]   # also writes the .json beside
 
 ``--descriptor lowres`` (or ``hog_calc``) runs the same tables without the learned model.
 """
@@ -72,7 +73,8 @@ def _variants(desc: str, warp_set: list[str], n_query: int) -> list[tuple[str, l
         ov = {k: dict(v) for k, v in parse_overrides(warp_set).items()}
         if _usable("calc", **ov.get("calc", {})):
             ov["nn"] = {"descriptor": "calc"}
-            out.insert(1, ("warp", ["nn"], ov))
+            ov["tubing"] = {"descriptor": "calc"}
+            out.insert(1, ("warp", ["nn", "tubing"], ov))
     return out
 
 
@@ -83,6 +85,7 @@ def _label(variant: str, method: str, desc: str) -> str | None:
         ("main", "seqslam"): "SeqSLAM",
         ("main", "ablem"): "ABLE-M l=1",
         ("warp", "nn"): "CALC-style (nn + calc warp-only)",
+        ("warp", "tubing"): "tubing + CALC-style (calc warp-only)",
         ("lowres", "nn"): "raw low-res (nn + lowres)",
         ("lowres", "tubing"): "tubing + lowres",
         ("lowres", "ablem"): "ABLE-M l=min(300, n/2)",

@@ -18,7 +18,7 @@ Then extraction + search end to end for one map size (``--e2e-size``): the regis
 120 × 160 frames, plus the median search of each method on that map. Run::
 
     .venv/bin/python benchmarks/tubing_timing.py [--sizes 1000,5000,10000,100000]
-        [--frames 300] [--out docs/_drafts/tubing_timing.md]
+        [--frames 300] [--out out/tubing_timing.md]
 """
 
 from __future__ import annotations

@@ -77,3 +77,26 @@ def test_int8_refuses_bad_inputs_and_foreign_models(tmp_path: Path) -> None:
     with pytest.raises(DataError, match="not a CALC encoder"):
         quantize_int8(other, _calibration(2), tmp_path / "b.onnx")
     assert not (tmp_path / "a.onnx").exists() and not (tmp_path / "b.onnx").exists()
+
+
+def test_subnormal_weights_are_zeroed_on_save_and_load(tmp_path: Path) -> None:
+    """Subnormal weights make CPU inference 20-30x slower; files never carry them."""
+    from tubeloc.nn.weights import load_encoder, save_encoder
+
+    torch.manual_seed(4)
+    encoder = CalcEncoder()
+    with torch.no_grad():
+        encoder.conv2.weight[0, 0, 0, 0] = 1e-40  # subnormal in float32
+        encoder.conv2.weight[0, 0, 0, 1] = 2e-38  # normal: kept
+    before = encoder.conv2.weight.detach().clone()
+    path = save_encoder(tmp_path / "enc.pt", encoder, {}, overwrite=False)
+    loaded, _ = load_encoder(path)
+    w = loaded.conv2.weight.detach()
+    assert w[0, 0, 0, 0] == 0 and w[0, 0, 0, 1] == before[0, 0, 0, 1]
+    assert torch.equal(w.flatten()[2:], before.flatten()[2:])
+    assert encoder.conv2.weight[0, 0, 0, 0] != 0  # the caller's model is left alone
+    raw = {"conv2.weight": torch.full((2,), 1e-40)}
+    payload = torch.load(path, weights_only=True)
+    payload["state_dict"]["conv2.weight"][0, 0, 0, 0] = raw["conv2.weight"][0]
+    torch.save(payload, tmp_path / "raw.pt")  # a file written by something else
+    assert load_encoder(tmp_path / "raw.pt")[0].conv2.weight[0, 0, 0, 0] == 0

@@ -43,7 +43,7 @@ class CalcConfig:
     # path to a .pt encoder / training checkpoint or an .onnx export.
     weights: str = "ours"
     # inference engine: "onnxruntime" or "torch"; default chosen by measurement (one thread,
-    # 120x160 frame: see benchmarks/calc_timing.py and docs/_drafts/calc.md).
+    # 120x160 frame: see benchmarks/calc_timing.py and docs/results.md §7.1).
     backend: Literal["onnxruntime", "torch"] = "onnxruntime"
     # CPU threads of the engine (1 = the real-time budget of one core, the project's target).
     threads: int = 1
@@ -53,7 +53,7 @@ class CalcConfig:
     # is the plain image, deep.md §1), so off by default; an option because it helps across
     # illumination: on training-side places (GardensPoint 60-99, day_right -> night_right,
     # recall@1 within 2 frames) it raised an early calc_ours from 0.12 to 0.23 and an untrained
-    # encoder from 0.15 to 0.40 (see docs/_drafts/calc.md).
+    # encoder from 0.15 to 0.40 (docs/results.md §7.1).
     equalize: bool = False
     # "fp32", or "int8": the shipped model's static int8 export (tubeloc.nn.export.quantize_int8;
     # ONNX Runtime only). Not in the source; an option because it is ~2x faster on a CPU with

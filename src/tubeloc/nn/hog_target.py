@@ -5,7 +5,7 @@
 2 bins, laid out as OpenCV does, 3 648 values in [0, 1]. The computation itself lives in
 :func:`tubeloc.describe.hog.calc_hog` (OpenCV, or a numpy reimplementation tested equal to it);
 this module batches it for training. Measured on one core here: OpenCV 0.37 ms per image against
-0.64 ms for the numpy path (see ``docs/_drafts/calc.md``), so OpenCV is the default.
+0.64 ms for the numpy path (``docs/results.md`` §7.1), so OpenCV is the default.
 """
 
 from __future__ import annotations

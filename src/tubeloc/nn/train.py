@@ -236,6 +236,9 @@ def train(
     if resume and not ckpt_path.is_file():
         raise ConfigError(f"nothing to resume: {ckpt_path} does not exist")
     torch.set_num_threads(config.threads)
+    # subnormal floats as zero on this thread (weight decay drives weights subnormal, and the
+    # CPU is then 20-30x slower: measured 26 s vs. 1.3 s for one validation batch of 128)
+    torch.set_flush_denormal(True)
     device = "cuda" if config.device == "auto" and torch.cuda.is_available() else config.device
     if device == "auto":
         device = "cpu"

@@ -12,7 +12,15 @@ from typing import Any
 
 from tubeloc.errors import ConfigError, DataError
 
-__all__ = ["FORMAT", "SHIPPED", "load_encoder", "resolve_weights", "save_encoder", "weights_dir"]
+__all__ = [
+    "FORMAT",
+    "SHIPPED",
+    "flush_denormals",
+    "load_encoder",
+    "resolve_weights",
+    "save_encoder",
+    "weights_dir",
+]
 
 FORMAT = "tubeloc.calc-encoder"
 SHIPPED = ("ours", "warp")  # calc_ours: full §2 pairs; calc_warp: CALC-style warps only
@@ -48,13 +56,30 @@ def resolve_weights(name_or_path: str, suffix: str) -> Path:
     return path
 
 
+def flush_denormals(state: dict[str, Any]) -> dict[str, Any]:
+    """The state dict with subnormal float values (``0 < |w| < FLT_MIN``) set to 0, in place.
+
+    Why (measured): training with weight decay leaves a few thousand encoder weights subnormal,
+    and a CPU computes with subnormals 20-30x slower: one such encoder took 210 ms per frame in
+    ONNX Runtime and 7.7 ms with those weights zeroed (their contribution is below 1e-38).
+    """
+    import torch
+
+    tiny = torch.finfo(torch.float32).tiny
+    for value in state.values():
+        if torch.is_tensor(value) and value.is_floating_point():
+            value[value.abs() < tiny] = 0.0
+    return state
+
+
 def save_encoder(path: str | Path, encoder: Any, meta: dict[str, Any], overwrite: bool) -> Path:
-    """Write an encoder's weights atomically (see module docstring)."""
+    """Write an encoder's weights atomically (see module docstring); subnormals become 0."""
     import torch
 
     from tubeloc.fsutil import atomic_path
 
-    state = {k: v.detach().cpu().clone() for k, v in encoder.state_dict().items()}
+    state = {k: v.detach().cpu().clone().contiguous() for k, v in encoder.state_dict().items()}
+    flush_denormals(state)
     payload = {"format": FORMAT, "version": 1, "state_dict": state, "meta": meta}
     with atomic_path(path, overwrite) as tmp:
         torch.save(payload, tmp)
@@ -63,6 +88,8 @@ def save_encoder(path: str | Path, encoder: Any, meta: dict[str, Any], overwrite
 
 def load_encoder(path: str | Path) -> tuple[Any, dict[str, Any]]:
     """Load a :class:`~tubeloc.nn.calc.CalcEncoder` from a weights file (or a checkpoint).
+
+    Subnormal weights are set to 0 (:func:`flush_denormals`): same descriptors, full speed.
 
     Returns:
         ``(encoder in eval mode on the CPU, meta)``.
@@ -99,6 +126,6 @@ def load_encoder(path: str | Path) -> tuple[Any, dict[str, Any]]:
         raise DataError(f"{p}: not a CALC encoder weights file (format {FORMAT!r} expected)")
     check_encoder_state(state, str(p))
     encoder = CalcEncoder()
-    encoder.load_state_dict(state)
+    encoder.load_state_dict(flush_denormals(dict(state)))
     encoder.eval()
     return encoder, meta
