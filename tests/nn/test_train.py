@@ -166,3 +166,11 @@ def test_cuda_without_a_gpu_is_a_config_error(tiny_data, tmp_path: Path) -> None
         pytest.skip("a CUDA device is present")
     with pytest.raises(ConfigError, match="no CUDA device"):
         train(tiny_data, tmp_path / "run", TrainConfig(**TINY, device="cuda"))
+
+
+def test_training_restores_the_threads_subnormal_mode(tiny_data, tmp_path: Path) -> None:
+    """Training flushes subnormals for speed but leaves the caller's float mode as it was."""
+    tiny = np.array([1e-39], np.float32)
+    assert (tiny * np.float32(1.0))[0] != 0  # IEEE mode before
+    train(tiny_data, tmp_path / "run", TrainConfig(**TINY, max_steps=1))
+    assert (tiny * np.float32(1.0))[0] != 0  # and after

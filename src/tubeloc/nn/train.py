@@ -223,6 +223,35 @@ def train(
     """
     import torch
 
+    # subnormal floats as zero while training (weight decay drives weights subnormal, and the
+    # CPU is then 20-30x slower: measured 26 s vs. 1.3 s for one validation batch of 128);
+    # the thread's previous mode is restored after.
+    before = _flush_denormal_on()
+    torch.set_flush_denormal(True)
+    try:
+        return _train(data, out, config, resume, overwrite, progress, callback)
+    finally:
+        torch.set_flush_denormal(before)
+
+
+def _flush_denormal_on() -> bool:
+    """Whether this thread currently flushes subnormal floats to zero."""
+    import torch
+
+    return float((torch.tensor([1e-39]) * 1.0)[0]) == 0.0
+
+
+def _train(
+    data: list[str] | TrainingData,
+    out: str | Path,
+    config: TrainConfig | None,
+    resume: bool,
+    overwrite: bool,
+    progress: Callable[[int, int, float], None] | None,
+    callback: Callable[[int, float], None] | None,
+) -> TrainResult:
+    import torch
+
     from tubeloc.fsutil import write_text
     from tubeloc.nn.calc import CalcAutoencoder
     from tubeloc.nn.hog_target import hog_targets
@@ -236,9 +265,6 @@ def train(
     if resume and not ckpt_path.is_file():
         raise ConfigError(f"nothing to resume: {ckpt_path} does not exist")
     torch.set_num_threads(config.threads)
-    # subnormal floats as zero on this thread (weight decay drives weights subnormal, and the
-    # CPU is then 20-30x slower: measured 26 s vs. 1.3 s for one validation batch of 128)
-    torch.set_flush_denormal(True)
     device = "cuda" if config.device == "auto" and torch.cuda.is_available() else config.device
     if device == "auto":
         device = "cpu"
