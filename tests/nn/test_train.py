@@ -76,8 +76,8 @@ def test_resume_refuses_other_settings_and_fresh_run_refuses_overwrite(
     train(tiny_data, out, TrainConfig(**TINY, max_steps=2))
     with pytest.raises(ConfigError, match="already holds a training run"):
         train(tiny_data, out, TrainConfig(**TINY, max_steps=2))
-    with pytest.raises(ConfigError, match="lr differ"):
-        train(tiny_data, out, TrainConfig(**{**TINY, "lr": 0.5}, max_steps=3), resume=True)
+    with pytest.raises(ConfigError, match="batch differ"):
+        train(tiny_data, out, TrainConfig(**{**TINY, "batch": 2}, max_steps=3), resume=True)
     with pytest.raises(ConfigError, match="nothing to resume"):
         train(tiny_data, tmp_path / "none", TrainConfig(**TINY), resume=True)
 
@@ -174,3 +174,16 @@ def test_training_restores_the_threads_subnormal_mode(tiny_data, tmp_path: Path)
     assert (tiny * np.float32(1.0))[0] != 0  # IEEE mode before
     train(tiny_data, tmp_path / "run", TrainConfig(**TINY, max_steps=1))
     assert (tiny * np.float32(1.0))[0] != 0  # and after
+
+
+def test_resume_may_lower_the_learning_rate(tiny_data, tmp_path: Path) -> None:
+    """A plateaued run continues with a smaller lr; the change is in the history."""
+    out = tmp_path / "run"
+    train(tiny_data, out, TrainConfig(**TINY, max_steps=2))
+    result = train(tiny_data, out, TrainConfig(**{**TINY, "lr": 1e-4}, max_steps=4), resume=True)
+    assert result.steps == 4
+    assert result.history["lr_changes"] == [{"step": 2, "from": 1e-3, "to": 1e-4}]
+    import torch
+
+    ckpt = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert ckpt["optimizer"]["param_groups"][0]["lr"] == 1e-4

@@ -210,7 +210,8 @@ def train(
         out: output folder.
         config: settings (defaults: :class:`TrainConfig`).
         resume: continue from ``out/checkpoint.pt`` (its config must match, except the stop
-            limits ``epochs``, ``max_steps``, ``max_minutes``, ``threads``, ``device``).
+            limits ``epochs``, ``max_steps``, ``max_minutes``, ``threads``, ``device``, and
+            ``lr``: a new learning rate applies from the resumed step on and is logged).
         overwrite: allow a fresh run into a folder that already holds a run.
         progress: ``progress(step, total_steps, loss)`` after every step (e.g. a tqdm bar).
         callback: ``callback(step, loss)`` after every step and its checkpoint (tests use it to
@@ -307,7 +308,9 @@ def _train(
     mean_hog = hog_targets(sampler.batch(sample, init_rng)[1], config.hog_backend).mean(axis=0)
     model.decoder.init_output(torch.from_numpy(mean_hog).to(device))
     cfg_dict = dataclasses.asdict(config)
-    limits = {"epochs", "max_steps", "max_minutes", "threads", "device"}
+    # what a resume may change: the stop limits, the hardware, and the learning rate (to continue
+    # a plateaued run with a lower one; the change is logged in history["lr_changes"])
+    limits = {"epochs", "max_steps", "max_minutes", "threads", "device", "lr"}
     history: dict[str, Any] = {"loss": [], "val": []}
     step = 0
     best = -1.0
@@ -339,6 +342,14 @@ def _train(
         step = int(ckpt["step"])
         history = json.loads(ckpt["history"])
         best = float(ckpt["best"])
+        old_lr = float(optimizer.param_groups[0]["lr"])
+        if old_lr != config.lr:
+            for group in optimizer.param_groups:
+                group["lr"] = config.lr
+            history.setdefault("lr_changes", []).append(
+                {"step": step, "from": old_lr, "to": config.lr}
+            )
+            log.info("resuming at step %d with lr %g (was %g)", step, config.lr, old_lr)
     run_info = {
         "config": cfg_dict,
         "seed": config.seed,
