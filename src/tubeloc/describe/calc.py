@@ -56,9 +56,10 @@ class CalcConfig:
     # encoder from 0.15 to 0.40 (docs/results.md §7.1).
     equalize: bool = False
     # "fp32", or "int8": the shipped model's static int8 export (tubeloc.nn.export.quantize_int8;
-    # ONNX Runtime only). Not in the source; an option because it is ~2x faster on a CPU with
-    # VNNI at descriptors within cosine 0.9999 of fp32 (benchmarks/calc_timing.py), but fp32 by
-    # default: the accuracy tables are measured with it. Your own model: quantize it with
+    # ONNX Runtime only). Not in the source; an option because it takes 0.72x the fp32 time on
+    # a CPU with VNNI (2.66 vs. 3.70 ms per frame, one core) at descriptors within cosine 0.9997
+    # of fp32 (benchmarks/calc_timing.py), but fp32 by default: the accuracy tables use it.
+    # Your own model: quantize it with
     # ``tubeloc train export W.pt --int8 --calibration DATA -o M.onnx`` and pass the .onnx.
     precision: Literal["fp32", "int8"] = "fp32"
 

@@ -115,8 +115,9 @@ def quantize_int8(
     Our choices (not in the source, which runs float CALC): ONNX Runtime's QOperator format
     (``QLinearConv``), uint8 activations and int8 per-tensor weights, MinMax calibration on
     ``inputs``, only the three learned convolutions quantized (the LRN stays float). Measured on
-    this project's machine (AVX-512 VNNI): about 2x faster than float per frame, descriptors
-    within cosine 0.9999 of the float ones (``benchmarks/calc_timing.py``).
+    this project's machine (AVX-512 VNNI, one quiet core): 2.66 vs. 3.70 ms per streamed frame
+    (0.72x), descriptors within cosine 0.9997 of the float ones on the calibration frames
+    (``benchmarks/calc_timing.py``, ``docs/results.md`` §7.1).
 
     Args:
         model: the float ONNX model (path or bytes).
