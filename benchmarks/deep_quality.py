@@ -12,7 +12,8 @@ Runs ``tubeloc.eval.run.evaluate`` (the harness of ``tubeloc eval``) for these m
 * ``SeqSLAM`` (its defaults), ``ABLE-M`` with ``l = 1`` and the longest ``l`` that fits
   (``min(300, n_query // 2)``: the source's longest, or half the query sequence);
 * the literal readings of the two ambiguous formulas (``tubing.ratio=literal``,
-  ``tubing.fade=literal``) and the plain cosine (``tubing.center=none``).
+  ``tubing.fade=literal``), the plain cosine (``tubing.center=none``) and the centring on the
+  map's mean alone (``tubing.center=mean``, the default before ``domain``).
 
 Methods that share a registry name run in separate ``evaluate`` calls (each builds its own
 reference map from the same frames). Data: GardensPoint test half (frames 100–199 of reference
@@ -64,6 +65,7 @@ def _variants(desc: str, warp_set: list[str], n_query: int) -> list[tuple[str, l
         ("ratio_literal", ["tubing"], {"tubing": {"descriptor": desc, "ratio": "literal"}}),
         ("fade_literal", ["tubing"], {"tubing": {"descriptor": desc, "fade": "literal"}}),
         ("center_none", ["tubing"], {"tubing": {"descriptor": desc, "center": "none"}}),
+        ("center_mean", ["tubing"], {"tubing": {"descriptor": desc, "center": "mean"}}),
     ]
     if desc == "lowres":  # ours / ours* already run on lowres: only the long ABLE-M is new
         out[1] = ("lowres", ["ablem"], {"ablem": {"length": long_l}})
@@ -92,6 +94,7 @@ def _label(variant: str, method: str, desc: str) -> str | None:
         ("ratio_literal", "tubing"): f"tubing + {desc}, ratio literal",
         ("fade_literal", "tubing"): f"tubing + {desc}, fade literal",
         ("center_none", "tubing"): f"tubing + {desc}, center none",
+        ("center_mean", "tubing"): f"tubing + {desc}, center mean (the default before)",
     }
     return labels.get((variant, method))
 

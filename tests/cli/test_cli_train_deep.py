@@ -124,3 +124,32 @@ def test_missing_data_is_a_one_line_error(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no such folder or manifest" in err[0]
     assert main(["train", "descriptor", "--data", "synth:nosuch", "--out", str(tmp_path)]) == 2
+
+
+def test_lcn_run_carries_its_input_norm_to_the_weights_and_the_descriptor(
+    folder: Path, tmp_path: Path, capsys
+) -> None:
+    import numpy as np
+    import torch
+
+    from tubeloc.describe import DESCRIPTORS
+    from tubeloc.nn.weights import load_encoder
+
+    run = tmp_path / "run"
+    args = ["train", "descriptor", "--data", str(folder), "--out", str(run), "--batch", "2"]
+    args += ["--max-steps", "1", "--val-fraction", "0.2", "--input-norm", "lcn", "-q"]
+    assert main(args) == 0
+    encoder, meta = load_encoder(run / "encoder.pt")
+    assert encoder.input_norm == "lcn" and meta["config"]["input_norm"] == "lcn"
+    assert load_encoder(run / "checkpoint.pt")[0].input_norm == "lcn"
+    onnx_path = tmp_path / "lcn.onnx"
+    assert main(["train", "export", str(run / "encoder.pt"), "--out", str(onnx_path)]) == 0
+    capsys.readouterr()
+    frame = (np.random.default_rng(0).random((120, 160)) * 255).astype(np.uint8)
+    got = DESCRIPTORS.create("calc", weights=str(onnx_path)).describe(frame)
+    with torch.inference_mode():
+        want = encoder(torch.from_numpy(frame.astype(np.float32) / 255.0)[None, None])[0]
+    want = want.numpy() / max(float(np.linalg.norm(want.numpy())), 1e-12)
+    np.testing.assert_allclose(got, want, atol=1e-4)
+    assert main([*args[:-3], "--resume", "-q"]) == 2  # resuming without --input-norm lcn
+    assert "input_norm" in capsys.readouterr().err

@@ -303,8 +303,50 @@ def test_identical_query_from_any_start_is_initialized_then_tracked(start: int, 
     rng = np.random.default_rng(seed)
     walk = np.cumsum(rng.standard_normal((80, 24)), axis=0)  # a smooth route
     P = (walk + 3 * rng.standard_normal((80, 24))).astype(np.float32)
-    answers = run(tubing(P), P[start:])
+    # center="mean": the identical drive then sees exactly the map's similarities ("domain"
+    # centres a partial drive on its own mean, which differs from the map's by design)
+    answers = run(tubing(P, center="mean"), P[start:])
     first = next(i for i, a in enumerate(answers) if a.state == STATE_TRACKING)
     assert first <= 3
     assert [a.ref_index for a in answers[first:]] == list(range(start + first, 80))
     assert all(a.state == STATE_TRACKING for a in answers[first:])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_domain_centering_removes_a_condition_offset(seed: int) -> None:
+    """A drive whose every frame carries the same offset (another condition) is matched once
+    its own running mean is subtracted; the map's mean alone does not remove it."""
+    rng = np.random.default_rng(seed)
+    P = rng.normal(size=(60, 32)).astype(np.float32)
+    offset = 4.0 * rng.normal(size=32).astype(np.float32)
+    truth = np.arange(10, 50)
+    Q = P[truth] + offset + 0.1 * rng.normal(size=(truth.size, 32)).astype(np.float32)
+
+    def hits(answers: list) -> int:
+        return int(sum(abs(a.ref_index - t) <= 1 for a, t in zip(answers, truth, strict=True)))
+
+    plain = hits(run(tubing(P, center="mean"), Q))
+    domain = hits(run(tubing(P, center="domain"), Q))
+    assert domain >= 25 and domain >= 2 * plain + 5
+
+
+def test_domain_running_mean_prior_window_and_reset(rng: np.random.Generator) -> None:
+    P = rng.normal(size=(30, 8)).astype(np.float32)
+    Q = rng.normal(size=(6, 8)).astype(np.float32) + 2.0
+    m = tubing(P, center="domain", domain_prior=3)
+    run(m, Q)
+    expected = (3 * P.mean(0) + Q.sum(0)) / (3 + len(Q))
+    np.testing.assert_allclose(m._qmean, expected, rtol=1e-5, atol=1e-6)
+    m = tubing(P, center="domain", domain_prior=3, domain_window=4)
+    run(m, Q)
+    ema, w = P.mean(0).astype(np.float64), 3.0
+    for q in Q:
+        w = min(w + 1.0, 4.0)
+        ema += (q - ema) / w
+    np.testing.assert_allclose(m._qmean, ema, rtol=1e-5, atol=1e-5)
+    m.reset(route_map(m.descriptor, P))
+    np.testing.assert_allclose(m._qmean, P.mean(0), rtol=1e-6)
+    with pytest.raises(ValueError, match="center"):
+        TubingConfig(center="median")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="domain_prior"):
+        TubingConfig(domain_prior=-1)

@@ -91,3 +91,43 @@ def test_channel_lrn_equals_torch_lrn_forward_and_backward() -> None:
     torch.testing.assert_close(x1.grad, x2.grad, rtol=1e-4, atol=1e-6)
     with pytest.raises(ValueError, match="odd"):
         ChannelLRN(8, 4)
+
+
+def test_input_lcn_matches_an_opencv_reference() -> None:
+    """InputLCN = clip(0.5 + 0.2 (x − m) / sqrt(v + 1e-3)) with OpenCV's Gaussian blur (σ 8)."""
+    import cv2
+
+    from tubeloc.nn.calc import InputLCN
+
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (120, 160)).astype(np.uint8), (0, 0), 3)
+    x = img.astype(np.float32) / 255.0
+    m = cv2.GaussianBlur(x, (49, 49), 8)
+    v = np.maximum(cv2.GaussianBlur(x * x, (49, 49), 8) - m * m, 0.0)
+    ref = np.clip(0.5 + 0.2 * (x - m) / np.sqrt(v + 1e-3), 0.0, 1.0)
+    out = InputLCN()(torch.from_numpy(x)[None, None])[0, 0].numpy()
+    np.testing.assert_allclose(out, ref, atol=1e-4)
+    # a global gain and offset (darker, lower contrast) changes it far less than the image
+    dark = InputLCN()(torch.from_numpy(0.3 * x + 0.05)[None, None])[0, 0].numpy()
+    assert np.abs(dark - out).mean() < 0.25 * np.abs(x - (0.3 * x + 0.05)).mean()
+
+
+def test_lcn_encoder_has_the_same_weights_and_says_its_input(tmp_path) -> None:
+    from tubeloc.nn.weights import load_encoder, save_encoder
+
+    torch.manual_seed(0)
+    plain, lcn = CalcEncoder(), CalcEncoder("lcn")
+    assert plain.state_dict().keys() == lcn.state_dict().keys()
+    lcn.load_state_dict(plain.state_dict())
+    x = torch.rand(2, 1, 120, 160)
+    assert lcn(x).shape == (2, DESCRIPTOR_DIM)
+    assert not torch.allclose(lcn(x), plain(x))
+    path = save_encoder(tmp_path / "e.pt", lcn, {"config": {"input_norm": "lcn"}}, False)
+    back, _ = load_encoder(path)
+    assert back.input_norm == "lcn"
+    torch.testing.assert_close(back(x), lcn(x))
+    bad = save_encoder(tmp_path / "b.pt", lcn, {"config": {"input_norm": "zca"}}, False)
+    with pytest.raises(DataError, match="input_norm"):
+        load_encoder(bad)
+    with pytest.raises(ValueError, match="input_norm"):
+        CalcEncoder("zca")

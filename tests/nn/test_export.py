@@ -100,3 +100,10 @@ def test_subnormal_weights_are_zeroed_on_save_and_load(tmp_path: Path) -> None:
     payload["state_dict"]["conv2.weight"][0, 0, 0, 0] = raw["conv2.weight"][0]
     torch.save(payload, tmp_path / "raw.pt")  # a file written by something else
     assert load_encoder(tmp_path / "raw.pt")[0].conv2.weight[0, 0, 0, 0] == 0
+
+
+def test_onnx_of_an_lcn_encoder_matches_torch(tmp_path: Path) -> None:
+    torch.manual_seed(2)
+    encoder = CalcEncoder("lcn")
+    path = export_onnx(encoder, tmp_path / "lcn.onnx")
+    assert parity(encoder, path, n=3) < 1e-4

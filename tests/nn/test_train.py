@@ -42,6 +42,7 @@ def test_loss_decreases_and_outputs_are_written(tiny_data, tmp_path: Path) -> No
     history = json.loads((tmp_path / "run" / "history.json").read_text())
     val = history["val"]
     assert val and all(0.0 <= v["recall_at_1"] <= 1.0 for v in val)
+    assert 0.0 <= history["val_init"]["recall_at_1"] <= 1.0  # the untrained reference line
     encoder, meta = load_encoder(result.encoder)
     assert meta["step"] == 10 and encoder(torch.rand(1, 1, 120, 160)).shape == (1, 1064)
 

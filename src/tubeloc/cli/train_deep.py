@@ -4,7 +4,8 @@
 
     tubeloc train pairs --data SPEC [--data SPEC ...] --show N --out DIR [--augment full|warp]
     tubeloc train descriptor --data SPEC [...] --out DIR [--epochs E --batch B --lr LR
-                             --optimizer adam|sgd --augment full|warp --resume --threads T
+                             --optimizer adam|sgd --augment full|warp --input-norm none|lcn
+                             --resume --threads T
                              --max-steps S --max-minutes M --device auto|cpu|cuda]
     tubeloc train export WEIGHTS.pt --out MODEL.onnx [--int8 --calibration DATA]
 
@@ -58,6 +59,12 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     d.add_argument("--lr", type=float, help="learning rate (default 3e-4 adam)")
     d.add_argument("--optimizer", choices=["adam", "sgd"], help="default adam")
     d.add_argument("--augment", choices=["full", "warp"], help="pairs: full (§2) or warp (CALC)")
+    d.add_argument(
+        "--max-shift", type=float, help="largest warp corner move, share of a side (default 0.25)"
+    )
+    d.add_argument(
+        "--input-norm", choices=["none", "lcn"], help="network input: plain (default) or lcn"
+    )
     d.add_argument("--threads", type=int, help="torch CPU threads (default 1)")
     d.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default auto")
     d.add_argument("--max-steps", type=int, help="stop after this many steps in total")
@@ -142,6 +149,8 @@ def run_descriptor(args: argparse.Namespace) -> int:
         "lr": args.lr,
         "optimizer": args.optimizer,
         "augment": args.augment,
+        "input_norm": args.input_norm,
+        "max_shift": args.max_shift,
         "threads": args.threads,
         "device": args.device,
         "max_steps": args.max_steps,

@@ -10,6 +10,10 @@ Weights: a shipped model name (``"ours"``: trained with the full pairs of ``deep
 ``.pt`` encoder file (:func:`tubeloc.nn.weights.save_encoder`, or a training checkpoint) or an
 ``.onnx`` export. Nothing is loaded in the constructor: the model loads on first use.
 
+Input normalization: a model trained with ``tubeloc train descriptor --input-norm lcn`` carries
+its local contrast normalization (:class:`tubeloc.nn.calc.InputLCN`) inside the network and its
+ONNX export, so the plug-in feeds every model the same plain [0, 1] image.
+
 Backends: ``"onnxruntime"`` (default: measured faster on one thread, see
 ``benchmarks/calc_timing.py``) or ``"torch"``. ONNX Runtime with a ``.pt`` file exports the
 encoder in memory first (needs torch); the torch backend needs a ``.pt`` file.

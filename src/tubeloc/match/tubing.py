@@ -14,7 +14,11 @@ float32 rows (:func:`embed`): ``cosine`` descriptors as they are, ``hamming`` on
 choice, not published) the mean reference descriptor is subtracted before normalizing: without
 it every pair of frames of one route has a cosine near 1 (non-negative features), and ratios of
 two scores rarely fall below the source's thresholds (measured: see :class:`TubingConfig`).
-``center = "none"`` is the source's plain cosine.
+``center = "none"`` is the source's plain cosine. ``center = "domain"`` (also ours) centres the
+references on their mean and each query on a running mean of the drive's own queries (started
+at the reference mean with the weight of ``domain_prior`` frames; ``domain_window`` caps the
+weight of the past, an exponential moving average): a condition that shifts every descriptor of
+the drive the same way (night, another season) is removed as the map's own mean is.
 A query described at several shifts (``describe_query`` of ``lowres``) is compared with a
 reference by the best of its shifts; its middle row (``lowres``' zero shift) stands for the query
 in the query–query factors.
@@ -129,11 +133,23 @@ class TubingConfig:
     # Fading factor of eq. 3.30-3.31: "ours" = C(q_t, q_a) (query-query, the stated intent);
     # "literal" = C(q_t, p_a) with p_a the reference the candidate held at frame a.
     fade: Literal["ours", "literal"] = "ours"
-    # Subtract the mean reference descriptor before L2-normalizing ("mean") or not ("none" =
-    # the source's plain cosine). Not published; our choice by measurement
-    # (benchmarks/deep_quality.py, mean max F1 at tol 5 over 10 pairings, "mean" vs "none"):
-    # lowres 0.705 vs 0.577, hog_calc 0.629 vs 0.347, the first shipped calc 0.301 vs 0.322.
-    center: Literal["mean", "none"] = "mean"
+    # Centring before L2-normalizing; not published, our choice by measurement. "none" = the
+    # source's plain cosine; "mean" = subtract the mean reference descriptor from references
+    # and queries; "domain" = the references minus their mean, each query minus a running mean
+    # of the *queries* seen since reset(), so a drive under another condition (night) is centred
+    # on its own appearance, not the map's. benchmarks/deep_quality.py, mean max F1 at tol 5
+    # over its 10 pairings: "mean" vs "none": lowres 0.705 vs 0.577, hog_calc 0.629 vs 0.347;
+    # "domain" vs "mean" (2026-12-15, shipped calc models): calc_ours 0.550 vs 0.451,
+    # calc_warp 0.519 vs 0.482, lowres 0.731 vs 0.705, initialization precision up for all
+    # three (docs/results.md §7.2) -> the default.
+    center: Literal["mean", "none", "domain"] = "domain"
+    # center = "domain": the running query mean starts at the reference mean with the weight of
+    # ``domain_prior`` query frames (the first query alone would centre to zero);
+    # ``domain_window`` > 0 caps the weight of the past (an exponential moving average over
+    # about that many frames, for a drive whose condition changes), 0 = the mean over the whole
+    # drive. Not tuned: 10 and 0 were the first values tried.
+    domain_prior: float = 10.0
+    domain_window: int = 0
     # Past query frames whose evidence the tube keeps; not published, chosen by us to bound the
     # cost per frame (the source's mean tube at initialization: 27.3 frames).
     max_tube: int = 100
@@ -148,7 +164,11 @@ class TubingConfig:
     top_k: int = 10
 
     def __post_init__(self) -> None:
-        require_at_least(self, alpha=0, beta=0, window=0, max_tube=1, top_k=1)
+        require_at_least(
+            self, alpha=0, beta=0, window=0, max_tube=1, top_k=1, domain_prior=0, domain_window=0
+        )
+        if self.center not in ("mean", "none", "domain"):
+            raise ValueError(f"center must be 'mean', 'none' or 'domain', got {self.center!r}")
         if not 0.0 < self.top_percent <= 100.0:
             raise ValueError(f"top_percent must be in (0, 100], got {self.top_percent}")
         for name in ("th_init", "th_recg"):
@@ -286,9 +306,12 @@ class TubingMatcher(MatcherBase):
     def _prepare(self, references: DescriptorSet) -> None:
         metric = self.descriptor.metric
         self._mean: np.ndarray | None = None
-        if self.config.center == "mean":
+        if self.config.center in ("mean", "domain"):
             self._mean = as_float(references.data, metric).mean(axis=0).astype(np.float32)
         self._P = np.ascontiguousarray(embed(references.data, metric, self._mean))
+        # center = "domain": the running query mean and the weight it carries (in frames)
+        self._qmean = None if self._mean is None else self._mean.copy()
+        self._qweight = float(self.config.domain_prior)
         self._n = self._P.shape[0]
         self._k = max(1, min(self._n, math.ceil(self.config.top_percent / 100.0 * self._n)))
         self._offsets = np.arange(-self.config.alpha, self.config.beta + 1)
@@ -317,7 +340,15 @@ class TubingMatcher(MatcherBase):
                 f"{self.name}: dimension mismatch: query {query.shape[-1]} vs reference "
                 f"{self._P.shape[1] // (8 if self.descriptor.metric == 'hamming' else 1)}"
             )
-        qs = embed(query, self.descriptor.metric, self._mean)
+        if self.config.center != "domain":
+            qs = embed(query, self.descriptor.metric, self._mean)
+            return qs, qs[qs.shape[0] // 2]
+        raw = as_float(query, self.descriptor.metric)
+        assert self._qmean is not None
+        cap = self.config.domain_window
+        self._qweight = self._qweight + 1.0 if cap <= 0 else min(self._qweight + 1.0, float(cap))
+        self._qmean += (raw[raw.shape[0] // 2] - self._qmean) / np.float32(self._qweight)
+        qs = embed(raw, "cosine", self._qmean)
         return qs, qs[qs.shape[0] // 2]
 
     def _sims_full(self, qs: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ loss is the (squared) Euclidean distance to the HOG vector of the paired image
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -36,11 +37,13 @@ from tubeloc.errors import DataError
 __all__ = [
     "DESCRIPTOR_DIM",
     "HOG_DIM",
+    "INPUT_NORMS",
     "INPUT_SIZE",
     "CalcAutoencoder",
     "CalcDecoder",
     "CalcEncoder",
     "ChannelLRN",
+    "InputLCN",
     "check_encoder_state",
     "encoder_shapes",
 ]
@@ -76,15 +79,66 @@ class ChannelLRN(nn.Module):
         return x / (self.k + nn.functional.conv2d(x * x, band)).pow(self.beta)
 
 
+INPUT_NORMS = ("none", "lcn")
+
+
+class InputLCN(nn.Module):
+    """Local contrast normalization of the input image (our addition; ``input_norm="lcn"``).
+
+    ``y = clip(0.5 + gain · (x − m) / sqrt(v + eps), 0, 1)`` with ``m`` and ``v`` the Gaussian-
+    weighted local mean and variance of ``x`` (σ = ``sigma`` pixels of the 160 × 120 input,
+    kernel ``2 · ceil(3σ) + 1``, mirrored border as OpenCV's default ``BORDER_REFLECT_101``).
+    The output stays in [0, 1] like ``deep.md`` §1's input. Why: the hand-made descriptors that
+    survive night (SeqSLAM's patch-normalized low-res image) normalize contrast locally; the
+    plain CALC input does not. Measured before training anything (GardensPoint day_right →
+    night_right, frames 100–199, single NN, max F1 at tolerance 5): an *untrained* encoder
+    scored 0.415 on the plain input and 0.592 on this one. ``sigma`` 8, ``eps`` 1e-3 (a floor of
+    ~8 grey levels on the standard deviation, so dark noise is not blown up) and ``gain`` 0.2
+    were the first values tried, not tuned. Fixed, non-persistent buffers: weights files hold
+    no extra parameters.
+    """
+
+    def __init__(self, sigma: float = 8.0, eps: float = 1e-3, gain: float = 0.2) -> None:
+        super().__init__()
+        radius = math.ceil(3.0 * sigma)
+        t = torch.arange(-radius, radius + 1, dtype=torch.float64)
+        g = torch.exp(-0.5 * (t / sigma) ** 2)
+        g = (g / g.sum()).float()
+        # two channels (x and x^2) blurred at once: a grouped conv per axis
+        self.register_buffer("kx", g.view(1, 1, 1, -1).repeat(2, 1, 1, 1), persistent=False)
+        self.register_buffer("ky", g.view(1, 1, -1, 1).repeat(2, 1, 1, 1), persistent=False)
+        self.radius, self.sigma, self.eps, self.gain = radius, sigma, eps, gain
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        r = self.radius
+        both = torch.cat([x, x * x], dim=1)
+        kx: torch.Tensor = self.kx.to(dtype=x.dtype)  # type: ignore[assignment]
+        ky: torch.Tensor = self.ky.to(dtype=x.dtype)  # type: ignore[assignment]
+        both = nn.functional.pad(both, (r, r, 0, 0), mode="reflect")
+        both = nn.functional.conv2d(both, kx, groups=2)
+        both = nn.functional.pad(both, (0, 0, r, r), mode="reflect")
+        both = nn.functional.conv2d(both, ky, groups=2)
+        mean, sq = both[:, :1], both[:, 1:]
+        var = torch.clamp(sq - mean * mean, min=0.0)
+        return torch.clamp(0.5 + self.gain * (x - mean) / torch.sqrt(var + self.eps), 0.0, 1.0)
+
+
 class CalcEncoder(nn.Module):
     """The descriptor network of ``deep.md`` §1.
 
     Input ``(n, 1, 120, 160) float32`` in [0, 1]; output ``(n, 1064) float32`` (ReLU'd, not
-    normalized: the descriptor plug-in L2-normalizes it).
+    normalized: the descriptor plug-in L2-normalizes it). ``input_norm = "lcn"`` puts
+    :class:`InputLCN` in front of conv1 (our addition; ``"none"`` = the source's network); it
+    has no weights, so both read the same weights files, and the file's ``meta`` says which the
+    weights were trained with (:func:`tubeloc.nn.weights.load_encoder`).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, input_norm: str = "none") -> None:
         super().__init__()
+        if input_norm not in INPUT_NORMS:
+            raise ValueError(f"input_norm must be one of {INPUT_NORMS}, got {input_norm!r}")
+        self.input_norm = input_norm
+        self.lcn = InputLCN() if input_norm == "lcn" else None
         self.conv1 = nn.Conv2d(1, 64, kernel_size=5, stride=2, padding=4)
         self.pool1 = nn.MaxPool2d(kernel_size=3, stride=2, ceil_mode=True)
         self.norm1 = ChannelLRN(64, 5, alpha=1e-4, beta=0.75, k=1.0)
@@ -100,6 +154,8 @@ class CalcEncoder(nn.Module):
             nn.init.zeros_(conv.bias)  # type: ignore[arg-type]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.lcn is not None:
+            x = self.lcn(x)
         x = self.norm1(self.pool1(torch.relu(self.conv1(x))))
         x = self.norm2(self.pool2(torch.relu(self.conv2(x))))
         x = torch.relu(self.conv3(x))
@@ -136,9 +192,9 @@ class CalcDecoder(nn.Module):
 class CalcAutoencoder(nn.Module):
     """Encoder + decoder; ``forward`` returns the predicted HOG ``(n, hog_dim)`` in (0, 1)."""
 
-    def __init__(self, hog_dim: int = HOG_DIM) -> None:
+    def __init__(self, hog_dim: int = HOG_DIM, input_norm: str = "none") -> None:
         super().__init__()
-        self.encoder = CalcEncoder()
+        self.encoder = CalcEncoder(input_norm)
         self.decoder = CalcDecoder(hog_dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,8 @@ temp-then-rename every ``checkpoint_every`` steps and at every epoch end, so an 
 never leaves a corrupt one.
 
 Outputs in ``out``: ``config.json`` (resolved config, seed, data summary, versions),
-``checkpoint.pt``, ``history.json`` (loss per step window, validation per epoch),
+``checkpoint.pt``, ``history.json`` (loss per step window, validation per epoch and of the
+untrained encoder, ``val_init``),
 ``encoder.pt`` (last), ``encoder_best.pt`` (best validation recall@1).
 """
 
@@ -81,6 +82,9 @@ class TrainConfig:
     threads: int = 1
     # "auto" = CUDA when present, else CPU; or "cpu" / "cuda".
     device: str = "auto"
+    # network input: "none" = the plain image in [0, 1] (deep.md §1) or "lcn" = local contrast
+    # normalization first (tubeloc.nn.calc.InputLCN; our addition, for night).
+    input_norm: Literal["none", "lcn"] = "none"
     # HOG target backend: "opencv" (measured faster) or "numpy".
     hog_backend: Literal["opencv", "numpy"] = "opencv"
     # random seed of weights, order, pairs.
@@ -95,6 +99,8 @@ class TrainConfig:
             raise ConfigError(f"lr must be > 0, got {self.lr}")
         if self.checkpoint_every < 1 or self.threads < 1:
             raise ConfigError("checkpoint_every and threads must be >= 1")
+        if self.input_norm not in ("none", "lcn"):
+            raise ConfigError(f"input_norm must be 'none' or 'lcn', got {self.input_norm!r}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device must be auto, cpu or cuda, got {self.device!r}")
         self.pairs  # noqa: B018  # builds (and so validates) the pair settings
@@ -290,7 +296,8 @@ def _train(
     torch.manual_seed(config.seed)
     # channels-last activations and the fused Adam kernel: same arithmetic, ~1.4x faster steps on
     # a CPU (measured with benchmarks/calc_train_step.py)
-    model = CalcAutoencoder().to(device).to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    model = CalcAutoencoder(input_norm=config.input_norm).to(device)
+    model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     if config.optimizer == "adam":
         optimizer: torch.optim.Optimizer = torch.optim.Adam(
             model.parameters(), lr=config.lr, weight_decay=config.weight_decay, fused=True
@@ -322,6 +329,7 @@ def _train(
                 f"{ckpt_path}: unreadable checkpoint ({exc.__class__.__name__})"
             ) from None
         old = dict(ckpt["config"])
+        old.setdefault("input_norm", "none")  # runs from before the option
         diff = sorted(
             k
             for k in cfg_dict
@@ -383,6 +391,12 @@ def _train(
         )
 
     meta_base = {"data": loaded.sources, "config": cfg_dict, "device": device}
+    if step == 0 and vset and "val_init" not in history:
+        # the untrained encoder's validation: a reference line (does training help at all?),
+        # not a candidate for encoder_best
+        recall, active = validation_recall(model.encoder, vset, config.val_tolerance, device)
+        history["val_init"] = {"recall_at_1": recall, "active": active}
+        log.info("before training: val recall@1 %.3f, active %.3f", recall, active)
     t_start = time.perf_counter()
     window: list[float] = []
     model.train()
