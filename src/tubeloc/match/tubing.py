@@ -147,7 +147,9 @@ class TubingConfig:
     # ``domain_prior`` query frames (the first query alone would centre to zero);
     # ``domain_window`` > 0 caps the weight of the past (an exponential moving average over
     # about that many frames, for a drive whose condition changes), 0 = the mean over the whole
-    # drive. Not tuned: 10 and 0 were the first values tried.
+    # drive. Not tuned: 10 and 0 were the first values tried. Trade-off: a drive under the
+    # map's own condition that covers part of the route is centred on that part, not on the
+    # whole map ("mean" sees exactly the map's similarities there).
     domain_prior: float = 10.0
     domain_window: int = 0
     # Past query frames whose evidence the tube keeps; not published, chosen by us to bound the
