@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from tubeloc.errors import ConfigError, DataError
+from tubeloc.inpaint.nets.layers import named_outputs
 
 logger = logging.getLogger(__name__)
 
@@ -81,14 +82,7 @@ class FeatureExtractor(nn.Module):
         x = image
         if self.mean is not None and self.std is not None:
             x = (x - self.mean.to(x)) / self.std.to(x)
-        result: dict[str, torch.Tensor] = {}
-        for layer, name in zip(self.layers, self.names, strict=True):
-            x = layer(x)
-            if name in wanted:
-                result[name] = x
-                if len(result) == len(wanted):
-                    break
-        return result
+        return named_outputs(x, self.layers, self.names, wanted)
 
 
 def _vgg_layers(arch: str) -> tuple[nn.Sequential, list[str], list[int]]:

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from tubeloc.inpaint.nets.layers import named_outputs
+
 # VGG-16 configuration up to conv4_3 (Simonyan & Zisserman 2015), "M" = 2 × 2 max-pool
 VGG16_TO_4_3 = (64, 64, "M", 128, 128, "M", 256, 256, 256, "M", 512, 512, 512)
 
@@ -68,14 +70,7 @@ class Encoder(nn.Module):
 
     def taps(self, x: torch.Tensor, wanted: tuple[str, ...]) -> dict[str, torch.Tensor]:
         """The ReLU outputs named in ``wanted`` (stops after the last one needed)."""
-        result: dict[str, torch.Tensor] = {}
-        for layer, name in zip(self.features, self.names, strict=True):
-            x = layer(x)
-            if name in wanted:
-                result[name] = x
-                if len(result) == len(wanted):
-                    break
-        return result
+        return named_outputs(x, self.features, self.names, wanted)
 
 
 def _with_names(config: tuple) -> list[tuple[object, str]]:

@@ -186,3 +186,21 @@ def sn_conv(
 def count_parameters(module: nn.Module, trainable_only: bool = True) -> int:
     """Number of (trainable) parameters of ``module``."""
     return sum(p.numel() for p in module.parameters() if p.requires_grad or not trainable_only)
+
+
+def named_outputs(
+    x: torch.Tensor, layers: nn.Sequential, names: list[str], wanted: tuple[str, ...]
+) -> dict[str, torch.Tensor]:
+    """Run ``layers`` in order; the outputs of those whose name is in ``wanted``.
+
+    Stops after the last one needed. ``names[i]`` names ``layers[i]`` (feature taps of the
+    perceptual and style losses: the VGG extractor and our autoencoder's encoder).
+    """
+    result: dict[str, torch.Tensor] = {}
+    for layer, name in zip(layers, names, strict=True):
+        x = layer(x)
+        if name in wanted:
+            result[name] = x
+            if len(result) == len(wanted):
+                break
+    return result
