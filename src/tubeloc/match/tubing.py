@@ -308,12 +308,15 @@ class TubingMatcher(MatcherBase):
     def _prepare(self, references: DescriptorSet) -> None:
         metric = self.descriptor.metric
         self._mean: np.ndarray | None = None
-        if self.config.center in ("mean", "domain"):
-            self._mean = as_float(references.data, metric).mean(axis=0).astype(np.float32)
-        self._P = np.ascontiguousarray(embed(references.data, metric, self._mean))
         # center = "domain": the running query mean and the weight it carries (in frames)
-        self._qmean = None if self._mean is None else self._mean.copy()
+        self._qmean: np.ndarray | None = None
         self._qweight = float(self.config.domain_prior)
+        if self.config.center in ("mean", "domain"):
+            mean = as_float(references.data, metric).mean(axis=0).astype(np.float32)
+            self._mean = mean
+            if self.config.center == "domain":
+                self._qmean = mean.copy()
+        self._P = np.ascontiguousarray(embed(references.data, metric, self._mean))
         self._n = self._P.shape[0]
         self._k = max(1, min(self._n, math.ceil(self.config.top_percent / 100.0 * self._n)))
         self._offsets = np.arange(-self.config.alpha, self.config.beta + 1)

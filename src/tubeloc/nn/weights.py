@@ -112,22 +112,23 @@ def load_encoder(path: str | Path) -> tuple[Any, dict[str, Any]]:
             f"{p}: not a readable torch weights file ({exc.__class__.__name__})"
         ) from None
     meta: dict[str, Any] = {}
-    input_norm = "none"
+    trained_with: Any = None  # the training config the file carries, if any
     if isinstance(payload, dict) and payload.get("format") == FORMAT:
         state, meta = payload["state_dict"], dict(payload.get("meta", {}))
-        input_norm = str(dict(meta.get("config") or {}).get("input_norm", "none"))
+        trained_with = meta.get("config")
     elif isinstance(payload, dict) and "model" in payload and "optimizer" in payload:
         # a training checkpoint: take the encoder half of the autoencoder
         state = {
             k[len("encoder.") :]: v for k, v in payload["model"].items() if k.startswith("encoder.")
         }
         meta = {"from_checkpoint": str(p), "step": payload.get("step")}
-        input_norm = str(dict(payload.get("config") or {}).get("input_norm", "none"))
+        trained_with = payload.get("config")
     elif isinstance(payload, dict) and all(hasattr(v, "shape") for v in payload.values()):
         state = payload  # a bare state dict
     else:
         raise DataError(f"{p}: not a CALC encoder weights file (format {FORMAT!r} expected)")
     check_encoder_state(state, str(p))
+    input_norm = str(dict(trained_with or {}).get("input_norm", "none"))
     if input_norm not in INPUT_NORMS:
         raise DataError(
             f"{p}: unknown input_norm {input_norm!r} in the file (expected one of {INPUT_NORMS})"
