@@ -75,7 +75,7 @@ def test_wrong_architecture_is_named(tmp_path: Path) -> None:
     with pytest.raises(DataError, match=r"conv1\.weight has shape \(32, 1, 5, 5\), expected"):
         d.describe(np.zeros((120, 160), np.uint8))
     (tmp_path / "junk.pt").write_bytes(b"junk")
-    with pytest.raises(DataError, match="not a readable torch weights file"):
+    with pytest.raises(DataError, match="unreadable torch weights file"):
         DESCRIPTORS.create("calc", weights=str(tmp_path / "junk.pt")).describe(
             np.zeros((120, 160), np.uint8)
         )

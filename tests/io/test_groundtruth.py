@@ -88,8 +88,19 @@ def test_vprbench_json_and_npy(tmp_path) -> None:
     arr = np.empty((2, 2), dtype=object)
     arr[0] = [0, np.array([1])]
     arr[1] = [1, np.array([0, 1])]
-    np.save(npy, arr, allow_pickle=True)
-    assert read_ground_truth(npy, 2, 2).accepted(1).tolist() == [0, 1]
+    np.save(npy, arr, allow_pickle=True)  # VPR-Bench's object-array .npy: a pickle
+    with pytest.raises(DataError, match="never unpickles") as info:
+        read_ground_truth(npy, 2, 2)
+    # the message's one-liner converts a trusted file to JSON, which reads natively
+    converted = tmp_path / "gt_converted.json"
+    a = np.load(npy, allow_pickle=True)  # the user's own step, on a file they trust
+    rows = [[int(q), np.atleast_1d(r).astype(int).tolist()] for q, r in a]
+    converted.write_text(json.dumps(rows))
+    assert "json.dumps" in str(info.value)
+    assert read_ground_truth(converted, 2, 2).accepted(1).tolist() == [0, 1]
+    numeric = tmp_path / "pairs.npy"
+    np.save(numeric, np.array([[0, 1], [1, 0]]))  # a plain (query, reference) table
+    assert read_vprbench(numeric, 2, 2).accepted(0).tolist() == [1]
 
 
 def test_matrix_orientations(tmp_path) -> None:

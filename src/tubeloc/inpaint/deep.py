@@ -102,12 +102,9 @@ def resolve_weights(model: str, weights: str | Path | None) -> Path:
 
 def read_checkpoint(path: Path) -> dict[str, Any]:
     """Load a checkpoint dict (``weights_only``); :class:`DataError` when unusable."""
-    import torch
+    from tubeloc.safeload import torch_load
 
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise DataError(f"weights {path} unreadable: {str(exc).splitlines()[0]}") from None
+    data = torch_load(path, "inpainting weights")
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise DataError(f"weights {path} is not a tubeloc inpainting checkpoint ({FORMAT})")
     return data

@@ -117,13 +117,12 @@ def vgg(arch: str, weights: str | Path | None) -> FeatureExtractor:
             f"{arch} needs a weights file (torchvision state dict, keys features.N.weight); "
             "none can be downloaded here — pass one, or use the 'autoencoder' extractor"
         )
+    from tubeloc.safeload import torch_load
+
     path = Path(weights)
     if not path.is_file():
         raise DataError(f"{arch} weights {path} not found")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # corrupt or not a torch file
-        raise DataError(f"{arch} weights {path} unreadable: {exc}") from None
+    state = torch_load(path, f"{arch} weights")
     if isinstance(state, dict) and "state_dict" in state:
         state = state["state_dict"]
     layers, names, conv_indices = _vgg_layers(arch)

@@ -31,6 +31,7 @@ from typing import Any, Literal
 import numpy as np
 
 from tubeloc.errors import ConfigError, DataError
+from tubeloc.safeload import torch_load
 
 logger = logging.getLogger(__name__)
 
@@ -399,7 +400,7 @@ def train_inpaint(
         raise ConfigError(f"size must be a multiple of 16, got {config.size}")
 
     if resume:
-        state = torch.load(out / "checkpoint.pt", map_location="cpu", weights_only=False)
+        state = torch_load(out / "checkpoint.pt", "checkpoint")
         saved = state["train_config"]
         config = dataclasses.replace(TrainConfig(**saved), threads=config.threads)
         model_config = state["model_config"]
@@ -651,7 +652,7 @@ def train_autoencoder(
     rng = np.random.default_rng(config.seed)
     step = 0
     if resume:
-        state = torch.load(out / "checkpoint.pt", map_location="cpu", weights_only=False)
+        state = torch_load(out / "checkpoint.pt", "checkpoint")
         net.load_state_dict(state["net"])
         opt.load_state_dict(state["opt"])
         rng.bit_generator.state = state["rng"]

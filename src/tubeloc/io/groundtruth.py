@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from tubeloc.errors import DataError
+from tubeloc.safeload import load_npy
 
 log = logging.getLogger(__name__)
 
@@ -319,7 +320,7 @@ def read_vprbench(path: str | Path, n_query: int, n_reference: int) -> GroundTru
         raise _missing(p)
     try:
         if p.suffix.lower() == ".npy":
-            obj = np.load(p, allow_pickle=True, encoding="latin1")
+            obj = load_npy(p, "ground truth")
         else:
             obj = json.loads(p.read_text(encoding="utf-8"))
     except (ValueError, OSError) as exc:
@@ -358,17 +359,15 @@ def read_matrix(
     if not p.is_file():
         raise _missing(p)
     if p.suffix.lower() == ".npy":
-        try:
-            m = np.load(p, allow_pickle=False)
-        except ValueError as exc:
-            raise DataError(f"{p}: not a boolean matrix ({exc})") from None
+        m = load_npy(p, "ground-truth matrix")
         default = "ref_query"
     else:
         import cv2
 
-        m = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-        if m is None:
+        image = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        if image is None:
             raise DataError(f"{p}: cannot read ground-truth image")
+        m = image
         default = "query_ref"
     if m.ndim != 2:
         raise DataError(f"{p}: expected a 2-D matrix, got shape {m.shape}")
@@ -457,10 +456,10 @@ def read_ground_truth(
             kind = "matrix"
         elif ext == ".npy":
             try:
-                arr = np.load(p, allow_pickle=False, mmap_mode="r")
+                arr = load_npy(p, "ground truth", mmap=True)
                 kind = "matrix" if arr.ndim == 2 and arr.dtype != object else "vprbench"
-            except ValueError:
-                kind = "vprbench"
+            except DataError:
+                kind = "vprbench"  # read_vprbench names the reason (object arrays are refused)
         else:
             raise DataError(f"{p}: cannot tell the ground-truth kind from the extension {ext!r}")
     if kind == "csv":

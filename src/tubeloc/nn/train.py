@@ -322,12 +322,9 @@ def _train(
     step = 0
     best = -1.0
     if resume:
-        try:
-            ckpt = torch.load(ckpt_path, map_location=device, weights_only=True)
-        except Exception as exc:
-            raise DataError(
-                f"{ckpt_path}: unreadable checkpoint ({exc.__class__.__name__})"
-            ) from None
+        from tubeloc.safeload import torch_load
+
+        ckpt = torch_load(ckpt_path, "checkpoint")
         old = dict(ckpt["config"])
         old.setdefault("input_norm", "none")  # runs from before the option
         diff = sorted(

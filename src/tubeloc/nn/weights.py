@@ -98,19 +98,12 @@ def load_encoder(path: str | Path) -> tuple[Any, dict[str, Any]]:
         DataError: unreadable file, another format, or the wrong architecture (naming the
             parameter, the expected and the found shape).
     """
-    import torch
 
     from tubeloc.nn.calc import INPUT_NORMS, CalcEncoder, check_encoder_state
+    from tubeloc.safeload import torch_load
 
     p = Path(path)
-    try:
-        payload = torch.load(p, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise DataError(f"weights file not found: {p}") from None
-    except Exception as exc:  # torch raises many kinds on a corrupt file
-        raise DataError(
-            f"{p}: not a readable torch weights file ({exc.__class__.__name__})"
-        ) from None
+    payload = torch_load(p, "torch weights file")
     meta: dict[str, Any] = {}
     trained_with: Any = None  # the training config the file carries, if any
     if isinstance(payload, dict) and payload.get("format") == FORMAT:

@@ -383,6 +383,17 @@ def _write_array(conn: sqlite3.Connection, name: str, arr: np.ndarray) -> None:
         )
 
 
+def _plain_dtype(name: str, text: Any) -> np.dtype:
+    """The stored dtype of array ``name``: numbers and booleans only (never objects/pickles)."""
+    try:
+        dtype = np.dtype(str(text))
+    except (TypeError, ValueError):
+        raise sqlite3.DatabaseError(f"array {name!r} has an unknown dtype {text!r}") from None
+    if dtype.kind not in "biuf" or dtype.hasobject:
+        raise sqlite3.DatabaseError(f"array {name!r} has a non-numeric dtype {text!r}")
+    return dtype
+
+
 def _read_all_arrays(conn: sqlite3.Connection) -> dict[str, np.ndarray]:
     parts: dict[str, list[bytes]] = {}
     info: dict[str, tuple[str, list[int]]] = {}
@@ -395,7 +406,7 @@ def _read_all_arrays(conn: sqlite3.Connection) -> dict[str, np.ndarray]:
     for name, chunks in parts.items():
         dtype, shape = info[name]
         buf = chunks[0] if len(chunks) == 1 else b"".join(chunks)
-        arr = np.frombuffer(buf, dtype=np.dtype(dtype))
+        arr = np.frombuffer(buf, dtype=_plain_dtype(name, dtype))
         expected = int(np.prod(shape)) if shape else 1
         if arr.size != expected:
             raise sqlite3.DatabaseError(f"array {name!r} has {arr.size} values, expected {shape}")

@@ -1,0 +1,94 @@
+"""Loading arrays and weights from files tubeloc did not write, without ever unpickling.
+
+A pickle is a program: loading one runs whatever code its author put in it. Ground-truth
+``.npy`` files, route maps, weights files and training checkpoints arrive from other teams and
+other benchmarks, so every loader in tubeloc goes through this module:
+
+* :func:`load_npy` reads ``.npy`` with ``allow_pickle=False``; an object array (VPR-Bench's
+  ``ground_truth_new.npy`` is one) is refused with the one-liner that converts a file the user
+  trusts to JSON, which tubeloc reads natively.
+* :func:`torch_load` reads ``.pt`` files with ``torch.load(..., weights_only=True)``: tensors,
+  numbers, strings and containers only; anything else is refused.
+
+Both raise :class:`~tubeloc.errors.DataError` naming the file, never another exception.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tubeloc.errors import DataError
+
+#: What a user runs, once, on an object-array ground-truth ``.npy`` they trust.
+NPY_TO_JSON = (
+    "python -c \"import json, sys, numpy as np; a = np.load(sys.argv[1], allow_pickle=True); "
+    "print(json.dumps([[int(q), np.atleast_1d(r).astype(int).tolist()] for q, r in a]))\" "
+    "FILE.npy > FILE.json"
+)
+
+
+def load_npy(path: str | Path, what: str = "array", mmap: bool = False) -> np.ndarray:
+    """Read one ``.npy`` array without unpickling.
+
+    Args:
+        path: the file.
+        what: what the file is for, for the message (``"ground truth"``).
+        mmap: memory-map instead of reading (``mmap_mode="r"``).
+
+    Returns:
+        The array (numeric, boolean or fixed-width string dtype).
+
+    Raises:
+        DataError: missing, unreadable, not a ``.npy`` array, or an object array (pickled
+            Python objects), naming the file.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"{what} file not found: {p}")
+    try:
+        arr = np.load(p, allow_pickle=False, mmap_mode="r" if mmap else None)
+    except ValueError as exc:
+        if "allow_pickle" in str(exc) or "Object arrays" in str(exc):
+            raise DataError(
+                f"{p}: this {what} .npy holds pickled Python objects; tubeloc never unpickles "
+                f"data files (a pickle can run code). If you trust the file, convert it once: "
+                f"{NPY_TO_JSON}"
+            ) from None
+        raise DataError(f"{p}: not a readable .npy {what} ({exc})") from None
+    except (OSError, EOFError) as exc:
+        raise DataError(f"{p}: not a readable .npy {what} ({exc})") from None
+    if not isinstance(arr, np.ndarray):  # an .npz archive behind a .npy name
+        raise DataError(f"{p}: not a single .npy array ({type(arr).__name__})")
+    if arr.dtype.hasobject:
+        raise DataError(f"{p}: {what} has an object dtype; tubeloc never unpickles data files")
+    return arr
+
+
+def torch_load(path: str | Path, what: str = "weights") -> Any:
+    """``torch.load(path, map_location="cpu", weights_only=True)`` with one error type.
+
+    ``weights_only=True`` restricts the unpickler to tensors, numbers, strings and plain
+    containers: a file that needs any other class (a planted payload, a pickled module) is
+    refused instead of run.
+
+    Raises:
+        DataError: missing, truncated, not a torch file, or holding objects beyond weights,
+            naming the file.
+    """
+    import torch
+
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"{what} file not found: {p}")
+    try:
+        return torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds on a corrupt or hostile file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        detail = f"{exc.__class__.__name__}: {first}"[:200]
+        raise DataError(
+            f"{p}: unreadable {what}: not a torch file, or it holds objects beyond tensors and "
+            f"plain values (loaded with weights_only=True; {detail})"
+        ) from None
