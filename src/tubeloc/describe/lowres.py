@@ -33,6 +33,7 @@ import numpy as np
 
 from tubeloc.describe import DESCRIPTORS
 from tubeloc.describe.base import DescriptorBase
+from tubeloc.imageops import check_luma, resize_to  # re-exported: the general helpers moved
 
 __all__ = [
     "MOTION_REGION",
@@ -47,37 +48,6 @@ __all__ = [
     "resize_to",
     "shift_grid",
 ]
-
-
-# ---- shared input handling ------------------------------------------------------------------
-
-
-def check_luma(frame: np.ndarray, what: str = "frame") -> np.ndarray:
-    """Validate a luma frame: a 2-D ``uint8`` array ``(h, w)``.
-
-    Raises:
-        ValueError: naming the expected and the actual dtype/shape.
-    """
-    if not isinstance(frame, np.ndarray):
-        raise ValueError(f"{what} must be a numpy array, got {type(frame).__name__}")
-    if frame.ndim != 2:
-        raise ValueError(f"{what} must be a 2-D luma image (h, w), got shape {frame.shape}")
-    if frame.dtype != np.uint8:
-        raise ValueError(f"{what} must be uint8, got {frame.dtype}")
-    return frame
-
-
-def resize_to(frame: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """``frame`` at ``size = (width, height)``: unchanged when it already is, else resized.
-
-    ``INTER_AREA`` when shrinking (no aliasing), ``INTER_LINEAR`` when enlarging, as the frame
-    sources do (:mod:`tubeloc.io.frames`).
-    """
-    w, h = size
-    if frame.shape[1] == w and frame.shape[0] == h:
-        return frame
-    shrink = w * h < frame.shape[0] * frame.shape[1]
-    return cv2.resize(frame, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
 
 
 _INT32_LIMIT = 2**31 - 1

@@ -32,16 +32,9 @@ import numpy as np
 
 from tubeloc.describe import DESCRIPTORS
 from tubeloc.describe.base import DescriptorBase
+from tubeloc.imageops import as_luma, resize_to
 
 PatchNorm = Literal["minmax", "zscore", "none"]
-
-_INTERPOLATION = {
-    "area": cv2.INTER_AREA,
-    "linear": cv2.INTER_LINEAR,
-    "cubic": cv2.INTER_CUBIC,
-    "lanczos": cv2.INTER_LANCZOS4,
-    "nearest": cv2.INTER_NEAREST,
-}
 
 
 @dataclass(frozen=True)
@@ -85,24 +78,6 @@ class SadConfig:
             raise ValueError("clahe_clip and clahe_tiles must be positive")
         if self.zscore_scale <= 0:
             raise ValueError(f"zscore_scale must be positive, got {self.zscore_scale}")
-
-
-def as_luma(frame: np.ndarray) -> np.ndarray:
-    """A ``(h, w) uint8`` luma view of ``frame`` (``(h, w)`` or BGR ``(h, w, 3)`` uint8).
-
-    Raises:
-        ValueError: another dtype or shape.
-    """
-    f = np.asarray(frame)
-    if f.dtype != np.uint8:
-        raise ValueError(f"expected a uint8 frame, got {f.dtype}")
-    if f.ndim == 3 and f.shape[2] == 3:
-        return cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
-    if f.ndim == 3 and f.shape[2] == 1:
-        return f[:, :, 0]
-    if f.ndim != 2 or min(f.shape) == 0:
-        raise ValueError(f"expected a (h, w) or (h, w, 3) frame, got shape {f.shape}")
-    return f
 
 
 def patch_normalize(
@@ -181,7 +156,7 @@ class SadDescriptor(DescriptorBase):
         luma = as_luma(frame)
         if self._clahe is not None and cfg.clahe_stage == "full":
             luma = self._clahe.apply(luma)
-        small = cv2.resize(luma, tuple(cfg.size), interpolation=_INTERPOLATION[cfg.interpolation])
+        small = resize_to(luma, cfg.size, cfg.interpolation)
         if self._clahe is not None and cfg.clahe_stage == "small":
             small = self._clahe.apply(small)
         return small

@@ -16,8 +16,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import platform
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -27,13 +25,17 @@ from typing import Any
 
 import numpy as np
 
-from tubeloc import __version__
 from tubeloc.config import config_to_dict
 from tubeloc.errors import ConfigError, DataError
 from tubeloc.fsutil import atomic_dir
 from tubeloc.io.frames import FrameSource
 from tubeloc.io.groundtruth import GroundTruth
 from tubeloc.match import MATCHERS, Match, create_matcher
+
+# ``git_hash`` as git_hash: kept importable from here for tubeloc.inpaint.train until that
+# imports tubeloc.provenance itself (then it goes).
+from tubeloc.provenance import git_hash as git_hash
+from tubeloc.provenance import versions, write_run_record
 from tubeloc.route.build import unique_descriptors
 from tubeloc.route.builders import build_maps, builder_of
 
@@ -77,36 +79,6 @@ class EvalRun:
 
 def _median(a: np.ndarray) -> float:
     return float(np.median(a)) if len(a) else math.nan
-
-
-def git_hash() -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            cwd=Path(__file__).resolve().parent,
-        )
-        return out.stdout.strip() or None if out.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def versions() -> dict[str, str]:
-    import cv2
-    import matplotlib
-
-    return {
-        "tubeloc": __version__,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "opencv": cv2.__version__,
-        "matplotlib": matplotlib.__version__,
-        "platform": platform.platform(),
-        "machine": platform.machine(),
-        "git": git_hash() or "unknown",
-    }
 
 
 def _collect(
@@ -464,7 +436,7 @@ def _write_outputs(
     files["metrics"] = write_text(
         tmp / "metrics.json", json.dumps(_jsonable(run.metrics), indent=2) + "\n"
     )
-    files["run"] = write_text(tmp / "run.json", json.dumps(_jsonable(run_info), indent=2) + "\n")
+    files["run"] = write_run_record(tmp / "run.json", _jsonable(run_info))
     images: dict[str, Path] = {}
     if plots:
         images = _write_plots(

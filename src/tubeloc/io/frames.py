@@ -93,9 +93,11 @@ def natural_key(name: str) -> tuple[Any, ...]:
 def _convert(image: np.ndarray, opts: SourceOptions) -> np.ndarray:
     import cv2
 
+    from tubeloc.imageops import resize_to, to_luma
+
     img = image
     if opts.luma and img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+        img = to_luma(img)
     elif not opts.luma and img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
     if img.dtype != np.uint8:
@@ -106,12 +108,7 @@ def _convert(image: np.ndarray, opts: SourceOptions) -> np.ndarray:
         else:
             img = np.clip(img, 0, 255).astype(np.uint8)
     if opts.resize is not None:
-        w, h = opts.resize
-        if (img.shape[1], img.shape[0]) != (w, h):
-            shrink = w * h < img.shape[0] * img.shape[1]
-            img = cv2.resize(
-                img, (w, h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-            )
+        img = resize_to(img, opts.resize)
     return np.ascontiguousarray(img)
 
 

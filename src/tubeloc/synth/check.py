@@ -31,10 +31,9 @@ def patch_normalized(
 ) -> np.ndarray:
     """``(h, w)`` or ``(h, w, 3)`` uint8 frame → ``(size[1], size[0]) float32`` with every
     ``patch x patch`` block stretched to 0..255 (a flat block becomes 0)."""
-    import cv2
+    from tubeloc.imageops import resize_to, to_luma
 
-    img = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-    small = cv2.resize(img, size, interpolation=cv2.INTER_AREA).astype(np.float32)
+    small = resize_to(to_luma(frame), size, "area").astype(np.float32)
     h, w = small.shape
     blocks = small.reshape(h // patch, patch, w // patch, patch)
     lo = blocks.min(axis=(1, 3), keepdims=True)

@@ -17,7 +17,6 @@ reference traversal.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import shutil
 from dataclasses import dataclass
@@ -26,14 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from tubeloc import __version__
 from tubeloc.config import config_to_dict
 from tubeloc.errors import ConfigError, DataError
 from tubeloc.fsutil import atomic_dir
 from tubeloc.io.groundtruth import GroundTruth, read_ground_truth, synchronized
+from tubeloc.provenance import git_hash, package_version, write_run_record
 from tubeloc.synth.profiles import ProfileConfig, make_motion, parse_profile_spec
 from tubeloc.synth.route import (
-    _git_hash,
     _write_csv,
     manifest_text,
     write_ground_truth_csv,
@@ -215,8 +213,8 @@ def resample_traversal(
         )
         (tmp / "manifest.toml").write_text(text, encoding="utf-8")
         info = {
-            "tubeloc_version": __version__,
-            "git_hash": _git_hash(),
+            "tubeloc_version": package_version("tubeloc"),
+            "git_hash": git_hash(short=False) or "",
             "seed": seed,
             "fps": fps,
             "query": str(query.resolve()),
@@ -228,8 +226,6 @@ def resample_traversal(
             "frames": len(src),
             "source_frames": n_source,
         }
-        (tmp / "resample_config.json").write_text(
-            json.dumps(info, indent=2) + "\n", encoding="utf-8"
-        )
+        write_run_record(tmp / "resample_config.json", info)
     log.info("resampled %s: %d -> %d frames", query, n_source, len(src))
     return ResampleResult(out / "manifest.toml", out / name, src, n_source, new_gt)

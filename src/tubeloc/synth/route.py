@@ -31,7 +31,6 @@ import dataclasses
 import json
 import logging
 import math
-import subprocess
 import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -506,21 +505,6 @@ def manifest_text(
     return "\n".join(lines) + "\n"
 
 
-def _git_hash() -> str:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).parent,
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=False,
-        )
-        return out.stdout.strip() if out.returncode == 0 else ""
-    except (OSError, subprocess.SubprocessError):
-        return ""
-
-
 def _write_csv(path: Path, header: list[str], rows: Iterator[list[Any]] | list[list[Any]]) -> None:
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
@@ -629,7 +613,7 @@ def write_dataset(
         OutputExistsError: ``out`` exists and ``overwrite`` is false (nothing is rendered).
         ConfigError: unknown preset. DataError: unwritable output, unreadable speed log.
     """
-    from tubeloc import __version__
+    from tubeloc.provenance import git_hash, package_version, write_run_record
 
     if isinstance(config, str):
         config = preset(config)
@@ -661,13 +645,13 @@ def write_dataset(
         name = f"{config.name}, seed {config.seed}"
         (tmp / "manifest.toml").write_text(manifest_text(name, entries, pairs), encoding="utf-8")
         info = {
-            "tubeloc_version": __version__,
-            "git_hash": _git_hash(),
+            "tubeloc_version": package_version("tubeloc"),
+            "git_hash": git_hash(short=False) or "",
             "seed": config.seed,
             "config": config_to_dict(config),
             "frames": {p.name: p.n_frames for p in route.plans},
         }
-        (tmp / "synth_config.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+        write_run_record(tmp / "synth_config.json", info)
     log.info("wrote %s (%s)", out, ", ".join(f"{p.name}: {p.n_frames}" for p in route.plans))
     return out / "manifest.toml"
 
