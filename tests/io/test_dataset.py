@@ -81,3 +81,56 @@ def test_shipped_manifests(repo_root, data_root) -> None:
     cor = load_manifest(repo_root / "datasets/corridor.toml", root=data_root)
     gt = cor.ground_truth(cor.pair("ref", "query"), cor.open("ref"), cor.open("query"))
     assert gt.n_query == 111
+
+
+def _two_traversals(tmp_path):
+    _traversal(tmp_path / "data" / "a", 6)
+    _traversal(tmp_path / "data" / "b", 6)
+    (tmp_path / "data" / "gt.csv").write_text("query,reference\n0,1\n1,2\n")
+    m = tmp_path / "set.toml"
+    m.write_text(
+        'name = "t"\nroot = "data"\n[traversals.a]\npath = "a"\ncondition = "day"\n'
+        '[traversals.b]\npath = "b"\n[[pairs]]\nreference = "a"\nquery = "b"\ngt = "gt.csv"\n'
+    )
+    return m
+
+
+def test_open_pair_from_manifest(tmp_path) -> None:
+    from tubeloc.io.dataset import open_pair
+    from tubeloc.io.frames import SourceOptions
+
+    m = _two_traversals(tmp_path)
+    ref, query, gt, info = open_pair(
+        manifest=m, pair="a:b", query_options=SourceOptions(start=2, step=2)
+    )
+    assert (len(ref), len(query), query.total) == (6, 2, 6)
+    assert (gt.n_query, gt.n_reference) == (6, 6)  # the whole traversals, not the selection
+    assert gt.accepted(1).tolist() == [2]
+    assert info["pair"] == "a:b" and info["gt"] == "gt.csv" and info["name"] == "t"
+    assert info["traversals"]["a"]["condition"] == "day"
+    same = open_pair(manifest=m, pair=("a", "b"), data_root=tmp_path / "data")
+    assert same.info["root"] == str(tmp_path / "data")
+    with pytest.raises(ConfigError, match="declares no pair b:a"):
+        open_pair(manifest=m, pair="b:a")
+    with pytest.raises(ConfigError, match="needs --pair REF:QUERY"):
+        open_pair(manifest=m, pair="ab")
+    with pytest.raises(ConfigError, match="needs --pair REF:QUERY"):
+        open_pair(manifest=m)
+    with pytest.raises(ConfigError, match="not both"):
+        open_pair(manifest=m, pair="a:b", gt="synchronized")
+
+
+def test_open_pair_explicit(tmp_path) -> None:
+    from tubeloc.io.dataset import open_pair
+
+    _two_traversals(tmp_path)
+    a, b = tmp_path / "data" / "a", tmp_path / "data" / "b"
+    opened = open_pair(reference=a, query=b, gt="synchronized")
+    assert opened.gt.kind == "synchronized" and opened.gt.n_query == 6
+    assert opened.info == {"name": "b", "reference": str(a), "query": str(b), "gt": "synchronized"}
+    csv = open_pair(reference=a, query=b, gt=str(tmp_path / "data" / "gt.csv"), gt_kind="csv")
+    assert csv.gt.accepted(0).tolist() == [1]
+    with pytest.raises(ConfigError, match="or --reference, --query and --gt"):
+        open_pair(reference=a, query=b)
+    with pytest.raises(DataError, match="no such file or folder"):
+        open_pair(reference=a, query=tmp_path / "nope", gt="synchronized")

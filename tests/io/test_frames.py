@@ -147,3 +147,36 @@ def test_corrupt_video(tmp_path) -> None:
         img = tmp_path / "one.png"
         cv2.imwrite(str(img), np.zeros((4, 4), np.uint8))
         open_source(img)
+
+
+def test_total_ignores_the_selection(tmp_path) -> None:
+    d = _folder(tmp_path)
+    src = open_source(d, start=3, stop=8, step=2)
+    assert len(src) == 3 and src.total == 12 and src.require_total() == 12
+    arr = open_source(np.zeros((7, 4, 4), np.uint8), step=3)
+    assert (len(arr), arr.total) == (3, 7)
+
+
+def test_require_total_unknown_count(tmp_path, monkeypatch) -> None:
+    from tubeloc.io.frames import FolderSource
+
+    src = open_source(_folder(tmp_path, n=3))
+    monkeypatch.setattr(FolderSource, "_available", lambda self: None)
+    assert src.total is None
+    with pytest.raises(DataError, match=r"frames: frame count unknown; cannot check the ground"):
+        src.require_total()
+    with pytest.raises(DataError, match="frame count unknown; no resampling"):
+        src.require_total("no resampling")
+
+
+def test_resize_kernels_and_bgra(tmp_path) -> None:
+    # shrinking uses INTER_AREA, enlarging INTER_LINEAR (tubeloc.imageops.resize_to); BGRA
+    # frames reduce to luma like BGR ones
+    rng = np.random.default_rng(4)
+    bgra = rng.integers(0, 256, (6, 30, 40, 4), dtype=np.uint8)
+    gray = [cv2.cvtColor(f, cv2.COLOR_BGRA2GRAY) for f in bgra]
+    small = next(iter(open_source(bgra, resize=(20, 15)))).image
+    big = next(iter(open_source(bgra, resize=(80, 60)))).image
+    assert np.array_equal(small, cv2.resize(gray[0], (20, 15), interpolation=cv2.INTER_AREA))
+    assert np.array_equal(big, cv2.resize(gray[0], (80, 60), interpolation=cv2.INTER_LINEAR))
+    assert np.array_equal(next(iter(open_source(bgra))).image, gray[0])

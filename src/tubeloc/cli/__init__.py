@@ -19,7 +19,10 @@ from tubeloc import __version__
 from tubeloc.errors import ConfigError, TubelocError
 
 # (command, module): each module defines ``register(subparsers, common)``, which adds its parser
-# and sets ``func`` to a ``run(args) -> int``. Heavy imports happen inside ``run``.
+# and sets ``func`` to a ``run(args) -> int``. ``register`` may import the numpy/OpenCV library
+# modules whose config dataclasses, registries and function defaults its flags and help repeat
+# (``cli.common.default_of``); torch and other heavy imports happen inside ``run`` only
+# (tests/cli/test_common.py checks that building the parser imports no torch).
 COMMANDS: list[tuple[str, str]] = [
     ("synth", "tubeloc.cli.synth_cmd"),
     ("map", "tubeloc.cli.map_cmd"),

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import inspect
 import logging
 import sys
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -113,26 +115,91 @@ def want_progress(args: argparse.Namespace, stream_is_stdout: bool = False) -> b
     return sys.stderr.isatty() or getattr(args, "progress", False)
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    """``"640x480"`` → ``(640, 480)`` (width, height)."""
+def parse_size(text: str, what: str = "size", positive: bool = True) -> tuple[int, int]:
+    """``"640x480"`` (or ``"640,480"``) → ``(640, 480)`` (width, height).
+
+    Args:
+        text: the flag's value.
+        what: its name in the error message (``"size"``, ``"--size"`` ...).
+        positive: reject sides < 1 here (``False`` leaves the check to the config it fills,
+            whose message states the full rule).
+
+    Raises:
+        ConfigError: not two integers, or (``positive``) a side < 1.
+    """
     from tubeloc.errors import ConfigError
 
     try:
         w, h = (int(v) for v in text.lower().replace(",", "x").split("x"))
     except ValueError:
-        raise ConfigError(f"size {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
-    if w < 1 or h < 1:
-        raise ConfigError(f"size {text!r} must be positive")
+        raise ConfigError(f"{what} {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
+    if positive and (w < 1 or h < 1):
+        raise ConfigError(f"{what} {text!r} must be positive")
     return w, h
+
+
+def default_of(owner: Any, name: str) -> Any:
+    """The default of field ``name`` of the config dataclass ``owner`` (or of the keyword
+    parameter ``name`` of the function ``owner``), so that a flag and its help repeat nothing.
+
+    Raises:
+        KeyError: no such field/parameter, or it has no default (a programming error).
+    """
+    if dataclasses.is_dataclass(owner):
+        for f in dataclasses.fields(owner):
+            if f.name == name:
+                if f.default is not dataclasses.MISSING:
+                    return f.default
+                if f.default_factory is not dataclasses.MISSING:
+                    return f.default_factory()
+                break
+        raise KeyError(f"{getattr(owner, '__name__', owner)}.{name} has no default")
+    param = inspect.signature(owner).parameters.get(name)
+    if param is None or param.default is inspect.Parameter.empty:
+        raise KeyError(f"{owner.__qualname__}({name}=...) has no default")
+    return param.default
+
+
+def show_default(value: Any) -> str:
+    """A default as a flag would be written: ``2,5`` for a sequence, ``10`` for ``10.0``."""
+    if isinstance(value, bool) or value is None:
+        return str(value).lower()
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, (tuple, list)):
+        return ",".join(show_default(v) for v in value)
+    return str(value)
+
+
+def with_default(text: str, owner: Any, name: str) -> str:
+    """A flag's help with its default read by :func:`default_of` (shown by :func:`show_default`):
+    ``text`` with ``{default}`` filled in, or ``"{text} (default VALUE)"`` without one."""
+    value = show_default(default_of(owner, name))
+    return text.format(default=value) if "{default}" in text else f"{text} (default {value})"
+
+
+def library_default(owner: Any, name: str, help: str) -> dict[str, Any]:
+    """``add_argument`` keywords ``default`` and ``help`` (with the default shown), both read
+    from ``owner``: ``p.add_argument("--fps", type=float, **library_default(f, "fps", "rate"))``."""
+    return {"default": default_of(owner, name), "help": with_default(help, owner, name)}
 
 
 def add_source_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
     """Frame-source selection flags (``--start``, ``--stop``, ``--step``, ``--resize`` ...)."""
+    from tubeloc.io.frames import SourceOptions
+
     g = p.add_argument_group(f"{prefix or 'frame'} source options")
     dash = f"--{prefix}-" if prefix else "--"
-    g.add_argument(f"{dash}start", type=int, default=0, help="first frame index (default 0)")
+    g.add_argument(
+        f"{dash}start", type=int, **library_default(SourceOptions, "start", "first frame index")
+    )
     g.add_argument(f"{dash}stop", type=int, default=None, help="stop before this frame index")
-    g.add_argument(f"{dash}step", type=int, default=1, help="use every STEP-th frame")
+    g.add_argument(
+        f"{dash}step",
+        type=int,
+        default=default_of(SourceOptions, "step"),
+        help="use every STEP-th frame",
+    )
     g.add_argument(
         f"{dash}resize",
         type=parse_size,
@@ -172,24 +239,58 @@ def source_options(args: argparse.Namespace, prefix: str = "") -> Any:
         raise ConfigError(str(exc)) from None
 
 
-def check_namespaces(overrides: dict[str, dict[str, Any]]) -> None:
-    """Every ``--set`` namespace must be a matcher, descriptor or known section."""
+def localization_namespaces() -> set[str]:
+    """The ``--set`` namespaces of the localization commands: every matcher and descriptor,
+    every route-map builder's settings (``fmpr_build``), ``synth`` and ``eval``."""
     from tubeloc.describe import DESCRIPTORS
-    from tubeloc.errors import ConfigError
     from tubeloc.match import MATCHERS
+    from tubeloc.route.builders import build_namespaces
 
-    known = set(MATCHERS.names()) | set(DESCRIPTORS.names()) | {"synth", "eval", "fmpr_build"}
-    for ns in overrides:
-        if ns not in known:
-            raise ConfigError(
-                f"unknown config namespace {ns!r} (valid: {', '.join(sorted(known))})"
-            )
+    return set(MATCHERS.names()) | set(DESCRIPTORS.names()) | build_namespaces() | {"synth", "eval"}
 
 
-def checked_overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+def check_namespaces(
+    overrides: Mapping[str, Any],
+    allowed: Iterable[str] | None = None,
+    *,
+    command: str | None = None,
+) -> None:
+    """Every ``--set`` / ``--config`` namespace must be one the command reads.
+
+    Args:
+        overrides: ``{namespace: {key: value}}``.
+        allowed: the namespaces the command reads; ``None``: :func:`localization_namespaces`.
+            A set is listed sorted in the error, a sequence in its order.
+        command: for a command that reads exactly one namespace, its name: the error then says
+            ``"{command} takes --set NS.KEY=VALUE only, got OTHER.*"``.
+
+    Raises:
+        ConfigError: the first unknown namespace (sorted, with ``command``), with the valid ones.
+    """
+    from tubeloc.errors import ConfigError
+
+    if allowed is None:
+        allowed = localization_namespaces()
+    valid = sorted(allowed) if isinstance(allowed, (set, frozenset)) else list(allowed)
+    unknown = [ns for ns in overrides if ns not in valid]
+    if not unknown:
+        return
+    if command is not None and len(valid) == 1:
+        raise ConfigError(
+            f"{command} takes --set {valid[0]}.KEY=VALUE only, got {sorted(unknown)[0]}.*"
+        )
+    raise ConfigError(f"unknown config namespace {unknown[0]!r} (valid: {', '.join(valid)})")
+
+
+def checked_overrides(
+    args: argparse.Namespace,
+    allowed: Iterable[str] | None = None,
+    *,
+    command: str | None = None,
+) -> dict[str, dict[str, Any]]:
     """:func:`resolve_overrides`, with every namespace checked (see :func:`check_namespaces`)."""
     overrides = resolve_overrides(args)
-    check_namespaces(overrides)
+    check_namespaces(overrides, allowed, command=command)
     return overrides
 
 

@@ -15,10 +15,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tubeloc.cli.common import add_source_options, split_list
+from tubeloc.cli.common import add_source_options, default_of, show_default, split_list
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
+    from tubeloc.eval.run import evaluate
+
     p = sub.add_parser(
         "eval",
         parents=[common],
@@ -40,10 +42,19 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     src.add_argument("--gt", help="synchronized | none | FILE (.csv, .json, .npy, .bmp)")
     src.add_argument("--gt-kind", default="auto", choices=("auto", "csv", "vprbench", "matrix"))
     p.add_argument("--methods", default="nn,seqslam,ablem", help="comma-separated matchers")
-    p.add_argument("--tolerance", default="2,5", help="comma-separated frame tolerances")
+    p.add_argument(
+        "--tolerance",
+        default=show_default(default_of(evaluate, "tolerances")),
+        help="comma-separated frame tolerances",
+    )
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--no-plots", action="store_true", help="metrics and matches only")
-    p.add_argument("--examples", type=int, default=6, help="example pairs in the report")
+    p.add_argument(
+        "--examples",
+        type=int,
+        default=default_of(evaluate, "n_examples"),
+        help="example pairs in the report",
+    )
     p.add_argument("--progress", action="store_true", help="progress bars even without a terminal")
     add_source_options(p, prefix="query")
     p.set_defaults(func=run)
@@ -57,8 +68,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from tubeloc.errors import ConfigError
     from tubeloc.eval.run import evaluate, print_table
-    from tubeloc.io.dataset import load_ground_truth, load_manifest
-    from tubeloc.io.frames import open_source
+    from tubeloc.io.dataset import open_pair
 
     overrides = checked_overrides(args)
     methods = split_list(args.methods)
@@ -68,39 +78,16 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--tolerance {args.tolerance!r}: expected integers like 2,5,15"
         ) from None
-    qopts = source_options(args, prefix="query")
-    if args.manifest is not None:
-        if args.reference or args.query or args.gt:
-            raise ConfigError("give either --manifest/--pair or --reference/--query/--gt, not both")
-        if not args.pair or ":" not in args.pair:
-            raise ConfigError("--manifest needs --pair REF:QUERY (traversal names)")
-        ref_name, query_name = args.pair.split(":", 1)
-        ds = load_manifest(args.manifest, root=args.data_root)
-        pair = ds.pair(ref_name, query_name)
-        reference = ds.open(ref_name)
-        query = ds.open(query_name, qopts)
-        gt = ds.ground_truth(pair, reference, query)
-        info = {**ds.describe(), "pair": f"{ref_name}:{query_name}", "gt": pair.gt}
-    else:
-        if not (args.reference and args.query and args.gt):
-            raise ConfigError(
-                "give --manifest FILE --pair REF:QUERY, or --reference, --query and --gt"
-            )
-        reference = open_source(args.reference)
-        query = open_source(args.query, qopts)
-        n_ref = reference._available()
-        n_query = query._available()
-        if n_ref is None or n_query is None:
-            raise ConfigError("ground truth needs sources with a known frame count")
-        gt = load_ground_truth(
-            args.gt, n_query, n_ref, kind=args.gt_kind, reference=reference, query=query
-        )
-        info = {
-            "name": Path(args.query).name,
-            "reference": str(args.reference),
-            "query": str(args.query),
-            "gt": args.gt,
-        }
+    reference, query, gt, info = open_pair(
+        manifest=args.manifest,
+        pair=args.pair,
+        data_root=args.data_root,
+        reference=args.reference,
+        query=args.query,
+        gt=args.gt,
+        gt_kind=args.gt_kind,
+        query_options=source_options(args, prefix="query"),
+    )
 
     show = want_progress(args)
 

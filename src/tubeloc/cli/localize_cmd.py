@@ -10,10 +10,12 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
-from tubeloc.cli.common import add_source_options
+from tubeloc.cli.common import add_source_options, with_default
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
+    from tubeloc.match import MATCHERS
+
     p = sub.add_parser(
         "localize",
         parents=[common],
@@ -30,7 +32,11 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         "--start-index",
         type=int,
         default=None,
-        help="reference frame where the journey starts (FMPR's known start; default 0)",
+        help=with_default(
+            "reference frame where the journey starts (FMPR's known start; default {default})",
+            MATCHERS.config_class("fmpr"),
+            "start_index",
+        ),
     )
     p.add_argument("--progress", action="store_true", help="progress bar even without a terminal")
     add_source_options(p)

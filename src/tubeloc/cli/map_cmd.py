@@ -14,6 +14,8 @@ DEFAULT_METHODS = "nn,seqslam,ablem"
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
+    from tubeloc.route.builders import BUILDERS
+
     p = sub.add_parser("map", help="build or inspect route maps", parents=[common])
     msub = p.add_subparsers(dest="map_command", metavar="SUBCOMMAND", parser_class=type(p))
     b = msub.add_parser(
@@ -36,7 +38,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     b.add_argument(
         "--method",
-        choices=("descriptors", "fmpr"),
+        choices=BUILDERS.names(),
         default="descriptors",
         help="descriptors: describe every frame (nn, seqslam, ablem); fmpr: FMPR's offline route "
         "learning (motion types, reference and key frames, HOG patches; settings: --set "

@@ -25,11 +25,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tubeloc.errors import ConfigError
+from tubeloc.cli.common import library_default
 
 
 def register(subparsers: Any, common: argparse.ArgumentParser) -> None:
     """Add the ``synth`` command and its subcommands."""
+    from tubeloc.synth.check import realism_report
+    from tubeloc.synth.resample import resample_traversal
+
     p = subparsers.add_parser(
         "synth",
         parents=[common],
@@ -75,7 +78,9 @@ def register(subparsers: Any, common: argparse.ArgumentParser) -> None:
     )
     s.add_argument("--out", "-o", type=Path, required=True, help="dataset folder to create")
     s.add_argument("--name", help="name of the new traversal (default QUERY_PROFILE)")
-    s.add_argument("--fps", type=float, default=10.0, help="output frame rate (default 10)")
+    s.add_argument(
+        "--fps", type=float, **library_default(resample_traversal, "fps", "output frame rate")
+    )
     s.add_argument(
         "--relative",
         action="store_true",
@@ -94,8 +99,12 @@ def register(subparsers: Any, common: argparse.ArgumentParser) -> None:
         "precision on 64x48 patch-normalized frames (JSON).",
     )
     c.add_argument("manifest", type=Path)
-    c.add_argument("--tolerance", type=int, default=2, help="frame tolerance (default 2)")
-    c.add_argument("--seq-len", type=int, default=10, help="sequence length (default 10)")
+    c.add_argument(
+        "--tolerance", type=int, **library_default(realism_report, "tolerance", "frame tolerance")
+    )
+    c.add_argument(
+        "--seq-len", type=int, **library_default(realism_report, "seq_len", "sequence length")
+    )
     c.set_defaults(func=run_check)
 
     def _help(args: argparse.Namespace) -> int:
@@ -105,26 +114,15 @@ def register(subparsers: Any, common: argparse.ArgumentParser) -> None:
     p.set_defaults(func=_help)
 
 
-def _parse_size(text: str) -> list[int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise ConfigError(f"--size {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
-    return [w, h]
-
-
 def run_route(args: argparse.Namespace) -> int:
-    from tubeloc.cli.common import Progress, resolve_overrides, want_progress
+    from tubeloc.cli.common import Progress, checked_overrides, parse_size, want_progress
     from tubeloc.synth.route import apply_overrides, preset, write_dataset
 
     config = preset(args.preset)
-    resolved = resolve_overrides(args)
-    other = sorted(set(resolved) - {"synth"})
-    if other:
-        raise ConfigError(f"tubeloc synth takes --set synth.KEY=VALUE only, got {other[0]}.*")
+    resolved = checked_overrides(args, ("synth",), command="tubeloc synth")
     overrides: dict[str, Any] = dict(resolved.get("synth", {}))
     if args.size:
-        overrides["size"] = _parse_size(args.size)
+        overrides["size"] = list(parse_size(args.size, "--size", positive=False))
     for key, value in (
         ("length", args.length),
         ("fps", args.fps),

@@ -43,6 +43,9 @@ log = logging.getLogger(__name__)
 
 SIMILARITY_MATRIX_MAX = 4000 * 4000  # beyond this the similarity-matrix plot is skipped
 
+# progress(label, total) -> tick: a factory of progress-bar ticks
+Ticker = Callable[[str, int | None], Callable[[], None]]
+
 
 @dataclass
 class MethodResult:
@@ -112,7 +115,7 @@ def evaluate(
     out_dir: str | Path | None = None,
     overwrite: bool = False,
     dataset: Mapping[str, Any] | None = None,
-    progress: Callable[[str, int | None], Callable[[], None]] | None = None,
+    progress: Ticker | None = None,
     plots: bool = True,
     n_examples: int = 6,
     seed: int = 0,
@@ -122,6 +125,12 @@ def evaluate(
     init_max_frames: int | None = None,
 ) -> EvalRun:
     """Run ``methods`` on ``query`` against a map of ``reference``; metrics, plots, report.
+
+    The steps, each a function of this module: check the arguments (:func:`_check_arguments`),
+    build the reference maps (:func:`_build_reference`), stream the query once
+    (:func:`_query_pass`), select the ground-truth rows of the frames run
+    (:func:`_select_ground_truth`), score every method (:func:`_score_methods`), write the outputs
+    (:func:`_write_outputs`).
 
     Args:
         reference, query: frame sources; ``gt`` covers their *whole* traversals (original
@@ -145,6 +154,94 @@ def evaluate(
         DataError: ground truth that does not fit the traversals.
     """
     overrides = overrides or {}
+    tols = _check_arguments(methods, tolerances, out_dir, overwrite)
+    matchers = {name: create_matcher(name, overrides) for name in methods}
+    tick_factory = _tick_factory(progress)
+    maps, ref_timings = _build_reference(reference, matchers, overrides, tick_factory)
+    matrix = _MatrixSource.pick(methods, matchers, maps)
+    keep_matrix = (
+        plots
+        and out_dir is not None
+        and matrix.refs is not None
+        and len(query) * len(matrix.refs) <= SIMILARITY_MATRIX_MAX
+    )
+    passed = _query_pass(
+        query,
+        matchers,
+        maps,
+        matrix,
+        keep_matrix,
+        init_starts > 0,
+        tick_factory("query", len(query)),
+    )
+    gt_sel = _select_ground_truth(gt, passed.q_indices)
+    results, method_metrics = _score_methods(
+        matchers,
+        passed,
+        gt_sel,
+        tols,
+        maps,
+        overrides,
+        query,
+        seed,
+        tick_factory,
+        init_starts,
+        init_tolerance,
+        init_max_frames,
+    )
+    metrics: dict[str, Any] = {
+        "dataset": dict(dataset or {}),
+        "n_query": len(passed.q_indices),
+        "n_reference": len(matrix.route.frames),
+        "n_reference_total": gt.n_reference,
+        "n_query_with_match": int(gt_sel.has_match.sum()),
+        "tolerances": tols,
+        "reference_extract_ms": {k: _median(np.asarray(v)) for k, v in ref_timings.items()},
+        "methods": method_metrics,
+    }
+    run = EvalRun(metrics, results, Path(out_dir) if out_dir is not None else None)
+    if out_dir is None:
+        return run
+    run_info = {
+        "command": list(command) if command else None,
+        "methods": list(methods),
+        "overrides": {k: dict(v) for k, v in overrides.items()},
+        "tolerances": tols,
+        "seed": seed,
+        "versions": versions(),
+        "reference": reference.describe(),
+        "query": query.describe(),
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    sim = np.stack(passed.sim_rows) if keep_matrix and passed.sim_rows else None
+    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+        files = _write_outputs(
+            tmp,
+            run,
+            gt_sel,
+            passed.q_indices,
+            passed.q_names,
+            matrix.route,
+            reference,
+            query,
+            sim,
+            matrix.descriptor.name if matrix.descriptor is not None else "",
+            run_info,
+            plots,
+            n_examples,
+            seed,
+        )
+    run.files = {k: Path(out_dir) / v.relative_to(tmp) for k, v in files.items()}
+    return run
+
+
+# ---- the steps of evaluate ------------------------------------------------------------------
+
+
+def _check_arguments(
+    methods: Sequence[str], tolerances: Sequence[int], out_dir: str | Path | None, overwrite: bool
+) -> list[int]:
+    """Validate what :func:`evaluate` was given before any work; the sorted tolerances."""
     if not methods:
         raise ConfigError("no methods given")
     if len(set(methods)) != len(methods):
@@ -160,52 +257,101 @@ def evaluate(
             raise OutputExistsError(
                 f"{out} exists and is not empty (use --overwrite to replace it)"
             )
-    matchers = {name: create_matcher(name, overrides) for name in methods}
-    descs = unique_descriptors(d for m in matchers.values() for d in m.descriptors)
+    return tols
 
-    def tick_factory(label: str, total: int | None) -> Callable[[], None]:
+
+def _tick_factory(progress: Ticker | None) -> Ticker:
+    """``progress`` itself, or a factory of no-op ticks."""
+
+    def factory(label: str, total: int | None) -> Callable[[], None]:
         return progress(label, total) if progress else (lambda: None)
 
-    # ---- reference map ---------------------------------------------------------------------
+    return factory
+
+
+def _build_reference(
+    reference: FrameSource,
+    matchers: Mapping[str, Any],
+    overrides: Mapping[str, Mapping[str, Any]],
+    tick_factory: Ticker,
+) -> tuple[dict[str, Any], dict[str, list[float]]]:
+    """Step 1: the route map of every matcher (each kind built once), and ms per reference frame
+    per descriptor key; every matcher is reset to its map."""
     ref_timings: dict[str, list[float]] = {}
     tick = tick_factory("reference", len(reference))
     maps = build_maps(
         reference, matchers, overrides, on_frame=lambda _f: tick(), timings=ref_timings
     )
-    n_ref_total = gt.n_reference
-    # ---- query pass ------------------------------------------------------------------------
     for name, m in matchers.items():
         m.reset(maps[name])
-    # The distance-matrix image needs a map that describes every reference frame: the first
-    # plain-map method's (FMPR maps hold the normal-motion frames only).
-    plain = [n for n in methods if builder_of(matchers[n]) == "descriptors"]
-    route = maps[plain[0] if plain else methods[0]]
-    sim_desc = matchers[plain[0]].descriptors[0] if plain else None
-    sim_refs = route.descriptors(sim_desc.key).data if sim_desc is not None else None
-    keep_matrix = (
-        plots
-        and out_dir is not None
-        and sim_refs is not None
-        and len(query) * len(sim_refs) <= SIMILARITY_MATRIX_MAX
+    return maps, ref_timings
+
+
+@dataclass
+class _MatrixSource:
+    """Where the distance-matrix plot reads its references: a map describing every reference
+    frame, the first plain-map method's (FMPR maps hold the normal-motion frames only)."""
+
+    route: Any  # the map the report's reference counts and frame lookups use
+    descriptor: Any  # the first plain-map method's first descriptor, None without one
+    refs: np.ndarray | None  # its reference descriptors
+
+    @classmethod
+    def pick(
+        cls, methods: Sequence[str], matchers: Mapping[str, Any], maps: Mapping[str, Any]
+    ) -> _MatrixSource:
+        plain = [n for n in methods if builder_of(matchers[n]) == "descriptors"]
+        route = maps[plain[0] if plain else methods[0]]
+        desc = matchers[plain[0]].descriptors[0] if plain else None
+        refs = route.descriptors(desc.key).data if desc is not None else None
+        return cls(route, desc, refs)
+
+
+@dataclass
+class _QueryPass:
+    """What one pass over the query traversal produced."""
+
+    q_indices: list[int]  # original indices of the query frames, in order
+    q_names: list[str]
+    answers: dict[str, list[Match]]  # per method, in answer order
+    extract_ms: dict[str, list[float]]  # per descriptor key, per query frame
+    match_ms: dict[str, list[float]]  # per method, per query frame
+    stored: dict[str, list[np.ndarray]]  # per descriptor key (kept for initialization runs)
+    sim_rows: list[np.ndarray]  # distance rows for the matrix plot (when kept)
+
+
+def _query_pass(
+    query: FrameSource,
+    matchers: Mapping[str, Any],
+    maps: Mapping[str, Any],
+    matrix: _MatrixSource,
+    keep_matrix: bool,
+    keep_descriptions: bool,
+    tick: Callable[[], None],
+) -> _QueryPass:
+    """Step 2: stream the query once; each frame described once per distinct descriptor, the
+    description shared by the matchers that use it; extraction and matching timed."""
+    descs = unique_descriptors(d for m in matchers.values() for d in m.descriptors)
+    out = _QueryPass(
+        [],
+        [],
+        {name: [] for name in matchers},
+        {d.key: [] for d in descs},
+        {name: [] for name in matchers},
+        {d.key: [] for d in descs},
+        [],
     )
-    sim_rows: list[np.ndarray] = []
-    q_indices: list[int] = []
-    q_names: list[str] = []
-    answers: dict[str, list[Match]] = {name: [] for name in methods}
-    extract_ms: dict[str, list[float]] = {d.key: [] for d in descs}
-    match_ms: dict[str, list[float]] = {name: [] for name in methods}
-    stored: dict[str, list[np.ndarray]] = {d.key: [] for d in descs}
-    tick = tick_factory("query", len(query))
+    sim_desc, sim_refs = matrix.descriptor, matrix.refs
     for frame in query:
-        q_indices.append(frame.index)
-        q_names.append(frame.name)
+        out.q_indices.append(frame.index)
+        out.q_names.append(frame.name)
         described: dict[str, np.ndarray] = {}
         for d in descs:
             t0 = time.perf_counter()
             described[d.key] = d.describe_query(frame.image)
-            extract_ms[d.key].append((time.perf_counter() - t0) * 1e3)
-            if init_starts > 0:
-                stored[d.key].append(described[d.key])
+            out.extract_ms[d.key].append((time.perf_counter() - t0) * 1e3)
+            if keep_descriptions:
+                out.stored[d.key].append(described[d.key])
         for name, m in matchers.items():
             t0 = time.perf_counter()
             ans = (
@@ -213,34 +359,56 @@ def evaluate(
                 if len(m.descriptors) == 1
                 else m.step(frame.image)
             )
-            match_ms[name].append((time.perf_counter() - t0) * 1e3)
+            out.match_ms[name].append((time.perf_counter() - t0) * 1e3)
             if ans.state != "pending":
-                answers[name].append(ans)
+                out.answers[name].append(ans)
         if keep_matrix and sim_desc is not None and sim_refs is not None:
-            sim_rows.append(sim_desc.distances(described[sim_desc.key], sim_refs))
+            out.sim_rows.append(sim_desc.distances(described[sim_desc.key], sim_refs))
         tick()
-    if not q_indices:
+    if not out.q_indices:
         raise DataError(f"{query.name}: no query frames")
     for name, m in matchers.items():
-        answers[name].extend(m.flush())
-    # ---- ground truth for the selected query frames ----------------------------------------
+        out.answers[name].extend(m.flush())
+    return out
+
+
+def _select_ground_truth(gt: GroundTruth, q_indices: list[int]) -> GroundTruth:
+    """Step 3: the ground-truth rows of the query frames that were run."""
     if max(q_indices) >= gt.n_query:
         raise DataError(
             f"ground truth has {gt.n_query} queries but the query traversal has frame "
             f"{max(q_indices)}"
         )
-    gt_sel = gt.select_queries(np.array(q_indices))
-    n_query = len(q_indices)
-    # ---- per method ------------------------------------------------------------------------
+    return gt.select_queries(np.array(q_indices))
+
+
+def _score_methods(
+    matchers: Mapping[str, Any],
+    passed: _QueryPass,
+    gt_sel: GroundTruth,
+    tols: list[int],
+    maps: Mapping[str, Any],
+    overrides: Mapping[str, Mapping[str, Any]],
+    query: FrameSource,
+    seed: int,
+    tick_factory: Ticker,
+    init_starts: int,
+    init_tolerance: int,
+    init_max_frames: int | None,
+) -> tuple[dict[str, MethodResult], dict[str, Any]]:
+    """Step 4: per method, its answers as arrays and its ``metrics.json`` entry (metrics,
+    timing, config, states and, with ``init_starts``, the initialization precision)."""
     from tubeloc.eval.metrics import evaluate_method
 
+    n_query = len(passed.q_indices)
     results: dict[str, MethodResult] = {}
     method_metrics: dict[str, Any] = {}
     for name, m in matchers.items():
-        k = max([0] + [len(a.candidates) for a in answers[name] if a.candidates is not None])
-        reported, scores, states, cands = _collect(answers[name], n_query, k)
+        answers = passed.answers[name]
+        k = max([0] + [len(a.candidates) for a in answers if a.candidates is not None])
+        reported, scores, states, cands = _collect(answers, n_query, k)
         keys = [d.key for d in m.descriptors]
-        ex = np.sum([extract_ms[kk] for kk in keys], axis=0)
+        ex = np.sum([passed.extract_ms[kk] for kk in keys], axis=0)
         res = MethodResult(
             name,
             config_to_dict(m.config),
@@ -250,7 +418,7 @@ def evaluate(
             states,
             cands,
             ex,
-            np.asarray(match_ms[name]),
+            np.asarray(passed.match_ms[name]),
         )
         results[name] = res
         entry = evaluate_method(reported, scores, gt_sel, tols, candidates=cands)
@@ -266,9 +434,9 @@ def evaluate(
                     name,
                     overrides,
                     maps[name],
-                    stored,
+                    passed.stored,
                     query,
-                    q_indices,
+                    passed.q_indices,
                     gt_sel,
                     init_starts,
                     init_tolerance,
@@ -278,51 +446,7 @@ def evaluate(
                 )
             )
         method_metrics[name] = entry
-    ref_ms = {k: _median(np.asarray(v)) for k, v in ref_timings.items()}
-    metrics: dict[str, Any] = {
-        "dataset": dict(dataset or {}),
-        "n_query": n_query,
-        "n_reference": len(route.frames),
-        "n_reference_total": n_ref_total,
-        "n_query_with_match": int(gt_sel.has_match.sum()),
-        "tolerances": tols,
-        "reference_extract_ms": ref_ms,
-        "methods": method_metrics,
-    }
-    run = EvalRun(metrics, results, Path(out_dir) if out_dir is not None else None)
-    if out_dir is None:
-        return run
-    sim = np.stack(sim_rows) if keep_matrix and sim_rows else None
-    run_info = {
-        "command": list(command) if command else None,
-        "methods": list(methods),
-        "overrides": {k: dict(v) for k, v in overrides.items()},
-        "tolerances": tols,
-        "seed": seed,
-        "versions": versions(),
-        "reference": reference.describe(),
-        "query": query.describe(),
-        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-    }
-    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
-        files = _write_outputs(
-            tmp,
-            run,
-            gt_sel,
-            q_indices,
-            q_names,
-            route,
-            reference,
-            query,
-            sim,
-            sim_desc.name if sim_desc is not None else "",
-            run_info,
-            plots,
-            n_examples,
-            seed,
-        )
-    run.files = {k: Path(out_dir) / v.relative_to(tmp) for k, v in files.items()}
-    return run
+    return results, method_metrics
 
 
 def _initialization(

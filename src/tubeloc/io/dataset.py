@@ -30,7 +30,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -134,8 +134,8 @@ class Dataset:
 
     def ground_truth(self, pair: Pair, reference: FrameSource, query: FrameSource) -> GroundTruth:
         """Ground truth of ``pair`` over the *whole* traversals (original indices)."""
-        n_ref = _total(reference)
-        n_query = _total(query)
+        n_ref = reference.require_total()
+        n_query = query.require_total()
         return load_ground_truth(
             pair.gt,
             n_query,
@@ -160,14 +160,6 @@ class Dataset:
                 for k, v in self.traversals.items()
             },
         }
-
-
-def _total(source: FrameSource) -> int:
-    """Frames in the whole source, ignoring start/stop/step (ground truth covers all of it)."""
-    n = source._available()
-    if n is None:
-        raise DataError(f"{source.name}: frame count unknown; cannot check the ground truth size")
-    return n
 
 
 def load_ground_truth(
@@ -306,3 +298,73 @@ def load_manifest(path: str | Path, root: str | Path | None = None) -> Dataset:
     return Dataset(
         str(data.get("name", p.stem)), base, p, traversals, pairs, str(data.get("description", ""))
     )
+
+
+class OpenedPair(NamedTuple):
+    """A (reference, query) pairing opened for evaluation (see :func:`open_pair`)."""
+
+    reference: FrameSource
+    query: FrameSource
+    gt: GroundTruth  # over the whole traversals (original indices)
+    info: dict[str, Any]  # what the dataset is: ``metrics.json``'s ``dataset`` entry
+
+
+def open_pair(
+    *,
+    manifest: str | Path | None = None,
+    pair: str | tuple[str, str] | None = None,
+    data_root: str | Path | None = None,
+    reference: str | Path | None = None,
+    query: str | Path | None = None,
+    gt: str | None = None,
+    gt_kind: str = "auto",
+    query_options: SourceOptions | None = None,
+) -> OpenedPair:
+    """Open what an evaluation runs on: a manifest's pair, or two traversals and a ground truth.
+
+    Give either ``manifest`` and ``pair`` (``"REF:QUERY"`` or ``(REF, QUERY)``, traversal names
+    of the manifest; ``data_root`` overrides its root), or ``reference``, ``query`` (folders or
+    videos) and ``gt`` (a spec of :func:`load_ground_truth`: ``synchronized`` | ``none`` | a
+    file, read as ``gt_kind``). ``query_options`` select the query frames (the ground truth
+    still covers the whole traversals).
+
+    Returns:
+        The two sources, the ground truth and the ``info`` dict: the manifest's description with
+        ``pair`` and ``gt``, or ``name`` (the query folder's name), ``reference``, ``query``,
+        ``gt``.
+
+    Raises:
+        ConfigError: both forms or neither, a missing ``pair``, an unknown traversal or pair,
+            sources without a known frame count (explicit form).
+        DataError: missing files, ground truth that does not fit the traversals.
+    """
+    if manifest is not None:
+        if reference or query or gt:
+            raise ConfigError("give either --manifest/--pair or --reference/--query/--gt, not both")
+        if isinstance(pair, str):
+            if ":" not in pair:
+                raise ConfigError("--manifest needs --pair REF:QUERY (traversal names)")
+            ref_name, query_name = pair.split(":", 1)
+        elif pair:
+            ref_name, query_name = pair
+        else:
+            raise ConfigError("--manifest needs --pair REF:QUERY (traversal names)")
+        ds = load_manifest(manifest, root=data_root)
+        declared = ds.pair(ref_name, query_name)
+        ref_source = ds.open(ref_name)
+        query_source = ds.open(query_name, query_options)
+        truth = ds.ground_truth(declared, ref_source, query_source)
+        info = {**ds.describe(), "pair": f"{ref_name}:{query_name}", "gt": declared.gt}
+        return OpenedPair(ref_source, query_source, truth, info)
+    if not (reference and query and gt):
+        raise ConfigError("give --manifest FILE --pair REF:QUERY, or --reference, --query and --gt")
+    ref_source = open_source(reference)
+    query_source = open_source(query, query_options)
+    n_ref, n_query = ref_source.total, query_source.total
+    if n_ref is None or n_query is None:
+        raise ConfigError("ground truth needs sources with a known frame count")
+    truth = load_ground_truth(
+        gt, n_query, n_ref, kind=gt_kind, reference=ref_source, query=query_source
+    )
+    info = {"name": Path(query).name, "reference": str(reference), "query": str(query), "gt": gt}
+    return OpenedPair(ref_source, query_source, truth, info)

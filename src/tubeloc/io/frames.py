@@ -125,7 +125,7 @@ class FrameSource:
 
     # ---- to implement ---------------------------------------------------------------------
     def _available(self) -> int | None:
-        """Number of frames in the whole source (None if unknown)."""
+        """Number of frames in the whole source (None if unknown); read it as :attr:`total`."""
         raise NotImplementedError
 
     def _iter_raw(self, indices: range) -> Iterator[tuple[int, np.ndarray | None, str, str]]:
@@ -137,9 +137,22 @@ class FrameSource:
 
     # ---- public ---------------------------------------------------------------------------
     @property
+    def total(self) -> int | None:
+        """Frames in the *whole* source, ignoring ``start``/``stop``/``step``; ``None`` when the
+        container does not say (some video files). Ground truth covers this many frames."""
+        return self._available()
+
+    def require_total(self, purpose: str = "cannot check the ground truth size") -> int:
+        """:attr:`total`, or a :class:`DataError` ``"NAME: frame count unknown; {purpose}"``."""
+        n = self.total
+        if n is None:
+            raise DataError(f"{self.name}: frame count unknown; {purpose}")
+        return n
+
+    @property
     def indices(self) -> range:
         """Original indices this source will yield (before skips)."""
-        total = self._available()
+        total = self.total
         stop = self.opts.stop if self.opts.stop is not None else total
         if stop is None:
             stop = 2**62

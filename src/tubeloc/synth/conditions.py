@@ -22,8 +22,14 @@ from typing import Literal
 
 import numpy as np
 
+from tubeloc.synth.world import pack_rgba
+
 TIMES = ("day", "dusk", "night")
 SEASONS = ("summer", "spring", "autumn", "winter")
+# The sky panorama (made here, sampled by the renderer): rows span the view slope
+# 0..SKY_MAX_SLOPE (horizon to about 50 degrees up), columns 360 degrees of azimuth.
+SKY_ROWS, SKY_COLS = 128, 1024
+SKY_MAX_SLOPE = 1.2
 
 
 @dataclass(frozen=True)
@@ -106,8 +112,6 @@ class Lighting:
 def make_lighting(config: ConditionConfig, seed: int) -> Lighting:
     """Build the :class:`Lighting` of ``config`` (the sky's clouds and lit windows vary with
     ``seed``, so two traversals under the same condition still differ)."""
-    from tubeloc.synth.world import pack_rgba
-
     rng = np.random.default_rng([seed, 0xC0DE])
     time = config.time
     elevation = config.sun_elevation_deg
@@ -186,8 +190,6 @@ def _haze(time: str, overcast: float) -> tuple[float, float, float]:
 def _sky(config: ConditionConfig, rng: np.random.Generator) -> np.ndarray:
     """Sky panorama ``(SKY_ROWS, SKY_COLS, 3)`` float in 0..1 (albedo of a self-lit surface)."""
     import cv2
-
-    from tubeloc.synth.render import SKY_COLS, SKY_MAX_SLOPE, SKY_ROWS
 
     slope = (np.arange(SKY_ROWS, dtype=np.float32) + 0.5) / SKY_ROWS * SKY_MAX_SLOPE
     el = np.arctan(slope)[:, None] / (math.pi / 2)  # 0 at the horizon .. 1 at the zenith

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from tubeloc.synth.conditions import Lighting
+from tubeloc.synth.conditions import SKY_COLS, SKY_MAX_SLOPE, SKY_ROWS, Lighting
 from tubeloc.synth.world import (
     LIGHT_STEP,
     PATTERN_BILLBOARD,
@@ -35,8 +35,6 @@ from tubeloc.synth.world import (
     World,
 )
 
-SKY_ROWS, SKY_COLS = 128, 1024  # sky panorama: slope 0..SKY_MAX_SLOPE x 360 degrees
-SKY_MAX_SLOPE = 1.2
 HEADLIGHT_HEIGHT = 0.7  # m: lamps of a car, for the incidence on the road
 FAR = 1.0e6  # depth of "nothing hit" (finite, so no inf/nan arithmetic on the hot path)
 

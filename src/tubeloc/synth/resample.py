@@ -90,11 +90,7 @@ def source_indices(
 def _frame_count(path: Path) -> int:
     from tubeloc.io.frames import open_source
 
-    source = open_source(path)
-    n = source._available()
-    if n is None:
-        raise DataError(f"{path}: frame count unknown; cannot check the ground truth size")
-    return n
+    return open_source(path).require_total()
 
 
 def resample_traversal(
