@@ -1,13 +1,14 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tubeloc.errors import DataError
+from tubeloc.errors import ConfigError, DataError
 from tubeloc.io.groundtruth import (
     GroundTruth,
     from_positions,
@@ -146,3 +147,36 @@ def test_real_vprbench_files(data_root) -> None:
     assert cor.has_match.all()
     loop = read_matrix(data_root / "vpr/rtabmap_loop/samples_GT.bmp", 84, 84)
     assert loop.has_match.sum() == 44
+
+
+def test_formats_table_drives_the_reader(tmp_path, monkeypatch) -> None:
+    """A new format is a reader and one FORMATS entry: found by kind and by extension."""
+    from tubeloc.io.groundtruth import FORMATS, GroundTruthFormat
+
+    def read_toy(path, n_query, n_reference, shift=0):
+        lines = Path(path).read_text().split()
+        return GroundTruth.from_lists(
+            [[int(v) + shift] for v in lines] + [[]] * (n_query - len(lines)), n_reference, "toy"
+        )
+
+    monkeypatch.setitem(FORMATS, "toy", GroundTruthFormat("toy", read_toy, (".toy",), ("shift",)))
+    f = tmp_path / "a.toy"
+    f.write_text("2 0")
+    gt = read_ground_truth(f, 3, 4, shift=1, orientation="query_ref")  # others' options ignored
+    assert gt.accepted(0).tolist() == [3] and gt.accepted(1).tolist() == [1]
+    assert not gt.has_match[2]
+    assert read_ground_truth(f, 3, 4, kind="toy").accepted(0).tolist() == [2]
+    with pytest.raises(ConfigError, match=r"\(valid: auto, csv, vprbench, matrix, toy\)"):
+        read_ground_truth(f, 3, 4, kind="nope")
+    assert no_match(2, 2).kind == "none"
+
+
+def test_csv_names_only_reach_the_csv_reader(tmp_path) -> None:
+    csv_file = tmp_path / "gt.csv"
+    csv_file.write_text("query,reference\nq1.png,r0.png\n")
+    names_q, names_r = {"q0.png": 0, "q1.png": 1}, {"r0.png": 0, "r1.png": 1}
+    gt = read_ground_truth(csv_file, 2, 2, query_names=names_q, reference_names=names_r)
+    assert gt.accepted(1).tolist() == [0]
+    m = tmp_path / "gt.npy"
+    np.save(m, np.eye(2, dtype=bool))
+    assert read_ground_truth(m, 2, 2, query_names=names_q).accepted(1).tolist() == [1]

@@ -78,35 +78,40 @@ class _EveryOtherConfig:
     step: int = 2  # keep every step-th reference frame (toy)
 
 
-def test_a_new_builder_plugs_in(monkeypatch: pytest.MonkeyPatch) -> None:
-    """A toy builder: one class with a config, one registration line; a matcher names it."""
-    monkeypatch.setattr(BUILDERS, "_entries", dict(BUILDERS._entries))  # undone after the test
+class _EveryOther:
+    """Every ``step``-th reference frame's index, no descriptors (a toy)."""
 
-    @BUILDERS.register("every_other", config=_EveryOtherConfig)
-    class EveryOther:
-        """Every ``step``-th reference frame's index, no descriptors (a toy)."""
+    namespace = "every_other_build"
 
-        namespace = "every_other_build"
+    def __init__(self, config: _EveryOtherConfig | None = None) -> None:
+        self.config = config or _EveryOtherConfig()
 
-        def __init__(self, config: _EveryOtherConfig | None = None) -> None:
-            self.config = config or _EveryOtherConfig()
+    def build(self, reference, matchers, *, on_frame=None, timings=None):
+        frames = [f for f in reference if f.index % self.config.step == 0]
+        for f in frames:
+            if on_frame is not None:
+                on_frame(f)
+        n = len(frames)
+        table = FrameTable(
+            np.array([f.index for f in frames]),
+            [f.name for f in frames],
+            np.zeros(n),
+            np.full(n, np.nan),
+            np.full(n, np.nan),
+            ["unknown"] * n,
+        )
+        route = RouteMap(table)
+        return {name: route for name in matchers}
 
-        def build(self, reference, matchers, *, on_frame=None, timings=None):
-            frames = [f for f in reference if f.index % self.config.step == 0]
-            for f in frames:
-                if on_frame is not None:
-                    on_frame(f)
-            table = FrameTable(
-                np.array([f.index for f in frames]),
-                [f.name for f in frames],
-                np.zeros(len(frames)),
-                np.full(len(frames), np.nan),
-                np.full(len(frames), np.nan),
-                ["unknown"] * len(frames),
-            )
-            route = RouteMap(table)
-            return {n: route for n in matchers}
 
+@pytest.fixture
+def toy_builder(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A toy builder: one class with a config and one registration line (undone after)."""
+    monkeypatch.setattr(BUILDERS, "_entries", dict(BUILDERS._entries))
+    BUILDERS.register("every_other", config=_EveryOtherConfig)(_EveryOther)
+
+
+def test_a_new_builder_plugs_in(toy_builder: None) -> None:
     class Toy:
         builder = "every_other"
 
@@ -127,3 +132,34 @@ def test_a_new_builder_plugs_in(monkeypatch: pytest.MonkeyPatch) -> None:
 
     with pytest.raises(ConfigError, match="unknown route-map builder 'nosuch'"):
         build_maps(open_source(_frames()), {"b": Broken()})
+
+
+def test_map_build_with_a_new_builder(toy_builder: None, tmp_path, monkeypatch, capsys) -> None:
+    import json
+
+    import cv2
+
+    from tubeloc.cli import main
+    from tubeloc.match import MATCHERS
+    from tubeloc.match.nn import NNConfig, NNMatcher
+
+    monkeypatch.setattr(MATCHERS, "_entries", dict(MATCHERS._entries))
+
+    @MATCHERS.register("toy_nn", config=NNConfig)
+    class ToyNN(NNMatcher):
+        """NN on the toy builder's map (a toy)."""
+
+        builder = "every_other"
+
+    folder = tmp_path / "ref"
+    folder.mkdir()
+    for i, f in enumerate(_frames(9)):
+        cv2.imwrite(str(folder / f"f{i}.png"), f)
+    out = tmp_path / "toy.tlmap"
+    argv = ["map", "build", str(folder), "-o", str(out), "--method", "every_other", "-q"]
+    assert main([*argv, "--methods", "toy_nn", "--set", "every_other_build.step=4"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["method"] == "every_other" and printed["frames"] == 3
+    assert RouteMap.load(out).frames.frame_index.tolist() == [0, 4, 8]
+    assert main([*argv, "--overwrite"]) == 2  # nn, seqslam, ablem: none uses that map
+    assert "none of --methods nn,seqslam,ablem uses that route map" in capsys.readouterr().err

@@ -20,6 +20,7 @@ from tubeloc.cli.common import add_source_options, default_of, show_default, spl
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
     from tubeloc.eval.run import evaluate
+    from tubeloc.io.groundtruth import FORMATS
 
     p = sub.add_parser(
         "eval",
@@ -40,7 +41,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     src.add_argument("--reference", help="reference traversal (folder or video)")
     src.add_argument("--query", help="query traversal (folder or video)")
     src.add_argument("--gt", help="synchronized | none | FILE (.csv, .json, .npy, .bmp)")
-    src.add_argument("--gt-kind", default="auto", choices=("auto", "csv", "vprbench", "matrix"))
+    src.add_argument("--gt-kind", default="auto", choices=("auto", *FORMATS))
     p.add_argument("--methods", default="nn,seqslam,ablem", help="comma-separated matchers")
     p.add_argument(
         "--tolerance",

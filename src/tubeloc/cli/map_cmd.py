@@ -114,6 +114,8 @@ def run_build(args: argparse.Namespace) -> int:
         route.meta.setdefault("build_config", {}).update(
             {"overrides": overrides, "source": str(args.source)}
         )
+    elif args.method != "descriptors":
+        route, descs = _build_with(args.method, source, args, overrides, bar)
     else:
         descs = descriptors_for(
             split_list(args.methods),
@@ -147,6 +149,31 @@ def run_build(args: argparse.Namespace) -> int:
         )
     )
     return 0
+
+
+def _build_with(
+    builder_name: str, source: Any, args: argparse.Namespace, overrides: dict[str, Any], bar: Any
+) -> tuple[Any, list[Any]]:
+    """The map of another registered builder, for the ``--methods`` that declare it."""
+    from tubeloc.errors import ConfigError
+    from tubeloc.match import create_matcher
+    from tubeloc.route.build import unique_descriptors
+    from tubeloc.route.builders import builder_of, create_builder
+
+    matchers = {m: create_matcher(m, overrides) for m in split_list(args.methods)}
+    matchers = {n: m for n, m in matchers.items() if builder_of(m) == builder_name}
+    if not matchers:
+        raise ConfigError(
+            f"--method {builder_name}: none of --methods {args.methods} uses that route map"
+        )
+    maps = create_builder(builder_name, overrides).build(
+        source, matchers, on_frame=lambda _f: bar.update()
+    )
+    route = maps[next(iter(matchers))]
+    route.meta.setdefault("build_config", {}).update(
+        {"overrides": overrides, "source": str(args.source)}
+    )
+    return route, unique_descriptors(d for m in matchers.values() for d in m.descriptors)
 
 
 def run_info(args: argparse.Namespace) -> int:

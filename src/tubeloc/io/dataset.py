@@ -194,15 +194,14 @@ def load_ground_truth(
     path = Path(spec)
     if not path.is_absolute() and base is not None:
         path = base / path
-    kwargs: dict[str, Any] = {}
-    if kind in ("auto", "csv") and path.suffix.lower() in (".csv", ".txt"):
-        if isinstance(query, FolderSource):
-            kwargs["query_names"] = query.name_to_index()
-        if isinstance(reference, FolderSource):
-            kwargs["reference_names"] = reference.name_to_index()
-    elif kind in ("auto", "matrix") and orientation != "auto":
-        kwargs["orientation"] = orientation
-    gt = read_ground_truth(path, n_query, n_reference, kind=kind, **kwargs)
+    options: dict[str, Any] = {}  # each reader takes those it knows (io.groundtruth.FORMATS)
+    if isinstance(query, FolderSource):
+        options["query_names"] = query.name_to_index()
+    if isinstance(reference, FolderSource):
+        options["reference_names"] = reference.name_to_index()
+    if orientation != "auto":
+        options["orientation"] = orientation
+    gt = read_ground_truth(path, n_query, n_reference, kind=kind, **options)
     gt.check_sizes(n_query, n_reference)
     return gt
 

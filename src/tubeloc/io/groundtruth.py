@@ -29,7 +29,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -435,39 +435,63 @@ def from_positions(
     return GroundTruth.from_lists(accepted, len(ref), "positions")
 
 
+@dataclass(frozen=True)
+class GroundTruthFormat:
+    """A ground-truth file format: its reader and how ``kind="auto"`` recognizes it."""
+
+    kind: str  # the name of --gt-kind / a manifest's gt_kind
+    read: Callable[..., GroundTruth]  # read(path, n_query, n_reference, **options)
+    extensions: tuple[str, ...]  # file extensions it claims under "auto" (lower case)
+    options: tuple[str, ...] = ()  # keyword options of ``read`` that callers may supply
+
+
+# Every file format, in the order --gt-kind lists them. A new format: its reader above and one
+# entry here (``.npy`` is claimed by content, below: a 2-D array is a matrix, else a list).
+FORMATS: dict[str, GroundTruthFormat] = {
+    f.kind: f
+    for f in (
+        GroundTruthFormat(
+            "csv", read_pairs_csv, (".csv", ".txt"), ("query_names", "reference_names")
+        ),
+        GroundTruthFormat("vprbench", read_vprbench, (".json",)),
+        GroundTruthFormat(
+            "matrix", read_matrix, (".bmp", ".png", ".pgm", ".tif", ".tiff"), ("orientation",)
+        ),
+    )
+}
+
+
+def _auto_kind(p: Path) -> str:
+    ext = p.suffix.lower()
+    for f in FORMATS.values():
+        if ext in f.extensions:
+            return f.kind
+    if ext == ".npy":
+        try:
+            arr = load_npy(p, "ground truth", mmap=True)
+            return "matrix" if arr.ndim == 2 and arr.dtype != object else "vprbench"
+        except DataError:
+            return "vprbench"  # read_vprbench names the reason (object arrays are refused)
+    raise DataError(f"{p}: cannot tell the ground-truth kind from the extension {ext!r}")
+
+
 def read_ground_truth(
-    path: str | Path, n_query: int, n_reference: int, kind: str = "auto", **kwargs: Any
+    path: str | Path, n_query: int, n_reference: int, kind: str = "auto", **options: Any
 ) -> GroundTruth:
     """Read a ground-truth file, choosing the reader by ``kind`` or by the file's extension.
 
-    ``kind``: ``auto`` | ``csv`` | ``vprbench`` | ``matrix``. For ``.npy`` under ``auto``, a 2-D
-    boolean/numeric array is a matrix and anything else a VPR-Bench list.
+    ``kind``: ``auto`` or a key of :data:`FORMATS` (``csv`` | ``vprbench`` | ``matrix``). For
+    ``.npy`` under ``auto``, a 2-D boolean/numeric array is a matrix and anything else a
+    VPR-Bench list. ``options`` are passed to the reader that takes them (``query_names`` /
+    ``reference_names`` to ``csv``, ``orientation`` to ``matrix``) and ignored by the others.
     """
+    from tubeloc.errors import ConfigError
+
     p = Path(path)
     if not p.is_file():
         raise _missing(p)
-    if kind == "auto":
-        ext = p.suffix.lower()
-        if ext in {".csv", ".txt"}:
-            kind = "csv"
-        elif ext == ".json":
-            kind = "vprbench"
-        elif ext in {".bmp", ".png", ".pgm", ".tif", ".tiff"}:
-            kind = "matrix"
-        elif ext == ".npy":
-            try:
-                arr = load_npy(p, "ground truth", mmap=True)
-                kind = "matrix" if arr.ndim == 2 and arr.dtype != object else "vprbench"
-            except DataError:
-                kind = "vprbench"  # read_vprbench names the reason (object arrays are refused)
-        else:
-            raise DataError(f"{p}: cannot tell the ground-truth kind from the extension {ext!r}")
-    if kind == "csv":
-        return read_pairs_csv(p, n_query, n_reference, **kwargs)
-    if kind == "vprbench":
-        return read_vprbench(p, n_query, n_reference)
-    if kind == "matrix":
-        return read_matrix(p, n_query, n_reference, **kwargs)
-    from tubeloc.errors import ConfigError
-
-    raise ConfigError(f"unknown ground-truth kind {kind!r} (valid: auto, csv, vprbench, matrix)")
+    if kind != "auto" and kind not in FORMATS:
+        raise ConfigError(f"unknown ground-truth kind {kind!r} (valid: auto, {', '.join(FORMATS)})")
+    fmt = FORMATS[_auto_kind(p) if kind == "auto" else kind]
+    taken = {k: v for k, v in options.items() if k in fmt.options}
+    return fmt.read(p, n_query, n_reference, **taken)

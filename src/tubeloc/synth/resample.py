@@ -148,12 +148,11 @@ def resample_traversal(
             )
         gt = synchronized(n_source, n_reference)
     else:
-        kwargs: dict[str, Any] = {}
-        if Path(ground_truth).suffix.lower() in (".csv", ".txt"):
-            kwargs["query_names"] = source.name_to_index()
-            if reference.is_dir():
-                kwargs["reference_names"] = FolderSource(reference, SourceOptions()).name_to_index()
-        gt = read_ground_truth(ground_truth, n_source, n_reference, **kwargs)
+        # frame names resolve in a pairs CSV (io.groundtruth.FORMATS: other readers ignore them)
+        names: dict[str, Any] = {"query_names": source.name_to_index()}
+        if reference.is_dir():
+            names["reference_names"] = FolderSource(reference, SourceOptions()).name_to_index()
+        gt = read_ground_truth(ground_truth, n_source, n_reference, **names)
     gt.check_sizes(n_source, n_reference)
     name = name or f"{query.name}_{profile.kind}"
     if not all(c.isalnum() or c in "_-" for c in name) or name in ("gt", "reference"):
