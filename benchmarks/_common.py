@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -27,19 +26,10 @@ def machine() -> str:
 
 
 def git_hash() -> str:
-    try:
-        return (
-            subprocess.run(
-                ["git", "rev-parse", "--short", "HEAD"],
-                capture_output=True,
-                text=True,
-                cwd=REPO,
-                timeout=5,
-            ).stdout.strip()
-            or "unknown"
-        )
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+    """The short commit of the checkout (``tubeloc.provenance.git_hash``), or ``"unknown"``."""
+    from tubeloc.provenance import git_hash as commit
+
+    return commit() or "unknown"
 
 
 def single_thread() -> None:
