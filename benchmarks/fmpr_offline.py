@@ -170,7 +170,7 @@ def _stream_d(folder: Path, shake: float, seed: int = 0) -> dict[tuple[int, int]
 
     from tubeloc.describe.lowres import resize_to
     from tubeloc.io.frames import open_source
-    from tubeloc.route.fmpr_motion import MotionMeter
+    from tubeloc.route.fmpr.motion import MotionMeter
 
     rng = np.random.default_rng(seed)
     meters = {s: MotionMeter(max_shift=s[0], shift_step=s[1]) for s in SHIFTS}
@@ -195,7 +195,7 @@ def _prf(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
 
 def section_stops(args: argparse.Namespace) -> str:
     from tubeloc.route.fmpr import FmprBuildConfig
-    from tubeloc.route.fmpr_motion import label_motion
+    from tubeloc.route.fmpr.motion import label_motion
 
     demo = synthetic_demo(args.cache)
     folders = [demo / "dusk_stops", demo / "night_stops"]
@@ -425,14 +425,14 @@ def _theta_check(args: argparse.Namespace, lowres) -> str:
     from tubeloc.describe.lowres import resize_to
     from tubeloc.io.dataset import load_manifest
     from tubeloc.route.fmpr import FmprBuildConfig
-    from tubeloc.route.fmpr_keyframes import (
+    from tubeloc.route.fmpr.keyframes import (
         average_d_ref,
         candidate_distances,
         kmeans_two,
         neighbourhood_mask,
         theta,
     )
-    from tubeloc.route.fmpr_motion import MotionMeter
+    from tubeloc.route.fmpr.motion import MotionMeter
 
     config = FmprBuildConfig()
     jobs = [(synthetic_demo(args.cache) / "manifest.toml", None, "reference", q)

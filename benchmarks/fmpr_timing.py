@@ -69,7 +69,7 @@ def decode(source: Any, size: tuple[int, int] = (640, 480)) -> list[np.ndarray]:
 
 def tiled_map(route: Any, n: int) -> Any:
     """``route`` (an FMPR map of normal frames) repeated to ``n`` reference rows."""
-    from tubeloc.route.fmpr_model import FmprModel
+    from tubeloc.route.fmpr.model import FmprModel
     from tubeloc.route.routemap import DescriptorSet, FrameTable, RouteMap
 
     model = FmprModel.from_route_map(route)

@@ -208,3 +208,11 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{p}: invalid TOML ({exc})") from None
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read ({exc.strerror})") from None
+
+
+def require_at_least(config: object, **minimums: float) -> None:
+    """``ValueError`` naming the first field of ``config`` below its minimum (None is allowed)."""
+    for name, lowest in minimums.items():
+        value = getattr(config, name)
+        if value is not None and value < lowest:
+            raise ValueError(f"{name} must be >= {lowest}, got {value}")

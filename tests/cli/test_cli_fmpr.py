@@ -8,7 +8,7 @@ import json
 import pytest
 
 from tubeloc.cli import main
-from tubeloc.route.fmpr_model import FmprModel
+from tubeloc.route.fmpr.model import FmprModel
 from tubeloc.route.routemap import RouteMap
 
 

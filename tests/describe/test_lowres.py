@@ -116,18 +116,6 @@ def test_region_shift_must_stay_inside_frame(frame) -> None:
         lowres.RegionSpec(0, 0, 64, 256, 16, 60)
 
 
-def test_motion_region(frame) -> None:
-    region = lowres.MOTION_REGION
-    assert (region.width, region.height, region.out_width, region.out_height) == (256, 64, 64, 16)
-    assert 0 <= region.row and region.row + region.height <= 480
-    assert lowres.motion_region_descriptor(frame).shape == (1, 1024)
-    shifted = lowres.motion_region_descriptor(frame, max_shift=2, shift_step=1)
-    assert shifted.shape == (25, 1024)
-    assert np.array_equal(shifted[12], lowres.motion_region_descriptor(frame)[0])
-    # a frame of another size is resized to the working size first
-    assert lowres.motion_region_descriptor(cv2.resize(frame, (320, 240))).shape == (1, 1024)
-
-
 # ---- the registered descriptor -----------------------------------------------------------------
 
 

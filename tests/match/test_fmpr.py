@@ -25,7 +25,7 @@ from tubeloc.describe.base import l1_distances
 from tubeloc.describe.lowres import RegionSpec, region_descriptors, shift_grid
 from tubeloc.errors import ConfigError, DataError
 from tubeloc.match import MATCHERS, create_matcher
-from tubeloc.route.fmpr_model import (
+from tubeloc.route.fmpr.model import (
     FmprModel,
     KeyFrameModel,
     Patch,

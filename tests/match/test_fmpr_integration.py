@@ -8,7 +8,7 @@ import pytest
 import tubeloc.match.fmpr  # noqa: F401  (registers fmpr, fmpr_nokf)
 from tubeloc.io.dataset import load_manifest
 from tubeloc.match import create_matcher
-from tubeloc.route.fmpr_model import FmprModel, tube_smooth
+from tubeloc.route.fmpr.model import FmprModel, tube_smooth
 
 fmpr_build = pytest.importorskip("tubeloc.route.fmpr", reason="the offline builder is absent")
 

@@ -14,6 +14,7 @@ import pytest
 
 import tubeloc.describe.lowres as lowres
 from tubeloc.describe import DESCRIPTORS
+from tubeloc.route.fmpr.motion import MOTION_REGION
 
 
 def scene(rng: np.random.Generator, h: int = 480, w: int = 640) -> np.ndarray:
@@ -24,7 +25,7 @@ def scene(rng: np.random.Generator, h: int = 480, w: int = 640) -> np.ndarray:
 
 REGIONS = [
     lowres.RegionSpec.whole_frame(),  # 630 x 470 -> 64 x 48: fractional edges both ways
-    lowres.MOTION_REGION,  # 256 x 64 -> 64 x 16: whole-pixel edges
+    MOTION_REGION,  # 256 x 64 -> 64 x 16: whole-pixel edges
     lowres.RegionSpec(13, 7, 101, 333, 16, 40),  # odd sizes, gcd 1 edges
 ]
 

@@ -17,7 +17,8 @@ from tubeloc.config import config_to_dict
 from tubeloc.describe import DESCRIPTORS, similarity_from_distance
 from tubeloc.errors import ConfigError
 from tubeloc.match import create_matcher, match_all
-from tubeloc.match.nn import NNMatcher, uniqueness
+from tubeloc.match.nn import NNMatcher
+from tubeloc.match.scores import uniqueness
 from tubeloc.route.routemap import DescriptorSet, FrameTable, RouteMap
 
 SMALL = {"nn": {"descriptor": "sad"}, "sad": {"size": (8, 8)}}  # 64-value descriptors

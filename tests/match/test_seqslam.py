@@ -17,13 +17,8 @@ from tubeloc.config import config_to_dict
 from tubeloc.errors import ConfigError
 from tubeloc.io.groundtruth import synchronized
 from tubeloc.match import create_matcher
-from tubeloc.match.seqslam import (
-    REFERENCE_RUN,
-    SeqSLAMMatcher,
-    enhance_column,
-    line_offsets,
-    round_half_away,
-)
+from tubeloc.match.seqslam import REFERENCE_RUN, SeqSLAMMatcher
+from tubeloc.match.sequence import enhance_column, line_offsets, round_half_away
 from tubeloc.route.routemap import DescriptorSet, FrameTable, RouteMap
 
 SMALL = {"sad": {"size": (8, 8)}}  # 64-value descriptors

@@ -18,7 +18,7 @@ from tubeloc.errors import ConfigError, DataError
 from tubeloc.io.dataset import load_manifest
 from tubeloc.io.frames import open_source
 from tubeloc.route.fmpr import STAGES, FmprBuildConfig, build_fmpr_map, learn_route
-from tubeloc.route.fmpr_model import FmprModel, patch_shifts
+from tubeloc.route.fmpr.model import FmprModel, patch_shifts
 from tubeloc.route.routemap import RouteMap
 
 # The tiny routes are 96 x 72 renders blown up to 640 x 480: their motion region is noise-bound

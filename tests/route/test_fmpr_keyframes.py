@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tubeloc.describe.base import l1_distances
-from tubeloc.route.fmpr_keyframes import (
+from tubeloc.route.fmpr.keyframes import (
     apd_scales,
     average_d_ref,
     candidate_distances,

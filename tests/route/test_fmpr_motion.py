@@ -8,11 +8,13 @@ import cv2
 import numpy as np
 import pytest
 
-from tubeloc.describe.lowres import MOTION_REGION, region_descriptors
-from tubeloc.route.fmpr_motion import (
+from tubeloc.describe.lowres import region_descriptors
+from tubeloc.route.fmpr.motion import (
+    MOTION_REGION,
     MotionMeter,
     extend_stops,
     label_motion,
+    motion_region_descriptor,
     motion_step,
     motion_thresholds,
 )
@@ -112,3 +114,16 @@ def test_motion_step_takes_the_best_shift(rng) -> None:
     prev = region_descriptors(frame, MOTION_REGION, np.zeros((1, 2), np.int64))
     assert motion_step(prev, prev[0]) == 0.0
     assert math.isnan(motion_step(prev, None))
+
+
+def test_motion_region(rng) -> None:
+    frame = _texture(rng, (480, 640))
+    region = MOTION_REGION
+    assert (region.width, region.height, region.out_width, region.out_height) == (256, 64, 64, 16)
+    assert 0 <= region.row and region.row + region.height <= 480
+    assert motion_region_descriptor(frame).shape == (1, 1024)
+    shifted = motion_region_descriptor(frame, max_shift=2, shift_step=1)
+    assert shifted.shape == (25, 1024)
+    assert np.array_equal(shifted[12], motion_region_descriptor(frame)[0])
+    # a frame of another size is resized to the working size first
+    assert motion_region_descriptor(cv2.resize(frame, (320, 240))).shape == (1, 1024)

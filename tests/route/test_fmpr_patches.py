@@ -8,8 +8,8 @@ import pytest
 
 from tubeloc.describe.base import cosine_distances
 from tubeloc.describe.hog import fmpr_hog
-from tubeloc.route.fmpr_model import patch_shifts, patch_vector
-from tubeloc.route.fmpr_patches import (
+from tubeloc.route.fmpr.model import patch_shifts, patch_vector
+from tubeloc.route.fmpr.patches import (
     GlobalStatistic,
     bottom_weights,
     cell_blocks,

@@ -161,7 +161,7 @@ def run_show(args: argparse.Namespace) -> int:
     from tubeloc.fsutil import atomic_dir
     from tubeloc.io.frames import open_source
     from tubeloc.match import create_matcher
-    from tubeloc.route.fmpr_model import FmprModel
+    from tubeloc.route.fmpr.model import FmprModel
     from tubeloc.route.routemap import RouteMap
 
     overrides = checked_overrides(args)

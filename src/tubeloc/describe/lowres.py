@@ -14,7 +14,7 @@ Two uses (``fmpr.md`` §1 table), both built from :class:`RegionSpec`:
 * the whole-frame descriptor (registered as ``"lowres"``): the frame minus a 5 px border, reduced
   to 64 × 48 = 3 072 values, shifts ±5 px;
 * the motion region of the motion-type classification (§2): a 256 × 64 region in front of the
-  vehicle reduced to 64 × 16 (:data:`MOTION_REGION`, :func:`motion_region_descriptor`).
+  vehicle reduced to 64 × 16 (:data:`tubeloc.route.fmpr.motion.MOTION_REGION`, FMPR's own).
 
 Sizes are ``(width, height)`` as in OpenCV and the spec ("640 × 480"); shifts are ``(Δrow, Δcol)``.
 """
@@ -35,13 +35,11 @@ from tubeloc.describe import DESCRIPTORS
 from tubeloc.describe.base import DescriptorBase
 
 __all__ = [
-    "MOTION_REGION",
     "LowResConfig",
     "LowResDescriptor",
     "RegionSpec",
     "apd",
     "check_luma",
-    "motion_region_descriptor",
     "patch_normalize",
     "region_descriptors",
     "resize_to",
@@ -239,13 +237,6 @@ class RegionSpec:
         col = int(np.clip(round(centre[0] * fw - w / 2), 0, fw - w))
         row = int(np.clip(round(centre[1] * fh - h / 2), 0, fh - h))
         return cls(row, col, h, w, out_size[1], out_size[0], patch)
-
-
-#: Motion region of ``fmpr.md`` §2: 256 × 64 in front of the vehicle, reduced to 64 × 16. The
-#: place is not published: horizontally centred, centred vertically at 3/4 of the frame height
-#: (the road just ahead of a forward-looking camera; our choice, pass another ``RegionSpec`` to
-#: move it). Rows 328..391, columns 192..447 of a 640 × 480 frame.
-MOTION_REGION = RegionSpec.centred((640, 480), (256, 64), (64, 16))
 
 
 @functools.lru_cache(maxsize=32)
@@ -592,35 +583,6 @@ def _float_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray
     boxes = np.diff(np.diff(edges, axis=1), axis=2)
     means = boxes * (region.out_height * region.out_width / (region.height * region.width))
     return patch_normalize(means, region.patch).reshape(len(shifts), region.dim)
-
-
-def motion_region_descriptor(
-    frame: np.ndarray,
-    region: RegionSpec = MOTION_REGION,
-    max_shift: int = 0,
-    shift_step: int = 1,
-    working_size: tuple[int, int] = (640, 480),
-) -> np.ndarray:
-    """Motion-region descriptor(s) of one frame (``fmpr.md`` §2, the ``d_i`` of consecutive frames).
-
-    The frame is resized to ``working_size`` first. Describe the previous frame with
-    ``max_shift = 0`` and the current one with the search window; ``d_i`` is then the minimum of
-    :func:`tubeloc.describe.base.l1_distances` over the rows. The shift range for this use is not
-    published ("small, a few px"): choose it where the region leaves room (``MOTION_REGION``
-    leaves ≥ 88 rows and 192 columns on every side).
-
-    Args:
-        frame: ``(h, w) uint8`` luma frame, any size.
-        region: the region at working resolution (default :data:`MOTION_REGION`).
-        max_shift, shift_step: the search window (see :func:`shift_grid`).
-        working_size: ``(width, height)`` the frame is resized to.
-
-    Returns:
-        ``(n_shift, region.dim) uint8`` (``(1, 1024)`` at the default zero shift).
-    """
-    check_luma(frame)
-    work = resize_to(frame, working_size)
-    return region_descriptors(work, region, shift_grid(max_shift, shift_step))
 
 
 # ---- the registered whole-frame descriptor ------------------------------------------------------

@@ -22,7 +22,7 @@ import numpy as np
 from matplotlib.patches import Rectangle
 
 from tubeloc.eval.plots import _figure
-from tubeloc.route.fmpr_model import BLOCK, GRID, FmprModel, KeyFrameModel
+from tubeloc.route.fmpr.model import BLOCK, GRID, FmprModel, KeyFrameModel
 
 _MOTION_COLORS = {"stop": "#D55E00", "dead_slow": "#E69F00", "tunnel": "#555555"}
 

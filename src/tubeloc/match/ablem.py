@@ -43,14 +43,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
+from tubeloc.config import require_at_least
 from tubeloc.describe.base import DescriptorBase
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
-from tubeloc.match.nn import rank, require_at_least
+from tubeloc.match.scores import rank
 from tubeloc.route.routemap import DescriptorSet
 
 
@@ -117,7 +118,7 @@ class ABLEMMatcher(MatcherBase):
             total[:short] += missing[1 : short + 1]
         return total / n_frames
 
-    def _match(self, query: np.ndarray, query_index: int) -> Match:
+    def _match(self, query: np.ndarray, query_index: int, frame: Any = None) -> Match:
         refs = self.references  # raises before reset()
         cfg = self.config
         column = self.descriptor.distances(query, self._data).astype(np.float64)

@@ -86,15 +86,17 @@ class MatcherBase:
     """Plumbing for matchers that run on one descriptor (config key ``descriptor``).
 
     Subclasses implement :meth:`_prepare` (called by :meth:`reset` with the reference set) and
-    :meth:`_match` (one query descriptor ``(n_shift, dim)`` → :class:`Match`). :meth:`step`
-    describes the frame, times both parts (``self.timing`` in ms) and counts query indices.
-    :meth:`step_described` skips the description (the eval harness describes each query frame
-    once per descriptor and shares it between matchers).
+    :meth:`_match` (one query descriptor ``(n_shift, dim)`` and the frame → :class:`Match`).
+    :meth:`step` describes the frame, times both parts (``self.timing`` in ms) and counts query
+    indices. :meth:`step_described` skips the description (the eval harness describes each
+    query frame once per descriptor and shares it between matchers). The frame reaches
+    :meth:`_match` as an explicit argument (``None`` when a caller gave only the descriptor);
+    matchers that read it (``uses_frame = True``) refuse a missing frame.
     """
 
     name: ClassVar[str] = ""
     lookahead: int = 0
-    uses_frame: ClassVar[bool] = False  # True: _match also reads self.frame (see step_described)
+    uses_frame: ClassVar[bool] = False  # True: _match reads its frame argument too
 
     def __init__(self, config: Any, descriptor: DescriptorBase | None = None) -> None:
         self.config = config
@@ -109,7 +111,6 @@ class MatcherBase:
         self.timing: dict[str, float] = {"extract": 0.0, "match": 0.0}
         self._query_count = 0
         self._refs: DescriptorSet | None = None
-        self.frame: np.ndarray | None = None
 
     @property
     def descriptors(self) -> list[DescriptorBase]:
@@ -133,28 +134,28 @@ class MatcherBase:
         t0 = time.perf_counter()
         query = self.descriptor.describe_query(frame)
         t1 = time.perf_counter()
-        match = self.step_described(query, frame)
+        match = self._timed_match(np.atleast_2d(query), frame)
         self.timing["extract"] = (t1 - t0) * 1e3
         return match
 
     def step_described(self, query: np.ndarray, frame: np.ndarray | None = None) -> Match:
         """Match an already computed query descriptor ``(n_shift, dim)`` or ``(dim,)``.
 
-        ``frame`` (the luma frame the descriptor came from) is passed on for matchers that look
-        at more than their descriptor (``uses_frame = True``, e.g. FMPR's motion region and key
-        frame patches); they find it in ``self.frame`` during :meth:`_match`.
+        ``frame`` (the luma frame the descriptor came from) is passed on to :meth:`_match`;
+        matchers that look at more than their descriptor (``uses_frame = True``, e.g. FMPR's
+        motion region and key-frame patches) need it.
         """
         if self.uses_frame and frame is None:
             raise ValueError(f"{self.name} needs the frame too: step_described(query, frame)")
-        t0 = time.perf_counter()
-        q = np.atleast_2d(query)
-        self.frame = frame
-        try:
-            match = self._match(q, self._query_count)
-        finally:
-            self.frame = None
-        self.timing["match"] = (time.perf_counter() - t0) * 1e3
+        match = self._timed_match(np.atleast_2d(query), frame)
         self.timing["extract"] = 0.0
+        return match
+
+    def _timed_match(self, query: np.ndarray, frame: Any) -> Match:
+        """:meth:`_match` for the next query index, timed into ``timing["match"]``."""
+        t0 = time.perf_counter()
+        match = self._match(query, self._query_count, frame)
+        self.timing["match"] = (time.perf_counter() - t0) * 1e3
         self._query_count += 1
         return match
 
@@ -165,7 +166,10 @@ class MatcherBase:
     def _prepare(self, references: DescriptorSet) -> None:
         """Precompute whatever the matcher needs from the reference set."""
 
-    def _match(self, query: np.ndarray, query_index: int) -> Match:  # pragma: no cover
+    def _match(
+        self, query: np.ndarray, query_index: int, frame: Any = None
+    ) -> Match:  # pragma: no cover
+        """One query: ``query (n_shift, dim)``, its 0-based index and its frame (or ``None``)."""
         raise NotImplementedError
 
 

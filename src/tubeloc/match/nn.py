@@ -23,15 +23,16 @@ likewise.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
-from tubeloc.describe.base import DescriptorBase, Metric, similarity_from_distance
+from tubeloc.config import require_at_least
+from tubeloc.describe.base import DescriptorBase
 from tubeloc.match import MATCHERS
-from tubeloc.match.base import Match, MatcherBase, top_k
+from tubeloc.match.base import Match, MatcherBase
+from tubeloc.match.scores import rank
 from tubeloc.route.routemap import DescriptorSet
 
 
@@ -56,33 +57,6 @@ class NNConfig:
         require_at_least(self, ratio_window=0, top_k=1)
 
 
-def require_at_least(config: object, **minimums: float) -> None:
-    """``ValueError`` naming the first field of ``config`` below its minimum (None is allowed)."""
-    for name, lowest in minimums.items():
-        value = getattr(config, name)
-        if value is not None and value < lowest:
-            raise ValueError(f"{name} must be >= {lowest}, got {value}")
-
-
-def uniqueness(values: np.ndarray, best: int, window: int) -> float:
-    """``1 − values[best] / min(values outside |i − best| ≤ window // 2)``, in [0, 1].
-
-    ``values`` are non-negative and ``values[best]`` is their minimum. 1 when nothing lies
-    outside the window; 0 when the second best is 0.
-    """
-    half = window // 2
-    lo, hi = max(0, best - half), min(values.shape[0], best + half + 1)
-    if lo == 0 and hi == values.shape[0]:
-        return 1.0
-    second = min(
-        float(values[:lo].min()) if lo > 0 else math.inf,
-        float(values[hi:].min()) if hi < values.shape[0] else math.inf,
-    )
-    if second <= 0.0:
-        return 0.0
-    return float(np.clip(1.0 - float(values[best]) / second, 0.0, 1.0))
-
-
 @MATCHERS.register("nn", config=NNConfig)
 class NNMatcher(MatcherBase):
     """Single nearest neighbour over all references (no temporal logic)."""
@@ -93,26 +67,8 @@ class NNMatcher(MatcherBase):
     def _prepare(self, references: DescriptorSet) -> None:
         self._data = np.ascontiguousarray(references.data)
 
-    def _match(self, query: np.ndarray, query_index: int) -> Match:
+    def _match(self, query: np.ndarray, query_index: int, frame: Any = None) -> Match:
         frames = self.references.frame_index  # raises before reset()
         d = self.descriptor.distances(query, self._data)
         cand, best, d_best, score = rank(d, self.config, self.descriptor.metric)
         return Match(int(frames[best]), score, "matched", query_index, frames[cand], d_best)
-
-
-def rank(
-    distances: np.ndarray, config: Any, metric: Metric
-) -> tuple[np.ndarray, int, float, float]:
-    """Candidates, best row, its distance and its confidence for nn-style configs.
-
-    ``config`` has ``top_k``, ``score`` (``"ratio"`` | ``"similarity"``) and ``ratio_window``.
-    Returns ``(candidates (K,) int64 rows best first, best row, best distance, score)``.
-    """
-    cand = top_k(distances, config.top_k)
-    best = int(cand[0])
-    d_best = float(distances[best])
-    if config.score == "ratio":
-        score = uniqueness(distances, best, config.ratio_window)
-    else:
-        score = float(similarity_from_distance(d_best, metric))
-    return cand, best, d_best, score

@@ -51,14 +51,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
+from tubeloc.config import require_at_least
 from tubeloc.describe.base import DescriptorBase
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase, top_k
-from tubeloc.match.nn import require_at_least, uniqueness
+from tubeloc.match.scores import uniqueness
+from tubeloc.match.sequence import enhance_column, line_offsets
 from tubeloc.route.routemap import DescriptorSet
 
 #: ``--set`` overrides (namespace → settings) that reproduce the public C++ SeqSLAM run of issue 2
@@ -119,56 +121,6 @@ class SeqSLAMConfig:
         return np.linspace(self.v_min, self.v_max, self.n_velocities)
 
 
-def round_half_away(x: np.ndarray) -> np.ndarray:
-    """Round to the nearest integer, halves away from zero (C's ``round``), as ``int64``."""
-    a = np.asarray(x, np.float64)
-    return (np.sign(a) * np.floor(np.abs(a) + 0.5 + 1e-9)).astype(np.int64)
-
-
-def line_offsets(n_cols: int, anchor: int, velocities: np.ndarray) -> np.ndarray:
-    """Row offsets of the distinct lines through ``n_cols`` columns.
-
-    Args:
-        n_cols: columns in the window (oldest first).
-        anchor: the column (0-based) whose row is the line's reference row ``i``.
-        velocities: ``(n_v,)`` reference rows per query frame.
-
-    Returns:
-        ``(n_distinct, n_cols) int64``: line ``u`` visits row ``i + out[u, c]`` at column ``c``;
-        rows are unique (velocities giving the same rounded line appear once).
-    """
-    k = np.arange(n_cols, dtype=np.float64) - anchor
-    offsets = round_half_away(np.asarray(velocities, np.float64)[:, None] * k[None, :])
-    return np.unique(offsets, axis=0)
-
-
-def enhance_column(column: np.ndarray, half: int, sigma_floor: float) -> np.ndarray:
-    """Local contrast enhancement of one difference column (step 2 of the module docstring).
-
-    Args:
-        column: ``(n_ref,)`` distances of one query to every reference.
-        half: window half-width ``h`` (rows ``i − h .. i + h``, clipped at the ends).
-        sigma_floor: σ floor as a fraction of the column's std.
-
-    Returns:
-        ``(n_ref,) float32`` z-scores, each in ``[−sqrt(2h), sqrt(2h)]``.
-    """
-    d = np.asarray(column, np.float64)
-    n = d.shape[0]
-    centred = d - d.mean()  # smaller prefix sums, less cancellation
-    c1 = np.concatenate(([0.0], np.cumsum(centred)))
-    c2 = np.concatenate(([0.0], np.cumsum(centred * centred)))
-    rows = np.arange(n)
-    lo = np.maximum(rows - half, 0)
-    hi = np.minimum(rows + half + 1, n)
-    count = hi - lo
-    mean = (c1[hi] - c1[lo]) / count
-    var = np.maximum((c2[hi] - c2[lo]) / count - mean * mean, 0.0)
-    floor = max(sigma_floor * float(centred.std()), 1e-12)
-    z = (centred - mean) / np.maximum(np.sqrt(var), floor)
-    return z.astype(np.float32)
-
-
 @MATCHERS.register("seqslam", config=SeqSLAMConfig)
 class SeqSLAMMatcher(MatcherBase):
     """SeqSLAM: enhanced difference matrix + straight-line sequence search (streaming)."""
@@ -196,7 +148,7 @@ class SeqSLAMMatcher(MatcherBase):
         self._raw = np.zeros((self.config.ds, n_ref), np.float32)
         self._flushed = False
 
-    def _match(self, query: np.ndarray, query_index: int) -> Match:
+    def _match(self, query: np.ndarray, query_index: int, frame: Any = None) -> Match:
         refs = self.references  # raises before reset()
         if self._flushed:
             raise RuntimeError(f"{self.name}: flush() ended the stream; call reset() first")

@@ -78,14 +78,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
+from tubeloc.config import require_at_least
 from tubeloc.describe.base import DescriptorBase, Metric
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
-from tubeloc.match.nn import require_at_least
 from tubeloc.route.routemap import DescriptorSet
 
 __all__ = [
@@ -515,7 +515,7 @@ class TubingMatcher(MatcherBase):
         _, first = np.unique(rows, return_index=True)
         return int(order[0]), rows[np.sort(first)]
 
-    def _match(self, query: np.ndarray, query_index: int) -> Match:
+    def _match(self, query: np.ndarray, query_index: int, frame: Any = None) -> Match:
         cfg = self.config
         self.references  # noqa: B018  (raises before reset())
         self.timing["full"] = 0.0

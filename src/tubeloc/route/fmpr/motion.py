@@ -1,8 +1,8 @@
 """FMPR offline motion types (``fmpr.md`` §2): ``d_i``, thresholds, stops, tunnels.
 
 Pure functions over whole sequences; the single decoding pass that produces ``d_i`` lives in
-:mod:`tubeloc.route.fmpr`. The shared pieces the online tracker reuses (:func:`tube_smooth`,
-:func:`classify_motion`) are in :mod:`tubeloc.route.fmpr_model`.
+:mod:`tubeloc.route.fmpr.build`. The shared pieces the online tracker reuses (:func:`tube_smooth`,
+:func:`classify_motion`) are in :mod:`tubeloc.route.fmpr.model`.
 
 * :class:`MotionMeter` — ``d_i`` frame by frame (what the decoding pass runs);
 * :func:`motion_step` — ``d_i``: the minimum APD (eq. 3.1–3.3) between frame ``i``'s motion
@@ -21,17 +21,61 @@ from dataclasses import dataclass
 import numpy as np
 
 from tubeloc.describe.base import l1_distances
-from tubeloc.describe.lowres import MOTION_REGION, RegionSpec, region_descriptors, shift_grid
-from tubeloc.route.fmpr_model import MOTION_STOP, classify_motion, tube_smooth
+from tubeloc.describe.lowres import (
+    RegionSpec,
+    check_luma,
+    region_descriptors,
+    resize_to,
+    shift_grid,
+)
+from tubeloc.route.fmpr.model import MOTION_STOP, classify_motion, tube_smooth
 
 __all__ = [
+    "MOTION_REGION",
     "MotionLabels",
     "MotionMeter",
     "extend_stops",
     "label_motion",
+    "motion_region_descriptor",
     "motion_step",
     "motion_thresholds",
 ]
+
+
+#: Motion region of ``fmpr.md`` §2: 256 × 64 in front of the vehicle, reduced to 64 × 16. The
+#: place is not published: horizontally centred, centred vertically at 3/4 of the frame height
+#: (the road just ahead of a forward-looking camera; our choice, pass another ``RegionSpec`` to
+#: move it). Rows 328..391, columns 192..447 of a 640 × 480 frame.
+MOTION_REGION = RegionSpec.centred((640, 480), (256, 64), (64, 16))
+
+
+def motion_region_descriptor(
+    frame: np.ndarray,
+    region: RegionSpec = MOTION_REGION,
+    max_shift: int = 0,
+    shift_step: int = 1,
+    working_size: tuple[int, int] = (640, 480),
+) -> np.ndarray:
+    """Motion-region descriptor(s) of one frame (``fmpr.md`` §2, the ``d_i`` of consecutive frames).
+
+    The frame is resized to ``working_size`` first. Describe the previous frame with
+    ``max_shift = 0`` and the current one with the search window; ``d_i`` is then the minimum of
+    :func:`tubeloc.describe.base.l1_distances` over the rows. The shift range for this use is not
+    published ("small, a few px"): choose it where the region leaves room (``MOTION_REGION``
+    leaves ≥ 88 rows and 192 columns on every side).
+
+    Args:
+        frame: ``(h, w) uint8`` luma frame, any size.
+        region: the region at working resolution (default :data:`MOTION_REGION`).
+        max_shift, shift_step: the search window (see :func:`shift_grid`).
+        working_size: ``(width, height)`` the frame is resized to.
+
+    Returns:
+        ``(n_shift, region.dim) uint8`` (``(1, 1024)`` at the default zero shift).
+    """
+    check_luma(frame)
+    work = resize_to(frame, working_size)
+    return region_descriptors(work, region, shift_grid(max_shift, shift_step))
 
 
 def motion_step(current_shifted: np.ndarray, previous_zero: np.ndarray | None) -> float:

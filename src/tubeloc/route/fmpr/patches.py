@@ -22,7 +22,7 @@ nearest cells of the block (dropping the parts that fall outside), so its blocks
 assembled from one shared cell grid. Without those two steps, blocks at all 25 search positions
 of every frame come from one array by slicing, and the whole statistic is a few batched matrix
 products. The key frame's blocks are built the same way, so the two sides of every comparison
-match; the stored patch vectors used online (:func:`tubeloc.route.fmpr_model.patch_vector`) are
+match; the stored patch vectors used online (:func:`tubeloc.route.fmpr.model.patch_vector`) are
 OpenCV's exact HOG.
 
 The rest: :class:`GlobalStatistic` (eq. 3.11–3.14, streamed over frame batches),
@@ -39,8 +39,8 @@ import cv2
 import numpy as np
 
 from tubeloc.describe.lowres import check_luma
-from tubeloc.route.fmpr_keyframes import theta
-from tubeloc.route.fmpr_model import BLOCK, CELL, NBINS, patch_shifts, patch_vector
+from tubeloc.route.fmpr.keyframes import theta
+from tubeloc.route.fmpr.model import BLOCK, CELL, NBINS, patch_shifts, patch_vector
 
 __all__ = [
     "CellHistogrammer",
@@ -461,7 +461,7 @@ def shifted_patch_vectors(
 ) -> np.ndarray:
     """The patch cut out at every offline shift (§6): ``(n_shift, dim) float32`` unit vectors.
 
-    One :func:`tubeloc.route.fmpr_model.patch_vector` call per shift, so the stored versions are
+    One :func:`tubeloc.route.fmpr.model.patch_vector` call per shift, so the stored versions are
     exactly what the online side extracts; ``shifts`` defaults to :func:`patch_shifts` (±24 px,
     step 4: 169 rows, row-major ``(Δrow, Δcol)``).
     """
@@ -471,6 +471,6 @@ def shifted_patch_vectors(
 
 def tau_from_distances(distances: np.ndarray) -> np.ndarray:
     """``τ_{C,b}`` (eq. 3.13–3.14) from a full ``(n_block, n_frames)`` matrix of ``C_{b,i}``: the
-    same ``VAR / AVG`` (``F − 1``) as ``θ_p`` (:func:`tubeloc.route.fmpr_keyframes.theta`);
+    same ``VAR / AVG`` (``F − 1``) as ``θ_p`` (:func:`tubeloc.route.fmpr.keyframes.theta`);
     :meth:`GlobalStatistic.tau` gives it from streamed sums."""
     return theta(np.asarray(distances, np.float64))

@@ -1,0 +1,709 @@
+"""The online FMPR matcher: :class:`FmprMatcher` and :class:`FmprNoKfMatcher`.
+
+The per-frame algorithm is described in the package docstring (:mod:`tubeloc.match.fmpr`); its
+equations live in :mod:`.tube` (§8.2–§8.4), :mod:`.keyframes` (§7), :mod:`.motion` (§8.1) and
+:mod:`.relocalize` (our lost-track test and sequence search). This module holds the state:
+:class:`RouteState` (what :meth:`FmprMatcher.reset` reads from the map, fixed for the map) and
+:class:`JourneyState` (what changes frame by frame, fresh for every journey).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from tubeloc.describe.base import DescriptorBase
+from tubeloc.describe.lowres import LowResDescriptor, check_luma, region_descriptors, resize_to
+from tubeloc.errors import ConfigError
+from tubeloc.match import MATCHERS
+from tubeloc.match.base import Match, MatcherBase
+from tubeloc.match.fmpr.config import FmprConfig, FmprNoKfConfig
+from tubeloc.match.fmpr.keyframes import (
+    KeyFrameState,
+    PeakDetector,
+    keyframe_decision,
+    patch_confidence,
+    shift_weights,
+    similarity_score,
+    verify_keyframe,
+)
+from tubeloc.match.fmpr.motion import OnlineMotion
+from tubeloc.match.fmpr.relocalize import lost_evidence, pool_rows, probe_rows
+from tubeloc.match.fmpr.tube import adaptive_zeta, apd_rows, combine, fit_tube
+from tubeloc.match.sequence import sequence_scores
+from tubeloc.route.fmpr.model import (
+    MOTION_DEAD_SLOW,
+    MOTION_NORMAL,
+    MOTION_STOP,
+    MOTION_TUNNEL,
+    FmprModel,
+    patch_shifts,
+    patch_vector,
+)
+from tubeloc.route.routemap import RouteMap
+
+__all__ = ["FmprMatcher", "FmprNoKfMatcher", "JourneyState", "RouteState", "WorkingFrame"]
+
+log = logging.getLogger(__name__)
+
+STATE_START = "start"
+STATE_TRACKING = "tracking"
+STATE_LOST = "lost"
+STATE_RELOCALIZED = "relocalized"
+_HOLD_STATES = {MOTION_STOP: "stopped", MOTION_DEAD_SLOW: "dead_slow", MOTION_TUNNEL: "tunnel"}
+
+
+@dataclass(frozen=True)
+class WorkingFrame:
+    """A query frame already resized to the map's working size (what :meth:`FmprMatcher.step`
+    passes on, so that :meth:`FmprMatcher._match` does not resize it again)."""
+
+    image: np.ndarray
+
+
+@dataclass
+class RouteState:
+    """What :meth:`FmprMatcher.reset` reads from the route map (fixed for the map).
+
+    Attributes:
+        model: the FMPR model of the map.
+        data: ``(n_ref, dim) uint8`` reference descriptors (rows); frames: their original
+            frame indices ``(n_ref,) int64``.
+        working_size: ``(width, height)`` of all geometry; reference_size: the reference
+            traversal's frame size when the map records it.
+        motion: the online motion classifier with the map's thresholds.
+        shift_weights: ``w`` per offline patch shift (eq. 3.19).
+        keyframes: the key frames by row; kf_rows: their rows ``(n_kf,) int64``.
+        start_row: the row the journey starts at (``None``: unknown start).
+        pooled: pooled reference descriptors of the sequence search (``None`` when unused).
+    """
+
+    model: FmprModel
+    data: np.ndarray
+    frames: np.ndarray
+    working_size: tuple[int, int]
+    reference_size: tuple[int, int] | None
+    motion: OnlineMotion
+    shift_weights: np.ndarray
+    keyframes: list[KeyFrameState]
+    kf_rows: np.ndarray
+    start_row: int | None
+    pooled: np.ndarray | None
+
+
+@dataclass
+class JourneyState:
+    """What changes frame by frame (fresh for every journey, :meth:`FmprMatcher.reset`).
+
+    Attributes:
+        clock: matched frames so far (held frames do not count).
+        tube: the last ``tube_size`` ``(clock, row)`` results; slope: the last fitted slope.
+        last: the previous answer (repeated while the query is held).
+        evidence: the lost-track test's last ``lost_window`` values.
+        history: the last ``reloc_length`` zero-shift query descriptors (sequence search).
+        next_search: the clock before which no sequence search runs (cool-down).
+        lost: answering from the sequence search (unknown start), not tracking.
+        detectors: the MCL peak detector of each key frame under test.
+        finals: ``(clock, row)`` of the recent frames; recent: ``(clock, query shifts)`` of the
+            last matched frames (sequence verification of a key frame).
+        expected: index (in ``RouteState.keyframes``) of the next expected key frame.
+        query_size: the journey's first frame size; size_warned: a size change was logged.
+    """
+
+    tube: deque[tuple[int, int]]
+    slope: float
+    evidence: deque[float]
+    history: deque[np.ndarray]
+    recent: deque[tuple[int, np.ndarray]]
+    lost: bool
+    expected: int
+    clock: int = 0
+    last: Match | None = None
+    next_search: int = 0
+    detectors: dict[int, PeakDetector] = field(default_factory=dict)
+    finals: deque[tuple[int, int]] = field(default_factory=lambda: deque(maxlen=64))
+    query_size: tuple[int, int] | None = None
+    size_warned: bool = False
+
+
+@MATCHERS.register("fmpr", config=FmprConfig)
+class FmprMatcher(MatcherBase):
+    """FMPR: tube-of-frames tracking with two-stage key-frame recognition (fmpr.md §7–§8)."""
+
+    uses_frame: ClassVar[bool] = True
+    builder: ClassVar[str] = "fmpr"
+
+    def __init__(
+        self, config: FmprConfig | None = None, descriptor: DescriptorBase | None = None
+    ) -> None:
+        super().__init__(config or self._default_config(), descriptor)
+        if not isinstance(self.descriptor, LowResDescriptor):
+            raise ConfigError(
+                f"{self.name} runs on the lowres descriptor (fmpr.md §1), got "
+                f"{self.descriptor.name!r}"
+            )
+        self.lowres: LowResDescriptor = self.descriptor
+        cfg: FmprConfig = self.config
+        self._slopes = cfg.slopes
+        self._velocities = np.linspace(cfg.reloc_v_min, cfg.reloc_v_max, cfg.reloc_velocities)
+        shifts = self.descriptor.shifts
+        if cfg.search_shifts == "all":
+            rows = np.arange(len(shifts))
+        elif cfg.search_shifts == "horizontal":
+            rows = np.flatnonzero(shifts[:, 0] == 0)
+        else:
+            rows = np.flatnonzero((shifts[:, 0] == 0) & (shifts[:, 1] == 0))
+        self._shift_rows = rows
+        self._query_shifts = np.ascontiguousarray(shifts[rows])
+        self._zero_shift = int(np.flatnonzero((shifts[rows] == 0).all(axis=1))[0])
+        self.trace: list[dict[str, Any]] = []
+        self.timing.update(
+            dict.fromkeys(("motion", "tracking", "kf_stage1", "kf_stage2", "relocalize"), 0.0)
+        )
+        self._route_state: RouteState | None = None
+        self._journey_state: JourneyState | None = None
+
+    @staticmethod
+    def _default_config() -> FmprConfig:
+        return FmprConfig()
+
+    @property
+    def _route(self) -> RouteState:
+        if self._route_state is None:
+            raise RuntimeError(f"{self.name}: call reset(route_map) before step()")
+        return self._route_state
+
+    @property
+    def _journey(self) -> JourneyState:
+        if self._journey_state is None:
+            raise RuntimeError(f"{self.name}: call reset(route_map) before step()")
+        return self._journey_state
+
+    # ---- reset -----------------------------------------------------------------------------
+    def reset(self, route_map: RouteMap) -> None:
+        """Load the FMPR model and reference set of ``route_map``; start a new journey.
+
+        Raises:
+            DataError: the map was not built with FMPR (or its model is incomplete).
+            ConfigError: the map's descriptor settings differ from this matcher's, or
+                ``start_index`` lies outside the map.
+        """
+        cfg: FmprConfig = self.config
+        model = FmprModel.from_route_map(route_map)
+        key = model.params.get("descriptor_key")
+        if key != self.descriptor.key:
+            raise ConfigError(
+                f"{self.name}: the route map's FMPR model was built with descriptor {key!r}, "
+                f"this matcher uses {self.descriptor.key!r} (other lowres settings); rebuild the "
+                f"map or pass the settings it was built with (--set lowres.KEY=VALUE)"
+            )
+        super().reset(route_map)  # the reference set (same key) and the query counter
+        refs = self.references
+        data = np.ascontiguousarray(refs.data)
+        frames = refs.frame_index
+        n_ref = len(refs)
+        width, height = (int(v) for v in model.params.get("working_size", (640, 480)))
+        working_size = (width, height)
+        frame_size = model.params.get("frame_size")
+        reference_size = (int(frame_size[0]), int(frame_size[1])) if frame_size else None
+        if tuple(self.descriptor.config.working_size) != working_size:
+            raise ConfigError(
+                f"{self.name}: the descriptor's working size "
+                f"{tuple(self.descriptor.config.working_size)} differs from the map's "
+                f"{working_size}"
+            )
+        shifts = route_map.arrays.get("fmpr/patch_shifts")
+        shifts = patch_shifts() if shifts is None else np.asarray(shifts)
+        keyframes = [KeyFrameState(kf, len(shifts)) for kf in model.keyframes]
+        keyframes.sort(key=lambda k: k.row)
+        start_row: int | None = None
+        if cfg.start_index is not None:
+            first, last = int(route_map.frames.frame_index.min()), int(frames.max())
+            if not first <= cfg.start_index <= last:
+                raise ConfigError(
+                    f"{self.name}: start_index {cfg.start_index} is outside the route map "
+                    f"(reference frames {first}..{last})"
+                )
+            row = int(np.searchsorted(frames, cfg.start_index))
+            start_row = min(row, n_ref - 1)
+        # Pooled references for the sequence search, built now (O(n_ref), ~0.1 s per 10k rows
+        # here) rather than on the first lost frame, so that no frame of the journey pays it.
+        pooled = self._pool_rows(data) if cfg.relocalize or cfg.start_index is None else None
+        self._route_state = RouteState(
+            model=model,
+            data=data,
+            frames=frames,
+            working_size=working_size,
+            reference_size=reference_size,
+            motion=OnlineMotion(model.params, cfg),
+            shift_weights=shift_weights(shifts),
+            keyframes=keyframes,
+            kf_rows=np.array([k.row for k in keyframes], np.int64),
+            start_row=start_row,
+            pooled=pooled,
+        )
+        self._restart()
+
+    def _restart(self) -> None:
+        cfg: FmprConfig = self.config
+        route = self._route
+        route.motion.reset()
+        start = 0 if route.start_row is None else route.start_row
+        self._journey_state = JourneyState(
+            tube=deque(maxlen=cfg.tube_size),
+            slope=cfg.slope_prior,
+            evidence=deque(maxlen=cfg.lost_window),
+            history=deque(maxlen=cfg.reloc_length),
+            # (clock, query shifts) of the last matched frames, for the sequence verification
+            recent=deque(maxlen=max(1, cfg.verify_frames + cfg.peak_lookahead)),
+            lost=route.start_row is None,
+            expected=int(np.searchsorted(route.kf_rows, start)),
+        )
+        self.trace = []
+
+    # ---- one frame ---------------------------------------------------------------------------
+    def step(self, frame: np.ndarray) -> Match:
+        """Localize one luma frame ``(h, w) uint8``: describes only the query shifts the search
+        uses (``search_shifts``), then as :meth:`step_described`."""
+        self._route  # noqa: B018 - raises before reset()
+        t0 = time.perf_counter()
+        work = self._working(frame)
+        query = region_descriptors(work, self.lowres.region, self._query_shifts)
+        t1 = time.perf_counter()
+        match = self._timed_match(query, WorkingFrame(work))
+        self.timing["extract"] = (t1 - t0) * 1e3
+        return match
+
+    def _match(self, query: np.ndarray, query_index: int, frame: Any = None) -> Match:
+        """One query: ``describe_query``'s rows (or only the shifts in use) and its frame (the
+        luma frame, or the :class:`WorkingFrame` that :meth:`step` made)."""
+        self._route  # noqa: B018 - raises before reset()
+        cfg: FmprConfig = self.config
+        t0 = time.perf_counter()
+        work = frame.image if isinstance(frame, WorkingFrame) else self._working(frame)
+        if len(query) == len(self.lowres.shifts) != len(self._shift_rows):
+            query = query[self._shift_rows]  # describe_query's rows of the shifts used
+        elif len(query) != len(self._shift_rows):
+            raise ValueError(
+                f"{self.name}: query has {len(query)} shifts, expected "
+                f"{len(self.lowres.shifts)} (describe_query) or {len(self._shift_rows)}"
+            )
+        motion, d, d_tube = self._route.motion.step(work)
+        t1 = time.perf_counter()
+        timing = self.timing
+        timing["motion"] = (t1 - t0) * 1e3
+        for k in ("tracking", "kf_stage1", "kf_stage2", "relocalize"):
+            timing[k] = 0.0
+        rec: dict[str, Any] | None = None
+        if cfg.trace:
+            rec = {"query": query_index, "clock": self._journey.clock, "motion": motion,
+                   "motion_d": d, "motion_d_tube": d_tube, "keyframes": {}}  # fmt: skip
+        last = self._journey.last
+        hold = motion != MOTION_NORMAL and (motion != MOTION_DEAD_SLOW or cfg.hold_dead_slow)
+        if hold and last is not None:
+            m = Match(last.ref_index, last.score, _HOLD_STATES[motion], query_index,
+                      last.candidates, last.distance)  # fmt: skip
+            if rec is not None:
+                rec.update(state=m.state, ref_index=m.ref_index, final=self._journey.tube[-1][1]
+                           if self._journey.tube else None, score=m.score)  # fmt: skip
+                self.trace.append(rec)
+            return m
+        query = np.ascontiguousarray(query, np.uint8)
+        self._journey.history.append(query[self._zero_shift].copy())
+        if cfg.keyframes and cfg.keyframe_verify and cfg.verify_frames > 1:
+            self._journey.recent.append((self._journey.clock, query.copy()))
+        if self._journey.lost:
+            m = self._search_start(query, query_index, rec)
+        else:
+            m = self._track(query, query_index, work, rec)
+        self._journey.last = m
+        self._journey.clock += 1
+        if rec is not None:
+            rec.update(state=m.state, ref_index=m.ref_index, score=m.score)
+            self.trace.append(rec)
+        return m
+
+    def _working(self, frame: np.ndarray | None) -> np.ndarray:
+        """The frame at the route's working size; warns (once per journey) when the query's
+        frame size differs from the reference traversal's (if the map records it) or changes
+        within the journey."""
+        if frame is None:
+            raise ValueError(f"{self.name} needs the frame: step(frame)")
+        check_luma(frame)
+        size = (frame.shape[1], frame.shape[0])
+        if self._journey.query_size is None:
+            self._journey.query_size = size
+            if self._route.reference_size is not None and size != self._route.reference_size:
+                log.warning(
+                    "%s: query frames are %dx%d, the reference frames were %dx%d; both are "
+                    "resized to the working size %dx%d (a different aspect ratio or field of "
+                    "view lowers precision)",
+                    self.name, *size, *self._route.reference_size, *self._route.working_size,
+                )  # fmt: skip
+        elif size != self._journey.query_size and not self._journey.size_warned:
+            self._journey.size_warned = True
+            log.warning(
+                "%s: frame size changed within the journey (%dx%d, then %dx%d); resizing to the "
+                "working size %dx%d",
+                self.name, *self._journey.query_size, *size, *self._route.working_size,
+            )  # fmt: skip
+        return resize_to(frame, self._route.working_size)
+
+    # ---- tracking (§8.2–§8.5) ----------------------------------------------------------------
+    def _predict(self, clock: int) -> tuple[int, int, float]:
+        """``(I_est row, ζ, slope)`` from the tube."""
+        cfg: FmprConfig = self.config
+        n_ref = len(self._route.data)
+        tube = self._journey.tube
+        if not tube:
+            est = float(self._route.start_row or 0)
+            zeta = cfg.zeta
+            slope = self._journey.slope
+        elif len(tube) == 1:
+            x0, y0 = tube[0]
+            est = y0 + self._journey.slope * (clock - x0)
+            zeta = cfg.zeta_max if cfg.adaptive_zeta else cfg.zeta
+            slope = self._journey.slope
+        else:
+            pts = np.asarray(tube, np.float64)
+            fit = fit_tube(pts[:, 0], pts[:, 1], self._slopes)
+            est = fit.at(clock)
+            slope = self._journey.slope = fit.slope  # kept as the prior for a later one-point tube
+            zeta = (
+                adaptive_zeta(fit, clock, cfg.zeta, cfg.zeta_max, cfg.zeta_kappa)
+                if cfg.adaptive_zeta
+                else cfg.zeta
+            )
+        row = min(max(math.floor(est + 0.5), 0), n_ref - 1)
+        return row, zeta, slope
+
+    def _track(
+        self, query: np.ndarray, query_index: int, work: np.ndarray, rec: dict[str, Any] | None
+    ) -> Match:
+        cfg: FmprConfig = self.config
+        t0 = time.perf_counter()
+        clock = self._journey.clock
+        n_ref = len(self._route.data)
+        i_est, zeta, slope = self._predict(clock)
+        tested = self._tested_keyframes(i_est) if cfg.keyframes else []
+        probes = probe_rows(i_est, cfg.lost_offset, len(self._route.data)) if cfg.relocalize else []
+        extra = [k.row for k in tested] + probes
+        i_calc, final, window, lo, apd_est, extra_apd = self._search(query, i_est, zeta, extra)
+        t1 = time.perf_counter()
+        self.timing["tracking"] = (t1 - t0) * 1e3
+        state = STATE_START if clock == 0 and not self._journey.tube else STATE_TRACKING
+        if rec is not None:
+            rec.update(i_est=i_est, i_calc=i_calc, zeta=zeta, slope=slope, apd_est=apd_est,
+                       apd_calc=float(window[i_calc - lo]))  # fmt: skip
+        if tested:
+            hit = self._keyframe_step(
+                work, query, tested, extra_apd[: len(tested)], clock, query_index, final, rec
+            )
+            if hit is not None:
+                kf, peak_clock, row, tracked = hit
+                if cfg.keyframe_tube == "shift" and self._journey.tube:
+                    delta = row - tracked
+                    moved = [(c, min(max(r + delta, 0), n_ref - 1)) for c, r in self._journey.tube]
+                    self._journey.tube.clear()
+                    self._journey.tube.extend(moved)
+                else:
+                    self._journey.tube.clear()
+                    self._journey.tube.append((peak_clock, row))
+                i_est, zeta, _ = self._predict(clock)  # one point: the slope fitted before
+                i_calc, final, window, lo, apd_est, _ = self._search(query, i_est, zeta, [])
+                state = f"keyframe:{kf.id}"
+                self._journey.expected = self._route.keyframes.index(kf) + 1
+                self._journey.detectors = {}
+                self._journey.evidence.clear()
+                probes = []
+                if rec is not None:
+                    rec.update(i_est=i_est, i_calc=i_calc, zeta=zeta)
+        self._journey.tube.append((clock, final))
+        self._journey.finals.append((clock, final))
+        self._skip_passed_keyframes(final)
+        apd_final = float(window[final - lo])
+        if probes:
+            self._journey.evidence.append(
+                lost_evidence(window, lo, i_est, extra_apd[len(tested) :])
+            )
+        if rec is not None:
+            rec["final"] = final
+        if cfg.relocalize and self._is_lost(clock):
+            t2 = time.perf_counter()
+            jumped = self._relocalize(final, clock, rec)
+            self.timing["relocalize"] = (time.perf_counter() - t2) * 1e3
+            if jumped is not None:
+                final = jumped
+                state = STATE_RELOCALIZED
+                apd_final = float(apd_rows(query, self._route.data[final : final + 1])[0])
+                if rec is not None:
+                    rec["final"] = final
+        cands = self._answer_first(final, lo + np.argsort(window, kind="stable"))
+        return Match(
+            int(self._route.frames[final]),
+            self._score(apd_final),
+            state,
+            query_index,
+            cands,
+            apd_final,
+        )
+
+    def _answer_first(self, answer: int, ranked: np.ndarray) -> np.ndarray:
+        """``top_k`` candidates (original frame indices): the reported row first (so recall@1
+        equals the answer's precision), then ``ranked`` (rows, best first) without it."""
+        cfg: FmprConfig = self.config
+        rest = ranked[ranked != answer][: max(cfg.top_k - 1, 0)]
+        return self._route.frames[np.concatenate([[answer], rest]).astype(np.int64)]
+
+    def _score(self, apd: float) -> float:
+        cfg: FmprConfig = self.config
+        if cfg.score == "ss":
+            return similarity_score(apd, cfg.ss_lower, cfg.ss_upper)
+        return 1.0 - apd / 255.0
+
+    def _search(
+        self, query: np.ndarray, i_est: int, zeta: int, extra: list[int]
+    ) -> tuple[int, int, np.ndarray, int, float, np.ndarray]:
+        """Steps 3–4: ``(I_calc, I_final, window APDs, first window row, apd_est, APDs of the
+        extra rows)``, all from one :func:`apd_rows` call."""
+        n_ref = len(self._route.data)
+        lo, hi = max(0, i_est - zeta), min(n_ref - 1, i_est + zeta)
+        if extra:
+            rows = np.concatenate([np.arange(lo, hi + 1), np.asarray(extra, np.int64)])
+            apd = apd_rows(query, self._route.data[rows])
+        else:
+            apd = apd_rows(query, self._route.data[lo : hi + 1])
+        window = apd[: hi - lo + 1]
+        j = int(np.argmin(window))
+        i_calc = lo + j
+        apd_est = float(window[i_est - lo])
+        final = combine(i_est, i_calc, apd_est, float(window[j]))
+        return i_calc, final, window, lo, apd_est, apd[hi - lo + 1 :]
+
+    # ---- key frames (§7) ---------------------------------------------------------------------
+    def _tested_keyframes(self, position: int) -> list[KeyFrameState]:
+        """The current and next expected key frames, within ``keyframe_radius`` of the track."""
+        radius = self.config.keyframe_radius
+        tested = self._route.keyframes[self._journey.expected : self._journey.expected + 2]
+        if radius is not None:
+            tested = [k for k in tested if abs(k.row - position) <= radius]
+        return tested
+
+    def _keyframe_step(
+        self,
+        work: np.ndarray,
+        query: np.ndarray,
+        tested: list[KeyFrameState],
+        apds: np.ndarray,
+        clock: int,
+        query_index: int,
+        final: int,
+        rec: dict[str, Any] | None,
+    ) -> tuple[KeyFrameState, int, int, int] | None:
+        """Stages 1–2, peak detection and verification for the tested key frames: the
+        recognized one as ``(key frame, clock of its peak, reset row, tracked row at the
+        peak)``, or ``None``. ``final`` is this frame's tracked row (the peak may be now)."""
+        cfg: FmprConfig = self.config
+        t0 = time.perf_counter()
+        stage2 = 0.0
+        best: tuple[float, KeyFrameState, int, int, int] | None = None
+        ss_of: dict[int, float] = {}
+        for kf, apd in zip(tested, apds.tolist(), strict=True):
+            ss = similarity_score(apd, *self._ss_bounds(kf))
+            ss_of[kf.id] = ss
+            decision = keyframe_decision(ss, cfg.t_matched, cfg.t_unmatched)
+            wcl = math.nan
+            if decision == "matched":
+                mcl = ss
+            elif decision == "unmatched" or not kf.bboxes:
+                mcl = 0.0
+            else:
+                t2 = time.perf_counter()
+                vectors = [patch_vector(work, b) for b in kf.bboxes]
+                wcl = patch_confidence(vectors, kf.shifted, self._route.shift_weights)[0]
+                mcl = wcl * ss
+                stage2 += time.perf_counter() - t2
+            detector = self._journey.detectors.get(kf.id)
+            if detector is None:
+                detector = self._journey.detectors[kf.id] = PeakDetector(
+                    cfg.peak_threshold, cfg.peak_lookahead
+                )
+            peak = detector.update(mcl, clock, query_index, -apd, query if cfg.keyframe_verify
+                                   else None)  # fmt: skip
+            if rec is not None:
+                rec["keyframes"][kf.id] = {"ss": ss, "mcl": mcl, "wcl": wcl, "stage": decision}
+            if peak is None:
+                continue
+            tracked = self._tracked_at(peak[1], clock, final)
+            row = kf.row
+            if cfg.keyframe_verify:
+                ok, refined, gap = self._verify(kf, detector, clock, final)
+                if rec is not None:
+                    rec["keyframes"][kf.id].update(verified=ok, best_row=refined, gap=gap)
+                if not ok:
+                    del self._journey.detectors[kf.id]  # forget this peak; a later one may come
+                    continue
+                if cfg.keyframe_reset == "refined":
+                    row = refined
+            if best is None or peak[0] > best[0]:
+                best = (peak[0], kf, peak[1], row, tracked)
+        if rec is not None:
+            ids = [
+                k.id
+                for k in self._route.keyframes[self._journey.expected : self._journey.expected + 2]
+            ]
+            rec["ss_current"] = ss_of.get(ids[0], math.nan) if ids else math.nan
+            rec["ss_next"] = ss_of.get(ids[1], math.nan) if len(ids) > 1 else math.nan
+        self.timing["kf_stage1"] = (time.perf_counter() - t0 - stage2) * 1e3
+        self.timing["kf_stage2"] = stage2 * 1e3
+        return None if best is None else best[1:]
+
+    def _ss_bounds(self, kf: KeyFrameState) -> tuple[float, float]:
+        cfg: FmprConfig = self.config
+        if cfg.ss_bounds == "keyframe" and kf.scale is not None:
+            return kf.scale
+        return cfg.ss_lower, cfg.ss_upper
+
+    def _tracked_at(self, peak_clock: int, clock: int, final: int) -> int:
+        """The tracked row at ``peak_clock`` (this frame's ``final`` when it is now)."""
+        if peak_clock >= clock:
+            return final
+        for c, r in reversed(self._journey.finals):
+            if c <= peak_clock:
+                return r
+        return self._journey.finals[0][1] if self._journey.finals else final
+
+    def _verify(
+        self, kf: KeyFrameState, detector: PeakDetector, clock: int, final: int
+    ) -> tuple[bool, int, float]:
+        """:func:`verify_keyframe` of the peak's query frame (or of the ``verify_frames``
+        matched frames around it, along the tube's slope) over the rows around the key frame
+        and the track at the peak."""
+        cfg: FmprConfig = self.config
+        peak = detector.payload_clock
+        tracked = self._tracked_at(peak, clock, final)
+        radius = cfg.verify_radius
+        n_ref = len(self._route.data)
+        lo = max(0, min(kf.row, tracked) - radius)
+        hi = min(n_ref - 1, max(kf.row, tracked) + radius)
+        frames = [
+            (c, q) for c, q in self._journey.recent if abs(c - peak) <= cfg.verify_frames // 2
+        ]
+        if len(frames) < 2:
+            apd = apd_rows(detector.payload, self._route.data[lo : hi + 1])
+        else:
+            # row of frame c on the line through candidate row r at the peak: r + slope (c - peak)
+            apd = np.zeros(hi - lo + 1, np.float64)
+            count = np.zeros(hi - lo + 1, np.float64)
+            for c, q in frames:
+                off = math.floor(self._journey.slope * (c - peak) + 0.5)
+                a, b = max(0, lo + off), min(n_ref - 1, hi + off)
+                if a > b:
+                    continue
+                apd[a - off - lo : b - off - lo + 1] += apd_rows(q, self._route.data[a : b + 1])
+                count[a - off - lo : b - off - lo + 1] += 1
+            apd = np.where(count > 0, apd / np.maximum(count, 1), np.inf)
+        return verify_keyframe(apd, lo, kf.row, cfg.verify_tolerance, cfg.verify_margin)
+
+    def _skip_passed_keyframes(self, position: int) -> None:
+        """The current key frame counts as missed once the track is ``keyframe_skip`` rows past
+        it (the next one has been tested alongside it all along)."""
+        skip = self.config.keyframe_skip
+        kfs = self._route.keyframes
+        while (
+            self._journey.expected < len(kfs) and position > kfs[self._journey.expected].row + skip
+        ):
+            self._journey.detectors.pop(kfs[self._journey.expected].id, None)
+            self._journey.expected += 1
+
+    # ---- lost track and re-localization (our addition) ---------------------------------------
+    def _is_lost(self, clock: int) -> bool:
+        cfg: FmprConfig = self.config
+        evidence = self._journey.evidence
+        return (
+            clock >= self._journey.next_search
+            and len(evidence) == cfg.lost_window
+            and sum(evidence) / len(evidence) < cfg.lost_margin
+        )
+
+    def _pooled_references(self) -> np.ndarray:
+        if self._route.pooled is None:
+            self._route.pooled = self._pool_rows(self._route.data)
+        return self._route.pooled
+
+    def _pool_rows(self, data: np.ndarray) -> np.ndarray:
+        return pool_rows(data, self.descriptor.config.out_size, self.config.reloc_pool)
+
+    def _sequence_search(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        queries = self._pool_rows(np.stack(self._journey.history))
+        return sequence_scores(queries, self._pooled_references(), self._velocities)
+
+    def _relocalize(self, position: int, clock: int, rec: dict[str, Any] | None) -> int | None:
+        """Run the sequence search; the new row when the track jumps, else ``None``."""
+        cfg: FmprConfig = self.config
+        self._journey.next_search = clock + max(1, cfg.reloc_cooldown)
+        scores, line, offsets = self._sequence_search()
+        best = int(np.argmin(scores))
+        gain = float(scores[position] - scores[best])
+        far = abs(best - position) > cfg.zeta  # beyond what the window search reaches by itself
+        jump = far and gain > cfg.reloc_margin
+        if rec is not None:
+            rec["relocalization"] = {"best": best, "gain": gain, "jump": jump}
+        if not jump:
+            return None
+        self._jump(best, offsets[line[best]], clock)
+        return best
+
+    def _jump(self, row: int, offsets: np.ndarray, clock: int) -> None:
+        """Restart the tube on the line found by the sequence search, ending at ``row``."""
+        n_ref = len(self._route.data)
+        k = len(offsets)
+        self._journey.tube.clear()
+        for i in range(max(0, k - self.config.tube_size), k):
+            r = min(max(row + int(offsets[i]), 0), n_ref - 1)
+            self._journey.tube.append((clock - (k - 1 - i), r))
+        if k >= 2:
+            self._journey.slope = float((offsets[-1] - offsets[0]) / (k - 1))
+        self._journey.evidence.clear()
+        self._journey.detectors = {}
+        self._journey.expected = int(np.searchsorted(self._route.kf_rows, row))
+
+    def _search_start(
+        self, query: np.ndarray, query_index: int, rec: dict[str, Any] | None
+    ) -> Match:
+        """Unknown start: answer from the sequence search until ``reloc_length`` frames."""
+        cfg: FmprConfig = self.config
+        t0 = time.perf_counter()
+        scores, line, offsets = self._sequence_search()
+        best = int(np.argmin(scores))
+        self.timing["relocalize"] = (time.perf_counter() - t0) * 1e3
+        apd = float(apd_rows(query, self._route.data[best : best + 1])[0])
+        state = STATE_LOST
+        if len(self._journey.history) == cfg.reloc_length:
+            self._journey.lost = False
+            self._jump(best, offsets[line[best]], self._journey.clock)
+            state = STATE_RELOCALIZED
+        else:
+            self._journey.tube.clear()
+            self._journey.tube.append((self._journey.clock, best))
+        if rec is not None:
+            rec.update(final=best, relocalization={"best": best, "jump": not self._journey.lost})
+        cands = self._answer_first(best, np.argsort(scores, kind="stable"))
+        return Match(
+            int(self._route.frames[best]), self._score(apd), state, query_index, cands, apd
+        )
+
+
+@MATCHERS.register("fmpr_nokf", config=FmprNoKfConfig)
+class FmprNoKfMatcher(FmprMatcher):
+    """FMPR without key-frame recognition: tube-of-frames tracking only (source table 3.3)."""
+
+    @staticmethod
+    def _default_config() -> FmprConfig:
+        return FmprNoKfConfig()
