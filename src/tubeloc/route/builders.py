@@ -37,7 +37,6 @@ __all__ = [
     "BUILDERS",
     "DescriptorsBuildConfig",
     "DescriptorsMapBuilder",
-    "FmprMapBuilder",
     "MapBuilder",
     "build_config",
     "build_maps",
@@ -167,38 +166,6 @@ class DescriptorsMapBuilder:
         return {n: route for n in matchers}
 
 
-# ---- FMPR's builder --------------------------------------------------------------------------
-# Registered here, where this module imported FMPR's route learning before the registry; it moves
-# with its registration line into the FMPR route package, which this module then imports
-# explicitly (``import tubeloc.route.fmpr.build  # registers "fmpr"``).
+# ---- the builders of other modules (explicit imports, no scanning) ---------------------------
 
-from tubeloc.route.fmpr import FmprBuildConfig, build_fmpr_map  # noqa: E402
-
-
-@BUILDERS.register("fmpr", config=FmprBuildConfig)
-class FmprMapBuilder:
-    """FMPR's offline route learning: one map per whole-frame descriptor (``fmpr.md`` §2–§6)."""
-
-    namespace: str | None = "fmpr_build"
-
-    def __init__(self, config: FmprBuildConfig | None = None) -> None:
-        self.config = config or FmprBuildConfig()
-
-    def build(
-        self,
-        reference: FrameSource,
-        matchers: Mapping[str, Any],
-        *,
-        on_frame: Callable[[Frame], None] | None = None,
-        timings: dict[str, list[float]] | None = None,
-    ) -> dict[str, RouteMap]:
-        by_key: dict[str, RouteMap] = {}
-        out: dict[str, RouteMap] = {}
-        for n, m in matchers.items():
-            desc = m.descriptors[0]
-            if desc.key not in by_key:
-                by_key[desc.key] = build_fmpr_map(
-                    reference, self.config, lowres=desc, on_frame=on_frame
-                )
-            out[n] = by_key[desc.key]
-        return out
+from tubeloc.route.fmpr import build as _fmpr_build  # noqa: E402,F401  (registers "fmpr")

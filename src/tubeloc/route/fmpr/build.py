@@ -34,7 +34,7 @@ import logging
 import math
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,8 +46,9 @@ from tubeloc import __version__
 from tubeloc.config import config_to_dict
 from tubeloc.describe import DESCRIPTORS
 from tubeloc.describe.hog import fmpr_hog
-from tubeloc.describe.lowres import LowResDescriptor, resize_to
+from tubeloc.describe.lowres import LowResDescriptor
 from tubeloc.errors import DataError
+from tubeloc.imageops import resize_to, to_luma
 from tubeloc.io.frames import Frame, FrameSource
 from tubeloc.route.fmpr.config import FmprBuildConfig
 from tubeloc.route.fmpr.keyframes import (
@@ -82,9 +83,10 @@ from tubeloc.route.fmpr.patches import (
     roi_mask,
     shifted_patch_vectors,
 )
+from tubeloc.route.builders import BUILDERS
 from tubeloc.route.routemap import DescriptorSet, FrameTable, RouteMap
 
-__all__ = ["STAGES", "LearnedRoute", "build_fmpr_map", "learn_route"]
+__all__ = ["STAGES", "FmprMapBuilder", "LearnedRoute", "build_fmpr_map", "learn_route"]
 
 log = logging.getLogger(__name__)
 
@@ -194,9 +196,7 @@ class _Pass:
 
 
 def _luma(image: np.ndarray) -> np.ndarray:
-    if image.ndim == 3:
-        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-        image = cv2.cvtColor(image, code)
+    image = to_luma(image)
     if image.dtype != np.uint8:
         raise DataError(f"frames must be 8-bit, got {image.dtype}")
     return image
@@ -617,3 +617,32 @@ def build_fmpr_map(
         config.patch_max_shift, config.patch_shift_step
     )
     return route
+
+
+@BUILDERS.register("fmpr", config=FmprBuildConfig)
+class FmprMapBuilder:
+    """FMPR's offline route learning: one map per whole-frame descriptor (``fmpr.md`` §2–§6)."""
+
+    namespace: str | None = "fmpr_build"
+
+    def __init__(self, config: FmprBuildConfig | None = None) -> None:
+        self.config = config or FmprBuildConfig()
+
+    def build(
+        self,
+        reference: FrameSource,
+        matchers: Mapping[str, Any],
+        *,
+        on_frame: Callable[[Frame], None] | None = None,
+        timings: dict[str, list[float]] | None = None,
+    ) -> dict[str, RouteMap]:
+        by_key: dict[str, RouteMap] = {}
+        out: dict[str, RouteMap] = {}
+        for n, m in matchers.items():
+            desc = m.descriptors[0]
+            if desc.key not in by_key:
+                by_key[desc.key] = build_fmpr_map(
+                    reference, self.config, lowres=desc, on_frame=on_frame
+                )
+            out[n] = by_key[desc.key]
+        return out
