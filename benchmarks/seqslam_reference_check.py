@@ -1,10 +1,13 @@
 """SeqSLAM faithfulness check against a public C++ SeqSLAM run, plus the baseline table.
 
-Issue 2 states: a public C++ SeqSLAM (CLAHE clip 20 at 64 x 32, difference-matrix enhancement
-window 10, a *centred* sequence of 30 frames, 15 velocities in [0.9, 1.6]) gives precision at full
-recall (argmin per query) 0.685 on GardensPoint day_left -> day_right and 0.225 on
-day_right -> night_right; tubeloc's SeqSLAM must reach >= 0.65 and >= 0.20 with the same settings,
-and its default causal settings must not be worse than single NN on the same descriptor.
+A public C++ SeqSLAM run with its own code and defaults (64 x 32, CLAHE clip 20 with OpenCV's
+default 8 x 8 tiles on the thumbnail, enhancement window 10, centred 30-frame sequences, 15
+velocities in [0.9, 1.6]) gives precision at full recall (argmin per query, tolerance 2) 0.490 on
+GardensPoint day_left -> day_right, 0.375 on day_right -> night_right and 0.095 on
+day_left -> night_right (issue 11; the 0.685 / 0.225 of issue 2 were a wrong measurement).
+``tubeloc.match.seqslam.REFERENCE_RUN`` (= the ``seqslam_peer`` matcher) must reproduce them
+within 0.02; the earlier one-tile reading is ``REFERENCE_RUN_ONE_TILE``. The default causal
+settings must not be worse than single NN on the same descriptor.
 
 This script prints, through the public evaluation harness (:func:`tubeloc.eval.run.evaluate` on
 the dataset manifests in ``datasets/``):
@@ -34,9 +37,10 @@ from pathlib import Path
 import numpy as np
 
 from _common import REPO, command_line, header, table
-from tubeloc.match.seqslam import REFERENCE_RUN
+from tubeloc.match.seqslam import REFERENCE_RUN, REFERENCE_RUN_ONE_TILE
 
-REFERENCE = REFERENCE_RUN  # the overrides that reproduce the reference run (see its docstring)
+PEER = REFERENCE_RUN  # the overrides that reproduce the C++ peer (see its docstring)
+REFERENCE = REFERENCE_RUN_ONE_TILE  # the earlier one-tile reading (the rows derived from it)
 
 
 def as_flags(overrides: dict[str, dict[str, object]]) -> str:
@@ -52,7 +56,11 @@ def as_flags(overrides: dict[str, dict[str, object]]) -> str:
     )
 
 
-PUBLISHED = {("day_left", "day_right"): 0.685, ("day_right", "night_right"): 0.225}
+PUBLISHED = {
+    ("day_left", "day_right"): 0.490,
+    ("day_right", "night_right"): 0.375,
+    ("day_left", "night_right"): 0.095,
+}
 
 # (label, matcher, overrides)
 RUNS = [
@@ -60,10 +68,12 @@ RUNS = [
     ("nn (sad)", "nn", {"nn": {"descriptor": "sad"}}),
     ("seqslam causal (default)", "seqslam", {}),
     ("seqslam centred ds=10", "seqslam", {"seqslam": {"window": "centred"}}),
-    ("nn (reference sad)", "nn", {"nn": {"descriptor": "sad"}, "sad": REFERENCE["sad"]}),
-    ("seqslam causal (reference sad)", "seqslam", {"sad": REFERENCE["sad"]}),
-    ("seqslam reference settings", "seqslam", REFERENCE),
-    ("seqslam reference + sigma_floor 1", "seqslam",
+    ("nn (peer sad)", "nn", {"nn": {"descriptor": "sad"}, "sad": PEER["sad"]}),
+    ("seqslam causal (peer sad)", "seqslam", {"sad": PEER["sad"]}),
+    ("seqslam peer settings (REFERENCE_RUN: 8x8 thumbnail CLAHE, port conventions)", "seqslam",
+     PEER),
+    ("seqslam one-tile reading (REFERENCE_RUN_ONE_TILE)", "seqslam", REFERENCE),
+    ("seqslam one-tile reading + sigma_floor 1", "seqslam",
      {"sad": REFERENCE["sad"], "seqslam": {**REFERENCE["seqslam"], "sigma_floor": 1.0}}),
     ("seqslam issue settings, OpenCV 8x8 CLAHE tiles", "seqslam",
      {"sad": {"clahe": True, "clahe_clip": 20.0},
@@ -209,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
             command_line("seqslam_reference_check.py", argv),
         )
     ]
-    parts.append(f"Reference run overrides: `{as_flags(REFERENCE)}`\n")
+    parts.append(f"Peer settings (REFERENCE_RUN, the `seqslam_peer` matcher): `{as_flags(PEER)}`\n")
+    parts.append(f"One-tile reading (REFERENCE_RUN_ONE_TILE): `{as_flags(REFERENCE)}`\n")
     rows, heads = run_table(args.data_root, tols)
     parts.append("Precision at full recall (every query answered) and PR AUC (convention B):\n")
     parts.append(table(heads, rows) + "\n")

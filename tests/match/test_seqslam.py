@@ -162,6 +162,24 @@ def test_states_lookahead_and_flush(refs: np.ndarray) -> None:
         centred.step_described(refs[0])
 
 
+def test_port_conventions(refs: np.ndarray) -> None:
+    """The C++ ports' conventions: even enhancement window, one frame more behind, velocities
+    on whole-row starts, and only full windows and in-set lines scored (others answer row 0)."""
+    column = np.arange(10, dtype=np.float64) ** 2
+    even = enhance_column(column, 2, 0.0, above=1)  # rows i-2 .. i+1
+    w = column[3:7]
+    assert even[5] == pytest.approx((column[5] - w.mean()) / w.std())
+    port = seqslam(ds=10, window="centred", port=True, v_min=0.9, v_max=1.6, n_velocities=15)
+    assert port.lookahead == 4  # k = -5 .. 4
+    assert np.allclose(port.config.velocities * 5, np.round(port.config.velocities * 5))
+    got = run(port, refs, noisy(refs, 0.5))
+    answers = [a.ref_index for a in got]
+    assert answers[:5] == [0] * 5 and answers[-4:] == [0] * 4  # no full window: nothing scored
+    assert answers[12:-12] == list(range(12, len(refs) - 12))
+    ours = [a.ref_index for a in run(seqslam(ds=10, window="centred"), refs, noisy(refs, 0.5))]
+    assert ours[:5] == list(range(5))  # our conventions answer the ends too
+
+
 def test_short_centred_stream_is_answered_by_flush(refs: np.ndarray) -> None:
     got = run(seqslam(ds=10, window="centred"), refs, refs[30:33])
     assert [(a.query_index, a.ref_index) for a in got] == [(0, 30), (1, 31), (2, 32)]
@@ -225,20 +243,35 @@ def described() -> dict:
     return {}
 
 
-PAIRS = [("day_left", "day_right", 0.65), ("day_right", "night_right", 0.20)]
+# The public C++ SeqSLAM peer of issue 11 run with its own code and defaults on GardensPoint
+# (precision at full recall, tolerance 2); REFERENCE_RUN must reproduce it within 0.02.
+PEER = [("day_left", "day_right", 0.490), ("day_right", "night_right", 0.375),
+        ("day_left", "night_right", 0.095)]  # fmt: skip
+PAIRS = [p[:2] for p in PEER[:2]]
 
 
 @pytest.mark.realdata
-@pytest.mark.parametrize(("ref", "query", "minimum"), PAIRS)
-def test_reference_settings_reach_the_reference_precision(
-    gardens, described, ref, query, minimum
+@pytest.mark.parametrize(("ref", "query", "published"), PEER)
+def test_reference_settings_reproduce_the_cpp_peer(
+    gardens, described, ref, query, published
 ) -> None:
     p = precision_at_full_recall("seqslam", REFERENCE_RUN, gardens[ref], gardens[query], described)
-    assert p >= minimum
+    assert abs(p - published) <= 0.02
 
 
 @pytest.mark.realdata
-@pytest.mark.parametrize(("ref", "query"), [p[:2] for p in PAIRS])
+def test_seqslam_peer_matcher_is_the_reference_run(gardens, described) -> None:
+    peer = precision_at_full_recall(
+        "seqslam_peer", {}, gardens["day_left"], gardens["day_right"], described
+    )
+    ref = precision_at_full_recall(
+        "seqslam", REFERENCE_RUN, gardens["day_left"], gardens["day_right"], described
+    )
+    assert peer == ref
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize(("ref", "query"), PAIRS)
 def test_causal_default_not_worse_than_nn(gardens, described, ref, query) -> None:
     seq = precision_at_full_recall("seqslam", {}, gardens[ref], gardens[query], described)
     nn = precision_at_full_recall(

@@ -167,3 +167,23 @@ class SadDescriptor(DescriptorBase):
         return patch_normalize(
             self.thumbnail(frame), cfg.patch, cfg.patch_norm, cfg.zscore_scale
         ).reshape(-1)
+
+
+@dataclass(frozen=True)
+class SadPeerConfig(SadConfig):
+    """``sad_peer``: the thumbnail of public C++ SeqSLAM ports (``seqslam_peer``'s descriptor).
+
+    64 x 32 by linear resize, CLAHE (clip 20, OpenCV's default 8 x 8 tiles) on the thumbnail,
+    no patch normalization: ``tubeloc.match.seqslam.REFERENCE_RUN["sad"]``.
+    """
+
+    interpolation: Literal["area", "linear", "cubic", "lanczos", "nearest"] = "linear"
+    clahe: bool = True
+    clahe_clip: float = 20.0
+    patch_norm: PatchNorm = "none"
+
+
+@DESCRIPTORS.register("sad_peer", config=SadPeerConfig)
+class SadPeerDescriptor(SadDescriptor):
+    """SeqSLAM's thumbnail with the C++ ports' CLAHE (8 x 8 tiles on the 64 x 32 thumbnail)."""
+

@@ -60,14 +60,27 @@ from tubeloc.describe.base import DescriptorBase
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase, top_k
 from tubeloc.match.scores import uniqueness
-from tubeloc.match.sequence import enhance_column, line_offsets
+from tubeloc.match.sequence import enhance_column, line_offsets, round_half_away
 from tubeloc.route.routemap import DescriptorSet
 
-#: ``--set`` overrides (namespace → settings) that reproduce the public C++ SeqSLAM run of issue 2
-#: (CLAHE clip 20 at 64 x 32, enhancement window 10, centred 30-frame sequences, 15 velocities in
-#: [0.9, 1.6]). One CLAHE tile and no patch normalization / sigma floor: what reproduces its
-#: published precision in our emulation (``benchmarks/seqslam_reference_check.py --emulate``).
+#: ``--set`` overrides (namespace → settings) that reproduce the public C++ SeqSLAM peer of
+#: issue 11 (run with its own code and defaults): 64 x 32 thumbnails (linear resize), CLAHE with
+#: clip 20 and OpenCV's default 8 x 8 tiles applied to the thumbnail, no patch normalization,
+#: enhancement window 10, centred 30-frame sequences, 15 velocities in [0.9, 1.6], no sigma floor,
+#: and the port's boundary conventions (``port``). Within 0.02 of the peer's precision at
+#: full recall on the three GardensPoint pairings at tolerance 2 (0.490 / 0.375 / 0.095;
+#: ``benchmarks/seqslam_reference_check.py``, tests/match/test_seqslam.py).
 REFERENCE_RUN: dict[str, dict[str, object]] = {
+    "sad": {"clahe": True, "clahe_clip": 20.0, "clahe_tiles": (8, 8), "clahe_stage": "small",
+            "interpolation": "linear", "patch_norm": "none"},
+    "seqslam": {"window": "centred", "ds": 30, "n_velocities": 15, "v_min": 0.9, "v_max": 1.6,
+                "sigma_floor": 0.0, "port": True},
+}  # fmt: skip
+
+#: The earlier reading of the same peer (one CLAHE tile on the full frame, our boundary
+#: conventions), kept as a named setting: it scores far higher than the peer itself by day
+#: (0.865 against 0.490 on GardensPoint day_left -> day_right) and lower by night.
+REFERENCE_RUN_ONE_TILE: dict[str, dict[str, object]] = {
     "sad": {"clahe": True, "clahe_clip": 20.0, "clahe_tiles": (1, 1), "clahe_stage": "full",
             "patch_norm": "none"},
     "seqslam": {"window": "centred", "ds": 30, "n_velocities": 15, "v_min": 0.9, "v_max": 1.6,
@@ -105,6 +118,13 @@ class SeqSLAMConfig:
     threshold: float | None = None
     # Candidates returned for Recall@K.
     top_k: int = 10
+    # Reproduce the conventions of public C++ SeqSLAM ports (the peer run of issue 11): an even
+    # enhancement window (rows i - w/2 .. i + w/2 - 1), centred windows one frame longer behind
+    # than ahead, velocities snapped to whole-row line starts (v = k / (ds // 2)), and only full
+    # windows and lines that stay inside the reference set scored (every other cell scores 0,
+    # so a query near either end of the stream answers the first reference row). Off: our
+    # conventions (module docstring), which score partial windows and lines.
+    port: bool = False
 
     def __post_init__(self) -> None:
         require_at_least(
@@ -117,8 +137,17 @@ class SeqSLAMConfig:
 
     @property
     def velocities(self) -> np.ndarray:
-        """``(n_velocities,) float64`` velocity grid."""
-        return np.linspace(self.v_min, self.v_max, self.n_velocities)
+        """``(n_velocities,) float64`` velocity grid (``port``: each snapped to the nearest
+        velocity whose line starts on a whole row, duplicates removed)."""
+        grid = np.linspace(self.v_min, self.v_max, self.n_velocities)
+        half = self.ds // 2
+        if not self.port or half == 0:
+            return grid
+        first = -half  # the oldest column's offset from the anchor
+        lo, hi = round_half_away(np.array([first * self.v_min, first * self.v_max]))
+        starts = np.arange(lo, hi - 1, -1)
+        snapped = -starts / half
+        return np.unique(snapped[np.abs(snapped[None, :] - grid[:, None]).argmin(axis=1)])
 
 
 @MATCHERS.register("seqslam", config=SeqSLAMConfig)
@@ -130,9 +159,14 @@ class SeqSLAMMatcher(MatcherBase):
     ) -> None:
         super().__init__(config or SeqSLAMConfig(), descriptor)
         cfg = self.config
-        self.lookahead = cfg.ds // 2 if cfg.window == "centred" else 0
+        if cfg.window == "causal":
+            self.lookahead = 0
+        else:  # centred: ours one frame more ahead than behind for even ds, the ports behind
+            self.lookahead = cfg.ds - 1 - cfg.ds // 2 if cfg.port else cfg.ds // 2
         self._past = cfg.ds - 1 - self.lookahead  # columns before the anchor in a full window
         self._half = cfg.enhance_window // 2
+        even = cfg.port and cfg.enhance_window % 2 == 0
+        self._above = self._half - 1 if even else self._half  # window rows above i
         self._shift = math.sqrt(2 * self._half)  # makes every line score >= 0
         # The widest row offset any line can take, for the neutral padding of the buffer.
         self._pad = math.ceil(cfg.v_max * (cfg.ds - 1)) + 1
@@ -158,7 +192,7 @@ class SeqSLAMMatcher(MatcherBase):
         column = self.descriptor.distances(query, self._data)
         self._raw[slot] = column
         self._enhanced[slot, self._pad : self._pad + n_ref] = enhance_column(
-            column, self._half, cfg.sigma_floor
+            column, self._half, cfg.sigma_floor, self._above
         )
         answered = query_index - self.lookahead
         if answered < 0:
@@ -193,6 +227,8 @@ class SeqSLAMMatcher(MatcherBase):
         if offsets is None:
             offsets = self._offsets[key] = line_offsets(n_cols, anchor, cfg.velocities)
         n_ref = self._raw.shape[1]
+        if cfg.port and n_cols < cfg.ds:
+            return np.zeros(n_ref, np.float32)  # the ports score full windows only
         slots = [(first + c) % cfg.ds for c in range(n_cols)]
         best = np.full(n_ref, np.inf, np.float32)
         acc = np.empty(n_ref, np.float32)
@@ -203,6 +239,11 @@ class SeqSLAMMatcher(MatcherBase):
                 acc += self._enhanced[slot, start : start + n_ref]
             np.minimum(best, acc, out=best)
         best /= np.float32(n_cols)
+        if cfg.port:  # only rows whose fastest line stays inside the reference set
+            widest = offsets[int(np.argmax(np.ptp(offsets, axis=1)))]
+            lo, hi = int(-widest.min()), n_ref - int(widest.max())
+            best[: max(lo, 0)] = 0.0
+            best[max(hi, 0) :] = 0.0
         return best
 
     def _answer(self, answered: int, n_seen: int, state: str | None = None) -> Match:
@@ -219,3 +260,32 @@ class SeqSLAMMatcher(MatcherBase):
         if cfg.threshold is not None and 1.0 - confidence > cfg.threshold:
             return Match(-1, math.nan, "rejected", answered, frames[cand], distance)
         return Match(int(frames[best]), confidence, state, answered, frames[cand], distance)
+
+
+@dataclass(frozen=True)
+class SeqSLAMPeerConfig(SeqSLAMConfig):
+    """``seqslam_peer``: SeqSLAM with the settings and conventions of public C++ ports.
+
+    The defaults are :data:`REFERENCE_RUN` (descriptor ``sad_peer``); centred windows, so each
+    answer comes ``lookahead`` frames late (offline; not an online method).
+    """
+
+    descriptor: str = "sad_peer"
+    ds: int = 30
+    n_velocities: int = 15
+    v_min: float = 0.9
+    v_max: float = 1.6
+    window: Literal["causal", "centred"] = "centred"
+    sigma_floor: float = 0.0
+    port: bool = True
+
+
+@MATCHERS.register("seqslam_peer", config=SeqSLAMPeerConfig)
+class SeqSLAMPeerMatcher(SeqSLAMMatcher):
+    """SeqSLAM as public C++ ports run it (issue 11's peer; centred 30-frame sequences)."""
+
+    def __init__(
+        self, config: SeqSLAMPeerConfig | None = None, descriptor: DescriptorBase | None = None
+    ) -> None:
+        super().__init__(config or SeqSLAMPeerConfig(), descriptor)
+

@@ -40,13 +40,17 @@ def line_offsets(n_cols: int, anchor: int, velocities: np.ndarray) -> np.ndarray
     return np.unique(offsets, axis=0)
 
 
-def enhance_column(column: np.ndarray, half: int, sigma_floor: float) -> np.ndarray:
-    """Local contrast enhancement of one difference column (step 2 of the module docstring).
+def enhance_column(
+    column: np.ndarray, half: int, sigma_floor: float, above: int | None = None
+) -> np.ndarray:
+    """Local contrast enhancement of one difference column (SeqSLAM's step 3).
 
     Args:
         column: ``(n_ref,)`` distances of one query to every reference.
-        half: window half-width ``h`` (rows ``i − h .. i + h``, clipped at the ends).
+        half: window half-width ``h`` (rows ``i − h .. i + above``, clipped at the ends).
         sigma_floor: σ floor as a fraction of the column's std.
+        above: rows above ``i`` in the window (default ``half``: a centred, odd window;
+            ``half − 1`` gives the even window ``i − h .. i + h − 1`` of C++ SeqSLAM ports).
 
     Returns:
         ``(n_ref,) float32`` z-scores, each in ``[−sqrt(2h), sqrt(2h)]``.
@@ -58,7 +62,7 @@ def enhance_column(column: np.ndarray, half: int, sigma_floor: float) -> np.ndar
     c2 = np.concatenate(([0.0], np.cumsum(centred * centred)))
     rows = np.arange(n)
     lo = np.maximum(rows - half, 0)
-    hi = np.minimum(rows + half + 1, n)
+    hi = np.minimum(rows + (half if above is None else above) + 1, n)
     count = hi - lo
     mean = (c1[hi] - c1[lo]) / count
     var = np.maximum((c2[hi] - c2[lo]) / count - mean * mean, 0.0)
