@@ -252,11 +252,45 @@ def _nordland() -> SynthConfig:
     )
 
 
+def _seasons() -> SynthConfig:
+    """A long constant-speed drive by summer day and again in winter, for tiny frames.
+
+    The proxy of the held-out rail route of issue 11 (Nordland-like: summer -> winter, constant
+    speed, 64 x 32 frames): rendered at 256 x 128 and meant to be read at 64 x 32
+    (``--resize 64x32``, area interpolation, as Nordland's thumbnails are made).
+    """
+    return SynthConfig(
+        name="synthetic street (seasons, constant speed)",
+        length=2500.0,
+        size=(256, 128),
+        hfov_deg=80.0,
+        traversals=(
+            TraversalConfig(
+                "reference",
+                ConditionConfig(time="day", season="summer"),
+                ProfileConfig("constant", speed=12.0),
+                _QUIET,
+            ),
+            TraversalConfig(
+                "winter",
+                ConditionConfig(
+                    time="day", season="winter", overcast=0.9, sun_azimuth_deg=-30.0, exposure=0.9
+                ),
+                ProfileConfig("constant", speed=12.0),
+                lateral_offset=0.15,
+                seed=7,
+                description="day winter overcast, constant 12 m/s like the reference",
+            ),
+        ),
+    )
+
+
 PRESETS: dict[str, Callable[[], SynthConfig]] = {
     "demo": _demo,  # 400 m at 640 x 480: reference + 4 queries (day, dusk, night, winter)
     "small": lambda: _demo(300.0, (320, 240)),  # the demo at 320 x 240 over 300 m (quick look)
     "tiny": _tiny,  # 60 m at 96 x 72, ~80-110 frames per traversal: test fixtures
     "nordland": _nordland,  # speed from the real Nordland GPS logs (needs ../shared/data)
+    "seasons": _seasons,  # 2.5 km summer -> winter at constant speed, 256 x 128 (read at 64 x 32)
 }
 
 
