@@ -225,7 +225,8 @@ def test_localize_pipe_streams_before_end(traversals, tmp_path) -> None:
     assert json.loads(first)["query"] == 0
     proc.stdout.close()  # like `head` exiting
     proc.wait(timeout=60)
-    assert "Traceback" not in proc.stderr.read()
+    with proc.stderr:
+        assert "Traceback" not in proc.stderr.read()
 
 
 def test_any_matcher_on_any_descriptor(traversals, tmp_path, capsys) -> None:

@@ -75,25 +75,8 @@ def test_eval_tubing_and_nn(street, tmp_path) -> None:
     assert len(rows) == m["n_query"] + 1
 
 
-def _calc_usable() -> bool:
-    import numpy as np
-
-    from tubeloc.describe import DESCRIPTORS
-    from tubeloc.errors import TubelocError
-
-    if "calc" not in DESCRIPTORS:
-        return False
-    try:
-        DESCRIPTORS.create("calc").describe(np.zeros((120, 160), np.uint8))
-    except (TubelocError, ImportError):
-        return False
-    return True
-
-
 @pytest.mark.slow
 def test_eval_selects_the_learned_descriptor(street, tmp_path) -> None:
-    if not _calc_usable():
-        pytest.skip("the calc descriptor or its shipped weights are not available")
     out = tmp_path / "ev"
     args = ["eval", "--manifest", str(street), "--pair", "reference:day_beyond"]
     args += ["--methods", "tubing,nn", "--set", "nn.descriptor=calc"]

@@ -6,12 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("onnxruntime")
-
-from tubeloc.describe import DESCRIPTORS  # noqa: E402
-from tubeloc.errors import ConfigError, DataError  # noqa: E402
+from tubeloc.describe import DESCRIPTORS
+from tubeloc.errors import ConfigError, DataError
 
 
 @pytest.fixture

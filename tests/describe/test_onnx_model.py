@@ -5,15 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import onnx
 import pytest
+from onnx import TensorProto, helper
 
-onnx = pytest.importorskip("onnx")
-pytest.importorskip("onnxruntime")
-
-from onnx import TensorProto, helper  # noqa: E402
-
-from tubeloc.describe import DESCRIPTORS  # noqa: E402
-from tubeloc.errors import ConfigError, DataError  # noqa: E402
+from tubeloc.describe import DESCRIPTORS
+from tubeloc.errors import ConfigError, DataError
 
 
 def _flatten_model(path: Path, shape: list, batch: object = "n") -> Path:

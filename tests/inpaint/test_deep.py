@@ -7,13 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-torch = pytest.importorskip("torch")
-
-from tubeloc.errors import ConfigError, DataError  # noqa: E402
-from tubeloc.inpaint.deep import (  # noqa: E402
+from tubeloc.errors import ConfigError, DataError
+from tubeloc.inpaint.deep import (
     SHIPPED,
     WEIGHTS_DIR,
     build,

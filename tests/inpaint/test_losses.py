@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from tubeloc.inpaint import losses  # noqa: E402
+from tubeloc.inpaint import losses
 
 
 def test_masked_l1_weights_hole_and_valid() -> None:

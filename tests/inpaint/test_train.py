@@ -8,12 +8,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from tubeloc.errors import ConfigError, DataError  # noqa: E402
-from tubeloc.inpaint.deep import load_inpainter  # noqa: E402
-from tubeloc.inpaint.train import (  # noqa: E402
+from tubeloc.errors import ConfigError, DataError
+from tubeloc.inpaint.deep import load_inpainter
+from tubeloc.inpaint.train import (
     AutoencoderTrainConfig,
     TrainConfig,
     lr_factor,

@@ -8,9 +8,8 @@ import pytest
 import tubeloc.match.fmpr  # noqa: F401  (registers fmpr, fmpr_nokf)
 from tubeloc.io.dataset import load_manifest
 from tubeloc.match import create_matcher
+from tubeloc.route import fmpr as fmpr_build
 from tubeloc.route.fmpr.model import FmprModel, tube_smooth
-
-fmpr_build = pytest.importorskip("tubeloc.route.fmpr", reason="the offline builder is absent")
 
 
 @pytest.fixture(scope="module")

@@ -7,8 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
-torch = pytest.importorskip("torch")
+import torch
 
 
 def smooth_images(rng: np.random.Generator, n: int, size: tuple[int, int] = (320, 240)) -> list:

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from tubeloc.errors import DataError  # noqa: E402
-from tubeloc.nn.calc import (  # noqa: E402
+from tubeloc.errors import DataError
+from tubeloc.nn.calc import (
     DESCRIPTOR_DIM,
     HOG_DIM,
     CalcAutoencoder,

@@ -5,13 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import onnxruntime as ort
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-ort = pytest.importorskip("onnxruntime")
-
-from tubeloc.nn.calc import CalcEncoder  # noqa: E402
-from tubeloc.nn.export import export_onnx, parity  # noqa: E402
+from tubeloc.nn.calc import CalcEncoder
+from tubeloc.nn.export import export_onnx, parity
 
 
 def test_onnx_matches_torch(tmp_path: Path) -> None:

@@ -8,15 +8,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
+from tubeloc.errors import ConfigError, DataError
+from tubeloc.nn.data import load_sources
+from tubeloc.nn.train import TrainConfig, train
+from tubeloc.nn.weights import load_encoder
 
-from tubeloc.errors import ConfigError, DataError  # noqa: E402
-from tubeloc.nn.data import load_sources  # noqa: E402
-from tubeloc.nn.train import TrainConfig, train  # noqa: E402
-from tubeloc.nn.weights import load_encoder  # noqa: E402
-
-from .conftest import smooth_images  # noqa: E402
+from .conftest import smooth_images
 
 TINY = {"batch": 4, "epochs": 3, "val_fraction": 0.25, "checkpoint_every": 2, "lr": 1e-3}
 

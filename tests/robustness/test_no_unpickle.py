@@ -99,7 +99,7 @@ def test_route_map_object_array_refused(tmp_path: Path, marker: Path) -> None:
 
 
 def _torch_payload(path: Path, marker: Path) -> Path:
-    torch = pytest.importorskip("torch")
+    import torch
     torch.save({"format": "x", "state_dict": {"w": Payload(marker)}}, path)
     return path
 
@@ -138,7 +138,6 @@ def test_feature_extractor_weights_payload(tmp_path: Path, marker: Path) -> None
 
 
 def test_descriptor_training_resume_payload(tmp_path: Path, marker: Path) -> None:
-    pytest.importorskip("torch")
     from tubeloc.nn.data import TrainingData
     from tubeloc.nn.train import TrainConfig, train
 
@@ -159,7 +158,6 @@ def test_descriptor_training_resume_payload(tmp_path: Path, marker: Path) -> Non
 
 @pytest.mark.parametrize("which", ["inpaint", "autoencoder"])
 def test_inpainting_training_resume_payload(tmp_path: Path, marker: Path, which: str) -> None:
-    pytest.importorskip("torch")
     from tubeloc.inpaint import train as itrain
 
     images = tmp_path / "images"

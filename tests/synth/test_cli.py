@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-cli = pytest.importorskip("tubeloc.cli")
+from tubeloc import cli
 
 
 def test_route_resample_presets_and_errors(tmp_path, capsys) -> None:

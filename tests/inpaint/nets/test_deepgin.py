@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
+from tubeloc.inpaint.nets import DeepGIN, DeepGINConfig, count_parameters
+from tubeloc.inpaint.nets.deepgin import ResBlock
 
-from tubeloc.inpaint.nets import DeepGIN, DeepGINConfig, count_parameters  # noqa: E402
-from tubeloc.inpaint.nets.deepgin import ResBlock  # noqa: E402
-
-from .conftest import assert_all_grads, wake_attention  # noqa: E402
+from .conftest import assert_all_grads, wake_attention
 
 VARIANTS = [
     {},  # SPD + MSSA + BP (the full model)

@@ -6,13 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("onnxruntime")
-
-from tubeloc.errors import ConfigError, OutputExistsError  # noqa: E402
-from tubeloc.inpaint.deep import build, checkpoint_dict  # noqa: E402
-from tubeloc.inpaint.export import export_onnx, run_onnx  # noqa: E402
+from tubeloc.errors import ConfigError, OutputExistsError
+from tubeloc.inpaint.deep import build, checkpoint_dict
+from tubeloc.inpaint.export import export_onnx, run_onnx
 
 
 @pytest.mark.slow

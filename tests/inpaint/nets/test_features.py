@@ -5,12 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from tubeloc.errors import ConfigError, DataError  # noqa: E402
-from tubeloc.inpaint import features  # noqa: E402
-from tubeloc.inpaint.deep import build, checkpoint_dict  # noqa: E402
+from tubeloc.errors import ConfigError, DataError
+from tubeloc.inpaint import features
+from tubeloc.inpaint.deep import build, checkpoint_dict
 
 
 def _torchvision_style_state(arch: str) -> dict:

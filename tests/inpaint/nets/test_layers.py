@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from tubeloc.inpaint.nets.layers import (  # noqa: E402
+from tubeloc.inpaint.nets.layers import (
     GatedConv2d,
     NonLocalBlock,
     PaddedConv2d,
@@ -80,5 +79,5 @@ def test_spectral_norm_bounds_the_operator() -> None:
     layer = sn_conv(4, 4, 3)
     for _ in range(20):  # power iterations converge in training mode
         layer(torch.rand(1, 4, 8, 8))
-    weight = layer.conv.weight.reshape(4, -1)
+    weight = layer.conv.weight.detach().reshape(4, -1)
     assert abs(float(torch.linalg.matrix_norm(weight, ord=2)) - 1.0) < 0.05

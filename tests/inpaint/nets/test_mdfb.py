@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
+from tubeloc.inpaint.nets import MDFBConfig, MDFBGenerator, count_parameters
+from tubeloc.inpaint.nets.mdfb import MDFB, contextual_attention
 
-from tubeloc.inpaint.nets import MDFBConfig, MDFBGenerator, count_parameters  # noqa: E402
-from tubeloc.inpaint.nets.mdfb import MDFB, contextual_attention  # noqa: E402
-
-from .conftest import assert_all_grads  # noqa: E402
+from .conftest import assert_all_grads
 
 VARIANTS = [
     {},

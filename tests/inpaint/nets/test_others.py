@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from tubeloc.inpaint.nets import (  # noqa: E402
+from tubeloc.inpaint.nets import (
     Autoencoder,
     AutoencoderConfig,
     DeepGINDiscriminator,
     DiscriminatorConfig,
     SNPatchGAN,
 )
-from tubeloc.inpaint.nets.autoencoder import layer_names  # noqa: E402
+from tubeloc.inpaint.nets.autoencoder import layer_names
 
-from .conftest import assert_all_grads  # noqa: E402
+from .conftest import assert_all_grads
 
 
 def test_autoencoder_shapes_names_and_gradients(batch: tuple) -> None:

@@ -50,6 +50,7 @@ from tubeloc.describe.lowres import LowResDescriptor
 from tubeloc.errors import DataError
 from tubeloc.imageops import resize_to, to_luma
 from tubeloc.io.frames import Frame, FrameSource
+from tubeloc.route.builders import BUILDERS
 from tubeloc.route.fmpr.config import FmprBuildConfig
 from tubeloc.route.fmpr.keyframes import (
     apd_scales,
@@ -83,7 +84,6 @@ from tubeloc.route.fmpr.patches import (
     roi_mask,
     shifted_patch_vectors,
 )
-from tubeloc.route.builders import BUILDERS
 from tubeloc.route.routemap import DescriptorSet, FrameTable, RouteMap
 
 __all__ = ["STAGES", "FmprMapBuilder", "LearnedRoute", "build_fmpr_map", "learn_route"]
