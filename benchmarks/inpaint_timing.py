@@ -72,10 +72,11 @@ def measure(fn: Callable[[], object], repeats: int) -> tuple[float, float, float
 
 def deep_models(notes: list[str]) -> dict[str, Any]:
     from tubeloc.errors import TubelocError
-    from tubeloc.inpaint.api import DEEP_MODELS, make_inpainter
+    from tubeloc.inpaint.api import make_inpainter
+    from tubeloc.inpaint.generators import GENERATORS
 
     found: dict[str, Any] = {}
-    for name in DEEP_MODELS:
+    for name in GENERATORS.names():
         try:
             found[name] = make_inpainter(name)
             continue
@@ -84,7 +85,7 @@ def deep_models(notes: list[str]) -> dict[str, Any]:
         try:  # timing does not depend on the weights: time a fresh full-size network
             from tubeloc.inpaint import deep
 
-            net = deep.build(name, {"aux": False} if name == "mdfb" else None)
+            net = deep.build(name)
             net.eval()
             found[name] = deep.DeepInpainter(name, net, 256, f"{name} fresh init (timing only)")
             notes.append(

@@ -14,11 +14,10 @@ torch = pytest.importorskip("torch")
 
 from tubeloc.errors import ConfigError, DataError  # noqa: E402
 from tubeloc.inpaint.deep import (  # noqa: E402
-    SHIPPED,
-    WEIGHTS_DIR,
     build,
     checkpoint_dict,
     load_inpainter,
+    shipped_weights,
 )
 
 TINY = {"deepgin": {"ngf": 8}, "mdfb": {"width": 0.125}}
@@ -97,10 +96,11 @@ def test_missing_and_foreign_files(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("model", ["deepgin", "mdfb"])
 def test_shipped_weights(rng: np.random.Generator, model: str) -> None:
-    if not (WEIGHTS_DIR / SHIPPED[model]).is_file():
-        pytest.skip(f"{SHIPPED[model]} not shipped in this checkout")
+    path = shipped_weights(model)
+    if not path.is_file():
+        pytest.skip(f"{path.name} not shipped in this checkout")
     inpainter = load_inpainter(model)
-    assert (WEIGHTS_DIR / SHIPPED[model]).stat().st_size < 20 * 2**20
+    assert path.stat().st_size < 20 * 2**20
     images = rng.random((1, 64, 64, 3), dtype=np.float32)
     masks = np.zeros((1, 64, 64), dtype=bool)
     masks[0, 20:40, 20:40] = True

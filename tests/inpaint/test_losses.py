@@ -92,9 +92,11 @@ def test_pdl_rejects_shape_mismatch_and_bad_form() -> None:
 
 
 def test_default_weights_are_the_source_values() -> None:
-    d = losses.DeepGINLossWeights()
+    from tubeloc.inpaint.generators import GENERATORS
+
+    d = GENERATORS.entry("deepgin").cls.loss_weights()
     assert (d.hole, d.adv, d.perceptual, d.style, d.tv) == (5.0, 0.001, 0.05, 80.0, 0.1)
-    m = losses.MDFBLossWeights()
+    m = GENERATORS.entry("mdfb").cls.loss_weights()
     assert (m.hole, m.valid, m.adv, m.pd_aux, m.pd_main, m.tv) == (
         1.0,
         1.2,

@@ -5,6 +5,8 @@ Interface::
     tubeloc clean FRAMES (--masks DIR | --persons) -o OUT [--model telea|ns|biharmonic|deepgin|mdfb
                   --strategy auto --weights PATH --dilate PX --invert --resize-mask --ext png]
 
+``--model`` takes a classical method or any generator of ``GENERATORS``.
+
 ``FRAMES`` is a folder of images or a video file (its frames are numbered ``frame_000000``...).
 With ``--masks DIR`` each frame's mask is ``DIR/<frame stem>.*`` (or ``<stem>_mask.*``); a frame
 without a mask has nothing to remove and is copied unchanged (counted in the summary). With
@@ -26,8 +28,10 @@ from tubeloc.cli.inpaint_cmd import (
     VIDEO_SUFFIXES,
     add_mask_options,
     add_model_options,
+    check_model_options,
     encode_image,
     load_user_mask,
+    masks_by_stem,
 )
 
 log = logging.getLogger(__name__)
@@ -109,16 +113,10 @@ def run(args: argparse.Namespace) -> int:
     from tubeloc.cli.inpaint_cmd import _check_out_dir
     from tubeloc.errors import ConfigError, DataError
     from tubeloc.fsutil import atomic_dir
-    from tubeloc.inpaint.api import MODELS, STRATEGY_NAMES, inpaint, make_inpainter
-    from tubeloc.inpaint.data import list_images
+    from tubeloc.inpaint.api import inpaint, make_inpainter
     from tubeloc.inpaint.mask_io import write_mask
 
-    if args.model not in MODELS:
-        raise ConfigError(f"unknown model {args.model!r} (valid: {', '.join(MODELS)})")
-    if args.strategy not in STRATEGY_NAMES:
-        raise ConfigError(
-            f"unknown strategy {args.strategy!r} (valid: {', '.join(STRATEGY_NAMES)})"
-        )
+    check_model_options(args)
     ext = "." + args.ext.lstrip(".")
     encode_image(Path("x" + ext), np.zeros((1, 1, 3), np.uint8))  # unknown format fails now
     if ext.lower() in LOSSY_SUFFIXES:
@@ -144,10 +142,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         if not args.masks.is_dir():
             raise DataError(f"mask folder {args.masks} not found")
-        for p in list_images(args.masks, recursive=False):
-            masks.setdefault(p.stem, p)
-            if p.stem.endswith("_mask"):
-                masks.setdefault(p.stem[: -len("_mask")], p)
+        masks = masks_by_stem(args.masks)
         if not masks:
             raise DataError(f"mask folder {args.masks} holds no images")
     model = make_inpainter(args.model, weights=args.weights, device=args.device)

@@ -127,8 +127,12 @@ def add_mask_options(p: argparse.ArgumentParser, required: bool) -> None:
 
 
 def add_model_options(p: argparse.ArgumentParser) -> None:
+    """Model flags of ``inpaint run`` and ``clean`` (checked by :func:`check_model_options`)."""
+    from tubeloc.inpaint.generators import GENERATORS
+
+    models = " | ".join(["telea", "ns", "biharmonic", *GENERATORS.names()])
     g = p.add_argument_group("model options")
-    g.add_argument("--model", default="telea", help="telea | ns | biharmonic | deepgin | mdfb")
+    g.add_argument("--model", default="telea", help=models)
     g.add_argument(
         "--strategy",
         default="auto",
@@ -136,6 +140,18 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--weights", type=Path, default=None, help="deep model weights file")
     g.add_argument("--device", default="cpu", help="torch device of deep models (default cpu)")
+
+
+def check_model_options(args: argparse.Namespace) -> None:
+    """``--model`` and ``--strategy`` of :func:`add_model_options`, before any work.
+
+    Raises:
+        ConfigError: an unknown model or strategy, listing the valid ones.
+    """
+    from tubeloc.inpaint.api import check_model, check_strategy
+
+    check_model(args.model, "model")
+    check_strategy(args.strategy)
 
 
 def _progress(args: argparse.Namespace, items: list[Any], label: str) -> Any:
@@ -248,7 +264,7 @@ def resolve_images(spec: str, data_root: Path) -> list[Path]:
 def run_eval(args: argparse.Namespace) -> int:
     from tubeloc.errors import ConfigError, DataError
     from tubeloc.fsutil import atomic_dir
-    from tubeloc.inpaint.api import MODELS, STRATEGY_NAMES, make_inpainter
+    from tubeloc.inpaint.api import check_model, check_strategy, make_inpainter, model_names
     from tubeloc.inpaint.evaluate import EvalConfig, evaluate, format_table, resolve_mask_kinds
     from tubeloc.inpaint.metrics import refuse_backbone_metric
 
@@ -262,19 +278,15 @@ def run_eval(args: argparse.Namespace) -> int:
     if not methods:
         raise ConfigError("--methods is empty")
     for name in methods:
-        if name not in MODELS:
-            raise ConfigError(f"unknown method {name!r} (valid: {', '.join(MODELS)})")
+        check_model(name, "method")
     if len(set(methods)) != len(methods):
         raise ConfigError(f"--methods repeats a method: {args.methods}")
-    if args.strategy not in STRATEGY_NAMES:
-        raise ConfigError(
-            f"unknown strategy {args.strategy!r} (valid: {', '.join(STRATEGY_NAMES)})"
-        )
+    check_strategy(args.strategy)
     weights = _parse_weights(args.weights)
     for name in weights:
         if name not in methods:
             raise ConfigError(f"--weights {name}=...: {name} is not among --methods")
-    overrides = _namespaced(args, set(MODELS))
+    overrides = _namespaced(args, set(model_names()))
     _check_out_dir(args.out, args.overwrite)
     data_root = args.data_root or default_data_root()
     images = resolve_images(args.images, data_root)
@@ -325,6 +337,19 @@ def load_user_mask(path: Path, shape: tuple[int, ...], args: argparse.Namespace)
     return dilate(mask, args.dilate) if args.dilate else mask
 
 
+def masks_by_stem(folder: Path) -> dict[str, Path]:
+    """The mask files of ``folder`` by the image stem they belong to: ``<stem>.*`` or
+    ``<stem>_mask.*`` (the first in sorted order wins)."""
+    from tubeloc.inpaint.data import list_images
+
+    by_stem: dict[str, Path] = {}
+    for p in list_images(folder, recursive=False):
+        by_stem.setdefault(p.stem, p)
+        if p.stem.endswith("_mask"):
+            by_stem.setdefault(p.stem[: -len("_mask")], p)
+    return by_stem
+
+
 def pair_masks(images: list[Path], mask: Path) -> list[Path]:
     """The mask of each image: ``mask`` itself (a file) or ``mask/<stem>.*`` (``<stem>_mask.*``).
 
@@ -332,17 +357,12 @@ def pair_masks(images: list[Path], mask: Path) -> list[Path]:
         DataError: naming the first image without a mask.
     """
     from tubeloc.errors import DataError
-    from tubeloc.inpaint.data import list_images
 
     if mask.is_file():
         return [mask] * len(images)
     if not mask.is_dir():
         raise DataError(f"mask {mask} not found")
-    by_stem: dict[str, Path] = {}
-    for p in list_images(mask, recursive=False):
-        by_stem.setdefault(p.stem, p)
-        if p.stem.endswith("_mask"):
-            by_stem.setdefault(p.stem[: -len("_mask")], p)
+    by_stem = masks_by_stem(mask)
     missing = [p for p in images if p.stem not in by_stem]
     if missing:
         raise DataError(f"no mask for {missing[0].name} in {mask} ({len(missing)} images lack one)")
@@ -371,17 +391,12 @@ def run_run(args: argparse.Namespace) -> int:
 
     from tubeloc.errors import ConfigError, DataError, OutputExistsError
     from tubeloc.fsutil import write_bytes
-    from tubeloc.inpaint.api import MODELS, STRATEGY_NAMES, inpaint, make_inpainter
+    from tubeloc.inpaint.api import inpaint, make_inpainter, model_names
     from tubeloc.inpaint.data import IMAGE_SUFFIXES, list_images, read_image
     from tubeloc.inpaint.large import STRATEGIES
 
-    if args.model not in MODELS:
-        raise ConfigError(f"unknown model {args.model!r} (valid: {', '.join(MODELS)})")
-    if args.strategy not in STRATEGY_NAMES:
-        raise ConfigError(
-            f"unknown strategy {args.strategy!r} (valid: {', '.join(STRATEGY_NAMES)})"
-        )
-    overrides = _namespaced(args, set(MODELS) | set(STRATEGIES.names()))
+    check_model_options(args)
+    overrides = _namespaced(args, set(model_names()) | set(STRATEGIES.names()))
     if args.input.is_dir():
         images = list_images(args.input, recursive=False)
         if not images:

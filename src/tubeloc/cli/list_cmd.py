@@ -1,4 +1,5 @@
-"""``tubeloc list``: registered matchers and descriptors with their config keys and defaults."""
+"""``tubeloc list``: registered matchers, descriptors and inpainting generators with their config
+keys and defaults."""
 
 from __future__ import annotations
 
@@ -9,12 +10,15 @@ from typing import Any
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p = sub.add_parser("list", parents=[common], help="list methods, descriptors and settings")
-    p.add_argument("what", nargs="?", choices=("matchers", "descriptors", "all"), default="all")
+    p.add_argument(
+        "what", nargs="?", choices=("matchers", "descriptors", "generators", "all"), default="all"
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from tubeloc.describe import DESCRIPTORS
+    from tubeloc.inpaint.generators import GENERATORS
     from tubeloc.match import MATCHERS
 
     regs = []
@@ -22,6 +26,8 @@ def run(args: argparse.Namespace) -> int:
         regs.append(MATCHERS)
     if args.what in ("descriptors", "all"):
         regs.append(DESCRIPTORS)
+    if args.what in ("generators", "all"):
+        regs.append(GENERATORS)
     for reg in regs:
         print(f"{reg.kind}s:")
         for name in reg.names():

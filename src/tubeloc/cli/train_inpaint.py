@@ -2,15 +2,17 @@
 
 ::
 
-    tubeloc train inpaint --model deepgin|mdfb --data DIR|train --out DIR [--size S --batch B
+    tubeloc train inpaint --model MODEL --data DIR|train --out DIR [--size S --batch B
                           --steps N --steps-per-epoch K --warmup-epochs E --gan-epochs E
                           --lr-g LR --lr-d LR --threads T --resume --print-params
                           --set model.ngf=16 --set train.val_every=100 --set loss.hole=5]
     tubeloc train autoencoder --data DIR|train --out DIR [--width W --size S --steps N ...]
-    tubeloc train export-inpaint WEIGHTS.pt --model deepgin|mdfb --out MODEL.onnx
+    tubeloc train export-inpaint WEIGHTS.pt --model MODEL --out MODEL.onnx
 
+``MODEL`` is any generator of ``GENERATORS`` (``deepgin``, ``mdfb``; ``tubeloc list generators``).
 ``--data train`` = ``$TUBELOC_DATA_ROOT/inpaint`` or ``../shared/data/inpaint``; a data root
 trains on its held-out split's train files only; any other folder trains on all its images.
+The defaults in ``--help`` are read from the config dataclasses and the recipes' schedules.
 torch is imported only when a command runs.
 """
 
@@ -24,34 +26,72 @@ from pathlib import Path
 from typing import Any
 
 from tubeloc.errors import ConfigError, DataError
+from tubeloc.inpaint.generators import GENERATORS
+from tubeloc.inpaint.train_config import AutoencoderTrainConfig, TrainConfig
 
 NAMESPACES = ("train", "model", "loss")
+
+# flag → TrainConfig field (the flags of ``train inpaint`` that set one)
+FLAGS = {
+    "size": "size",
+    "batch": "batch_images",
+    "steps_per_epoch": "steps_per_epoch",
+    "warmup_epochs": "warmup_epochs",
+    "gan_epochs": "gan_epochs",
+    "lr_g": "lr_g",
+    "lr_d": "lr_d",
+    "threads": "threads",
+    "device": "device",
+}
+AUTOENCODER_FLAGS = ("width", "size", "steps", "threads")  # flag = AutoencoderTrainConfig field
+
+
+def _default(config_cls: type, key: str) -> str:
+    """``(default V)`` with ``V`` the default of field ``key`` of ``config_cls``."""
+    defaults = {f.name: f.default for f in dataclasses.fields(config_cls)}
+    return f"(default {defaults[key]})"
+
+
+def _per_model(key: str) -> str:
+    """``(default: deepgin 10, mdfb 5)``: field ``key`` of each generator's schedule."""
+    values = [f"{n} {getattr(GENERATORS.entry(n).cls.schedule, key):g}" for n in GENERATORS.names()]
+    return f"(default: {', '.join(values)})"
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
     """Add ``inpaint``, ``autoencoder`` and ``export-inpaint`` under ``tubeloc train``."""
+    models = GENERATORS.names()
     p = sub.add_parser(
         "inpaint",
         parents=[common],
-        help="train DeepGIN or the gated MDFB inpainting model",
-        description="Train DeepGIN (inpaint.md §2) or the gated MDFB model (§3): three masks per "
-        "image per step, L1 warm-up then the GAN phase, Adam β1 = 0.5 with the source's "
-        "schedules, checkpoints with --resume, validation on held-out images. "
+        help=f"train an inpainting generator ({', '.join(models)})",
+        description="Train an inpainting generator — DeepGIN (inpaint.md §2), the gated MDFB "
+        "model (§3), any registered one — from its recipe: three masks per image per step, "
+        "L1 warm-up then the GAN phase, Adam β1 = 0.5 with the source's schedules, "
+        "checkpoints with --resume, validation on held-out images. "
         "Settings: --set train.KEY=V (TrainConfig), model.KEY=V (network config), loss.KEY=V.",
     )
-    p.add_argument("--model", choices=["deepgin", "mdfb"], required=True, help="network")
+    p.add_argument("--model", choices=models, required=True, help="network")
     p.add_argument("--data", default="train", help="data root, image folder, or 'train'")
     p.add_argument("--out", "-o", type=Path, help="run folder (required unless --print-params)")
-    p.add_argument("--size", type=int, help="training size (default 256)")
-    p.add_argument("--batch", type=int, help="images per step, × 3 masks (default 4)")
+    p.add_argument("--size", type=int, help=f"training size {_default(TrainConfig, 'size')}")
+    p.add_argument(
+        "--batch",
+        type=int,
+        help=f"images per step, × 3 masks {_default(TrainConfig, 'batch_images')}",
+    )
     p.add_argument("--steps", type=int, help="stop after this many steps in total")
     p.add_argument("--steps-per-epoch", type=int, help="steps per epoch of the schedule")
-    p.add_argument("--warmup-epochs", type=float, help="L1-only epochs (DeepGIN 10, MDFB 5)")
-    p.add_argument("--gan-epochs", type=float, help="epochs with D (DeepGIN 100, MDFB 95)")
-    p.add_argument("--lr-g", type=float, help="generator lr (default 1e-4)")
-    p.add_argument("--lr-d", type=float, help="discriminator lr (default 4e-4)")
-    p.add_argument("--threads", type=int, help="torch CPU threads (default 1)")
-    p.add_argument("--device", help="torch device (default cpu)")
+    p.add_argument(
+        "--warmup-epochs", type=float, help=f"L1-only epochs {_per_model('warmup_epochs')}"
+    )
+    p.add_argument("--gan-epochs", type=float, help=f"epochs with D {_per_model('gan_epochs')}")
+    p.add_argument("--lr-g", type=float, help=f"generator lr {_per_model('lr_g')}")
+    p.add_argument("--lr-d", type=float, help=f"discriminator lr {_per_model('lr_d')}")
+    p.add_argument(
+        "--threads", type=int, help=f"torch CPU threads {_default(TrainConfig, 'threads')}"
+    )
+    p.add_argument("--device", help=f"torch device {_default(TrainConfig, 'device')}")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--progress", action="store_true", help="progress bar even when not a tty")
     p.add_argument(
@@ -70,10 +110,11 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     a.add_argument("--data", default="train", help="data root, image folder, or 'train'")
     a.add_argument("--out", "-o", type=Path, required=True, help="run folder")
-    a.add_argument("--width", type=float, help="channel multiplier (default 0.25)")
-    a.add_argument("--size", type=int, help="training crop size (default 128)")
-    a.add_argument("--steps", type=int, help="optimizer steps (default 2000)")
-    a.add_argument("--threads", type=int, help="torch CPU threads (default 1)")
+    ae = AutoencoderTrainConfig
+    a.add_argument("--width", type=float, help=f"channel multiplier {_default(ae, 'width')}")
+    a.add_argument("--size", type=int, help=f"training crop size {_default(ae, 'size')}")
+    a.add_argument("--steps", type=int, help=f"optimizer steps {_default(ae, 'steps')}")
+    a.add_argument("--threads", type=int, help=f"torch CPU threads {_default(ae, 'threads')}")
     a.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     a.add_argument("--progress", action="store_true", help="progress bar even when not a tty")
     a.set_defaults(func=run_autoencoder)
@@ -82,13 +123,13 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         "export-inpaint",
         parents=[common],
         help="export an inpainting generator to ONNX (test-time graph, parity-checked)",
-        description="Export DeepGIN or MDFB (test-time graph: no auxiliary branch) to ONNX and "
-        "check ONNX Runtime against torch on random inputs.",
+        description="Export a generator (DeepGIN, MDFB, ...; test-time graph: no training-only "
+        "branch) to ONNX and check ONNX Runtime against torch on random inputs.",
     )
     e.add_argument("weights", nargs="?", help="checkpoint .pt (default: the shipped one)")
-    e.add_argument("--model", choices=["deepgin", "mdfb"], required=True, help="network")
+    e.add_argument("--model", choices=models, required=True, help="network")
     e.add_argument("--out", "-o", type=Path, required=True, help="the .onnx file to write")
-    e.add_argument("--size", type=int, default=256, help="example input size (default 256)")
+    e.add_argument("--size", type=int, default=256, help="example input size (default %(default)s)")
     e.set_defaults(func=run_export)
 
 
@@ -121,39 +162,14 @@ def _overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     return overrides
 
 
-def parameter_report(model: str, model_config: dict[str, Any]) -> dict[str, Any]:
-    """Parameter counts of ``model`` (generator parts and discriminator)."""
-    import torch
-
-    from tubeloc.inpaint.deep import build
-    from tubeloc.inpaint.nets import count_parameters
-    from tubeloc.inpaint.train import _build_discriminator
-
-    with torch.device("meta"):
-        net = build(model, model_config)
-        disc = _build_discriminator(model, dataclasses.asdict(net.config))
-    report: dict[str, Any] = {"generator": count_parameters(net)}
-    if model == "deepgin":
-        report["coarse (G1)"] = count_parameters(net.coarse)
-        if net.refine is not None:
-            report["refinement (G2)"] = count_parameters(net.refine)
-        report["source"] = "42.9 M full (SPD-MSSA-BP), 8.2 M coarse-only at ngf 64"
-    else:
-        if net.aux_branch is not None:
-            report["aux branch (training only)"] = count_parameters(net.aux_branch)
-            report["test-time generator"] = report["generator"] - (
-                0 if net.config.concat_aux else report["aux branch (training only)"]
-            )
-    report["discriminator"] = count_parameters(disc)
-    return report
-
-
 def run_inpaint(args: argparse.Namespace) -> int:
     from tubeloc.config import config_from_dict
 
     overrides = _overrides(args)
     model_config = dict(overrides.get("model", {}))
     if args.print_params:
+        from tubeloc.inpaint.deep import parameter_report
+
         report = parameter_report(args.model, model_config)
         for key, value in report.items():
             shown = f"{value:,} ({value / 1e6:.2f} M)" if isinstance(value, int) else value
@@ -161,22 +177,11 @@ def run_inpaint(args: argparse.Namespace) -> int:
         return 0
     if args.out is None:
         raise ConfigError("train inpaint: --out is required")
-    from tubeloc.inpaint.train import TrainConfig, train_inpaint
+    from tubeloc.inpaint.train import train_inpaint
 
     values = dict(overrides.get("train", {}))
     values["model"] = args.model
-    flag_map = {
-        "size": "size",
-        "batch": "batch_images",
-        "steps_per_epoch": "steps_per_epoch",
-        "warmup_epochs": "warmup_epochs",
-        "gan_epochs": "gan_epochs",
-        "lr_g": "lr_g",
-        "lr_d": "lr_d",
-        "threads": "threads",
-        "device": "device",
-    }
-    for flag, key in flag_map.items():
+    for flag, key in FLAGS.items():
         if getattr(args, flag) is not None:
             values[key] = getattr(args, flag)
     values.setdefault("seed", args.seed)
@@ -201,11 +206,11 @@ def run_inpaint(args: argparse.Namespace) -> int:
 
 def run_autoencoder(args: argparse.Namespace) -> int:
     from tubeloc.config import config_from_dict
-    from tubeloc.inpaint.train import AutoencoderTrainConfig, train_autoencoder
+    from tubeloc.inpaint.train import train_autoencoder
 
     overrides = _overrides(args)
     values = dict(overrides.get("train", {}))
-    for flag in ("width", "size", "steps", "threads"):
+    for flag in AUTOENCODER_FLAGS:
         if getattr(args, flag) is not None:
             values[flag] = getattr(args, flag)
     values.setdefault("seed", args.seed)

@@ -21,18 +21,45 @@ import numpy as np
 
 from tubeloc.errors import ConfigError, DataError
 from tubeloc.inpaint.classical import CLASSICAL
+from tubeloc.inpaint.generators import GENERATORS
 from tubeloc.inpaint.large import STRATEGIES, choose_strategy
 from tubeloc.inpaint.mask_io import as_mask
 
-__all__ = ["DEEP_MODELS", "MODELS", "STRATEGY_NAMES", "inpaint", "make_inpainter"]
+__all__ = [
+    "STRATEGY_NAMES",
+    "check_model",
+    "check_strategy",
+    "inpaint",
+    "make_inpainter",
+    "model_names",
+]
 
 log = logging.getLogger(__name__)
 
-DEEP_MODELS = ("deepgin", "mdfb")
-MODELS = ("telea", "ns", "biharmonic", *DEEP_MODELS)
+# CLASSICAL's names in the order of the docs' tables (the registry itself sorts them)
+_CLASSICAL_ORDER = ("telea", "ns", "biharmonic")
 STRATEGY_NAMES = ("auto", "direct", "resize", "crop", "tile", "subsample")
 
 _DEEP_CACHE: dict[tuple[str, str, str], Any] = {}
+
+
+def model_names() -> tuple[str, ...]:
+    """Every inpainting model: the classical peers, then the registered deep generators."""
+    others = [n for n in CLASSICAL.names() if n not in _CLASSICAL_ORDER]
+    return (*_CLASSICAL_ORDER, *others, *GENERATORS.names())
+
+
+def check_model(name: str, what: str = "inpainting model") -> None:
+    """:class:`ConfigError` ``unknown <what> 'name' (valid: ...)`` unless ``name`` is a model."""
+    valid = model_names()
+    if name not in valid:
+        raise ConfigError(f"unknown {what} {name!r} (valid: {', '.join(valid)})")
+
+
+def check_strategy(name: str) -> None:
+    """:class:`ConfigError` naming the valid ones unless ``name`` is a large-image strategy."""
+    if name not in STRATEGY_NAMES:
+        raise ConfigError(f"unknown strategy {name!r} (valid: {', '.join(STRATEGY_NAMES)})")
 
 
 def make_inpainter(
@@ -41,7 +68,7 @@ def make_inpainter(
     device: str = "cpu",
     **options: Any,
 ) -> Any:
-    """A batch inpainter by name: classical (``telea``, ``ns``, ``biharmonic``) or deep.
+    """A batch inpainter by name: classical (``telea``, ``ns``, ``biharmonic``) or a generator.
 
     Deep models come from ``tubeloc.inpaint.deep.load_inpainter`` (cached per name, weights and
     device, so batch runs load once).
@@ -54,8 +81,7 @@ def make_inpainter(
         if weights is not None:
             raise ConfigError(f"{model} takes no weights")
         return CLASSICAL.create(model, **options)
-    if model not in DEEP_MODELS:
-        raise ConfigError(f"unknown inpainting model {model!r} (valid: {', '.join(MODELS)})")
+    check_model(model)
     if options:
         raise ConfigError(f"{model}: unknown option {sorted(options)[0]!r}")
     key = (model, str(weights or ""), device)
@@ -99,8 +125,9 @@ def inpaint(
         image: ``uint8`` or float (``[0, 1]``) RGB ``(H, W, 3)`` or gray ``(H, W)``, any size.
         mask: ``(H, W)``; bool (``True`` = hole) or a mask image (white = hole, see
             :func:`tubeloc.inpaint.mask_io.as_mask`).
-        model: ``"telea"``, ``"ns"``, ``"biharmonic"``, ``"deepgin"``, ``"mdfb"`` or an inpainter
-            object (``native_size``, ``multiple``, batch ``__call__``).
+        model: ``"telea"``, ``"ns"``, ``"biharmonic"``, a generator (``"deepgin"``, ``"mdfb"``,
+            any name in ``GENERATORS``) or an inpainter object (``native_size``, ``multiple``,
+            batch ``__call__``).
         strategy: ``"auto"``, ``"direct"``, ``"resize"``, ``"crop"``, ``"tile"``, ``"subsample"``
             (:mod:`tubeloc.inpaint.large`).
         weights: weights file for a deep model (default: the shipped weights).
@@ -116,8 +143,7 @@ def inpaint(
         ValueError: bad shapes or dtypes (mask size ≠ image size). ConfigError: unknown model,
             strategy or option. DataError: a deep model that is not available.
     """
-    if strategy not in STRATEGY_NAMES:
-        raise ConfigError(f"unknown strategy {strategy!r} (valid: {', '.join(STRATEGY_NAMES)})")
+    check_strategy(strategy)
     original = np.asarray(image)
     if original.ndim == 2:
         rgb = np.repeat(original[:, :, None], 3, axis=2)

@@ -1,4 +1,4 @@
-"""Deep inpainters behind one call: :func:`load_inpainter` (``deepgin`` | ``mdfb``).
+"""Deep inpainters behind one call: :func:`load_inpainter` (any name in ``GENERATORS``).
 
 The contract with the rest of :mod:`tubeloc.inpaint` (evaluation, large-image strategies, the
 ``inpaint``/``clean`` commands): an object with ``name``, ``native_size`` (training size),
@@ -9,8 +9,10 @@ returned bit-identical. Networks run under ``torch.inference_mode``.
 
 Checkpoints (``*.pt``, loaded with ``weights_only=True``) store the architecture config with the
 weights, so a model is rebuilt exactly: ``{"format": FORMAT, "model": name, "config": {...},
-"state_dict": {...}, "meta": {...}}``. ``weights=None`` uses the shipped
-``tubeloc/weights/<name>_small.pt``.
+"state_dict": {...}, "meta": {...}}``. ``weights=None`` uses the shipped file its recipe names
+(``tubeloc/weights/<name>_small.pt``). What is known about each model — config, network, shipped
+file, native size — comes from its recipe in :mod:`tubeloc.inpaint.generators`; the EN/DE
+``autoencoder`` (a frozen training aid, not an inpainter) is the one other network stored here.
 """
 
 from __future__ import annotations
@@ -23,49 +25,66 @@ from typing import Any
 import numpy as np
 
 from tubeloc.errors import ConfigError, DataError
+from tubeloc.inpaint.generators import GENERATORS
 
 logger = logging.getLogger(__name__)
 
 FORMAT = "tubeloc-inpaint/1"
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
-SHIPPED = {
-    "deepgin": "deepgin_small.pt",
-    "mdfb": "mdfb_small.pt",
-    "autoencoder": "autoencoder_small.pt",
-}
-MODELS = ("deepgin", "mdfb")
-
-
-def config_class(model: str) -> type:
-    """The config dataclass of ``model`` (``deepgin`` | ``mdfb`` | ``autoencoder``)."""
-    from tubeloc.inpaint.nets import AutoencoderConfig, DeepGINConfig, MDFBConfig
-
-    classes: dict[str, type] = {
-        "deepgin": DeepGINConfig,
-        "mdfb": MDFBConfig,
-        "autoencoder": AutoencoderConfig,
-    }
-    if model not in classes:
-        raise ConfigError(f"unknown inpainting model {model!r} (valid: {', '.join(classes)})")
-    return classes[model]
+AUTOENCODER = "autoencoder"  # the EN/DE network (``tubeloc train autoencoder``)
+AUTOENCODER_WEIGHTS = "autoencoder_small.pt"
 
 
 def build(model: str, config: Any = None) -> Any:
-    """A freshly initialized network for ``model`` with ``config`` (dataclass or dict)."""
-    from tubeloc.config import config_from_dict
-    from tubeloc.inpaint.nets import Autoencoder, DeepGIN, MDFBGenerator
+    """A freshly initialized network for ``model`` with ``config`` (dataclass, dict or None).
 
-    cls = config_class(model)
-    if config is None:
-        config = cls()
-    elif isinstance(config, dict):
-        config = config_from_dict(cls, config, where=model)
-    net_cls: dict[str, Any] = {
-        "deepgin": DeepGIN,
-        "mdfb": MDFBGenerator,
-        "autoencoder": Autoencoder,
-    }
-    return net_cls[model](config)
+    Raises:
+        ConfigError: unknown model, or a bad config key / value.
+    """
+    from tubeloc.config import config_from_dict
+
+    if model == AUTOENCODER:
+        from tubeloc.inpaint.nets import Autoencoder, AutoencoderConfig
+
+        if config is None or isinstance(config, dict):
+            config = config_from_dict(AutoencoderConfig, config or {}, where=model)
+        return Autoencoder(config)
+    if isinstance(config, dict):
+        config = GENERATORS.make_config(model, config)
+    return GENERATORS.create(model, config).build()
+
+
+def shipped_weights(model: str) -> Path:
+    """Where the shipped checkpoint of ``model`` lives (the file may be absent).
+
+    Raises:
+        DataError: when the model's recipe ships none.
+    """
+    if model == AUTOENCODER:
+        return WEIGHTS_DIR / AUTOENCODER_WEIGHTS
+    name = GENERATORS.entry(model).cls.weights
+    if name is None:
+        raise DataError(f"no shipped {model} weights; pass a weights file")
+    return WEIGHTS_DIR / name
+
+
+def parameter_report(model: str, model_config: dict[str, Any]) -> dict[str, Any]:
+    """Parameter counts of generator ``model`` (its parts, per its recipe) and discriminator.
+
+    The networks are built on torch's ``meta`` device: no memory, no initialization cost.
+    """
+    import torch
+
+    from tubeloc.inpaint.nets import count_parameters
+
+    with torch.device("meta"):
+        recipe = GENERATORS.create(model, GENERATORS.make_config(model, model_config))
+        net = recipe.build()
+        disc = recipe.build_discriminator()
+    report: dict[str, Any] = {"generator": count_parameters(net)}
+    report.update(recipe.parameter_parts(net))
+    report["discriminator"] = count_parameters(disc)
+    return report
 
 
 def checkpoint_dict(model: str, net: Any, meta: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -86,12 +105,12 @@ def resolve_weights(model: str, weights: str | Path | None) -> Path:
         DataError: when the file does not exist.
     """
     if weights is None:
-        path = WEIGHTS_DIR / SHIPPED[model]
+        path = shipped_weights(model)
         if not path.is_file():
+            command = AUTOENCODER if model == AUTOENCODER else "inpaint"
             raise DataError(
                 f"shipped {model} weights {path} not found; train one with "
-                f"'tubeloc train {'autoencoder' if model == 'autoencoder' else 'inpaint'}' "
-                "and pass --weights"
+                f"'tubeloc train {command}' and pass --weights"
             )
         return path
     path = Path(weights)
@@ -149,8 +168,8 @@ def load_network(model: str, weights: str | Path | None = None) -> tuple[Any, di
 
 def load_autoencoder(weights: str | Path | None = None) -> tuple[Any, Path]:
     """The EN/DE autoencoder from a checkpoint (shipped one by default), frozen."""
-    path = resolve_weights("autoencoder", weights)
-    net, _ = load_network("autoencoder", path)
+    path = resolve_weights(AUTOENCODER, weights)
+    net, _ = load_network(AUTOENCODER, path)
     return net, path
 
 
@@ -158,7 +177,7 @@ class DeepInpainter:
     """A trained generator behind the numpy contract of :func:`load_inpainter`.
 
     Attributes:
-        name: ``"deepgin"`` or ``"mdfb"``.
+        name: the generator's name in ``GENERATORS`` (``"deepgin"``, ``"mdfb"``, ...).
         native_size: training image size (pixels, square).
         multiple: H and W must be multiples of this.
         description: one line for logs and reports (weights file, config).
@@ -209,18 +228,17 @@ class DeepInpainter:
 def load_inpainter(
     name: str, weights: str | Path | None = None, device: str = "cpu"
 ) -> DeepInpainter:
-    """Load a trained DeepGIN or MDFB generator as a numpy-in/numpy-out inpainter.
+    """Load a trained generator (DeepGIN, MDFB, ...) as a numpy-in/numpy-out inpainter.
 
     Args:
-        name: ``"deepgin"`` or ``"mdfb"``.
-        weights: checkpoint path; ``None`` = the shipped ``tubeloc/weights/<name>_small.pt``.
+        name: a ``GENERATORS`` name (``"deepgin"``, ``"mdfb"``, ...).
+        weights: checkpoint path; ``None`` = the shipped file of the model's recipe.
         device: torch device string (``"cpu"``; ``"cuda"`` when available).
 
     Raises:
         ConfigError: unknown name. DataError: missing or wrong-architecture weights.
     """
-    if name not in MODELS:
-        raise ConfigError(f"unknown deep inpainter {name!r} (valid: {', '.join(MODELS)})")
+    recipe = GENERATORS.entry(name)  # ConfigError "unknown deep inpainter ..." listing them
     net, data = load_network(name, weights)
     if device != "cpu":
         import torch
@@ -231,7 +249,7 @@ def load_inpainter(
             raise ConfigError(f"device {device!r} unusable: {exc}") from None
         _wrap_device(net, device)
     meta = data.get("meta", {})
-    size = int(meta.get("train_size", 256))
+    size = int(meta.get("train_size", recipe.cls.native_size))
     path = resolve_weights(name, weights)
     description = f"{name} {path.name} ({meta.get('summary', 'no summary')})"
     logger.info("loaded %s", description)

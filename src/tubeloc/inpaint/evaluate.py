@@ -169,7 +169,7 @@ def evaluate(
     Returns:
         The ``results.json`` content.
     """
-    from tubeloc.inpaint.api import STRATEGY_NAMES, inpaint
+    from tubeloc.inpaint.api import check_strategy, inpaint
     from tubeloc.inpaint.data import load_image
     from tubeloc.inpaint.mask_io import write_mask
     from tubeloc.inpaint.report import write_report
@@ -178,10 +178,7 @@ def evaluate(
         raise DataError("no images to evaluate")
     if config.n < 1:
         raise ConfigError(f"--n must be >= 1, got {config.n}")
-    if config.strategy not in STRATEGY_NAMES:
-        raise ConfigError(
-            f"unknown strategy {config.strategy!r} (valid: {', '.join(STRATEGY_NAMES)})"
-        )
+    check_strategy(config.strategy)
     rng = np.random.default_rng(config.seed)
     order = rng.permutation(len(images))
     chosen = [images[int(order[i % len(images)])] for i in range(config.n)]

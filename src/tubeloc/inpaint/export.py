@@ -2,8 +2,9 @@
 
 The exported graph takes ``image`` float32 (B, 3, H, W) in [0, 1] and ``mask`` float32
 (B, 1, H, W) (1 = hole) and returns the completed image (B, 3, H, W): the generator's output,
-clamped, composited with the valid pixels. MDFB's auxiliary branch is not part of it (training
-only) unless the model was built with ``concat_aux``. Batch, height and width are dynamic axes
+clamped, composited with the valid pixels: the network's ``inpaint`` method, the same for every
+generator of ``GENERATORS``. MDFB's auxiliary branch is not part of it (training only) unless the
+model was built with ``concat_aux``. Batch, height and width are dynamic axes
 (H, W multiples of the model's ``multiple``). Every export is checked against torch with ONNX
 Runtime on a random input; a mismatch above ``tolerance`` is an error.
 """
@@ -47,10 +48,10 @@ def export_onnx(
     tolerance: float = 1e-4,
     seed: int = 0,
 ) -> dict[str, Any]:
-    """Export ``model`` (``deepgin`` | ``mdfb``) to ONNX at ``out`` and check parity.
+    """Export generator ``model`` (``deepgin``, ``mdfb``, ...) to ONNX at ``out``; check parity.
 
     Args:
-        model: network name.
+        model: a ``GENERATORS`` name.
         weights: checkpoint (``None`` = shipped weights).
         out: the ``.onnx`` file (written atomically; refused if present without ``overwrite``).
         size: side of the random example / parity input (a multiple of the model's multiple).

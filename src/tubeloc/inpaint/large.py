@@ -34,6 +34,7 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
+from tubeloc.inpaint.generators import GENERATORS
 from tubeloc.registry import Registry
 
 __all__ = [
@@ -364,25 +365,25 @@ def choose_strategy(inpainter: Any, height: int, width: int, mask: np.ndarray | 
     """The strategy ``"auto"`` picks for an image of ``height × width``, logged with the reason.
 
     * no native size (classical methods) or long side <= 1.5 × native → ``direct``;
-    * DeepGIN (``name == "deepgin"``) → ``subsample`` (the source's scheme);
-    * MDFB (``name == "mdfb"``) → ``direct`` up to 2 × native (512 in one pass), else ``tile``;
+    * a generator (``inpainter.name`` in ``GENERATORS``) whose recipe names one
+      (:meth:`~tubeloc.inpaint.generators.GeneratorRecipe.auto_strategy`) → that one: DeepGIN
+      ``subsample`` (the source's scheme), MDFB ``direct`` up to 2 × native (512 in one pass),
+      else ``tile``;
     * any other model → ``crop`` when the merged crops cover under half the image, else ``resize``.
     """
     native = getattr(inpainter, "native_size", None)
     name = str(getattr(inpainter, "name", type(inpainter).__name__))
     long_side = max(height, width)
+    picked = None  # the generator's own choice, when it has one
+    if native and long_side > 1.5 * native and name in GENERATORS:
+        picked = GENERATORS.create(name).auto_strategy(long_side, native)
     if not native or long_side <= 1.5 * native:
         choice, why = (
             "direct",
             "no native size" if not native else f"long side {long_side} ≤ 1.5 × {native}",
         )
-    elif name == "deepgin":
-        choice, why = "subsample", "DeepGIN's sub-sampling scheme for large images"
-    elif name == "mdfb":
-        if long_side <= 2 * native:
-            choice, why = "direct", f"MDFB runs {2 * native} in one pass"
-        else:
-            choice, why = "tile", f"MDFB tiles large images ({native} px tiles)"
+    elif picked is not None:
+        choice, why = picked
     else:
         covered = 1.0
         if mask is not None and mask.any():

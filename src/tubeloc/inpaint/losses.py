@@ -1,42 +1,17 @@
 """Inpainting losses (spec ``inpaint.md`` §2 eq. 4.1-4.7, §3 eq. 4.11-4.14).
 
 All losses take ``(B, C, H, W)`` float tensors; masks are ``(B, 1, H, W)`` with 1 = hole.
-The λ defaults of the source are collected in :class:`DeepGINLossWeights` and
-:class:`MDFBLossWeights`.
+How a model combines them, and the source's λs, are in its recipe
+(:mod:`tubeloc.inpaint.generators`: ``DeepGINLossWeights``, ``MDFBLossWeights``).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Literal
 
 import torch
 from torch.nn import functional as F
-
-
-@dataclass(frozen=True)
-class DeepGINLossWeights:
-    """λs of DeepGIN's total loss (spec §2, eq. 4.1-4.7)."""
-
-    hole: float = 5.0  # λ_hole on missing pixels in every L1 pair; spec §2
-    valid: float = 1.0  # weight of valid pixels in every L1 pair; spec §2 ("+ L1(valid)")
-    adv: float = 0.001  # λ_adv, hinge over both discriminators; spec §2
-    perceptual: float = 0.05  # λ_perceptual (VGG-19 relu1_1..relu5_1); spec §2
-    style: float = 80.0  # λ_style (Gram / C·H·W); spec §2
-    tv: float = 0.1  # λ_tv on I_compltd; spec §2
-
-
-@dataclass(frozen=True)
-class MDFBLossWeights:
-    """λs of the MDFB model's total loss (spec §3)."""
-
-    hole: float = 1.0  # L1 weight on missing pixels of I_c and I_a; spec §3
-    valid: float = 1.2  # L1 weight on valid pixels of I_c and I_a; spec §3
-    adv: float = 0.005  # hinge adversarial; spec §3
-    pd_aux: float = 0.01  # λ_a of L_a,PD (F_a vs EN(I_gt)); spec §3
-    pd_main: float = 0.005  # λ_m of L_m,PD (φ = relu4_2 of I_out vs I_gt); spec §3
-    tv: float = 0.1  # TV on I_out; spec §3
 
 
 def masked_l1(

@@ -1,16 +1,22 @@
-"""Training of the inpainting networks and the EN/DE autoencoder (spec ``inpaint.md`` §1-§3).
+"""Training of the inpainting generators and the EN/DE autoencoder (spec ``inpaint.md`` §1-§3).
 
-:func:`train_inpaint` trains DeepGIN or the MDFB model: each step draws ``batch_images`` training
-images and gives each all three mask kinds (rect, free-form, CA; spec §1: batch 4 → 12 samples);
-DeepGIN sees one pixel-unshuffle phase of a ``2·size`` resized image (spec §2 "sub-sample image"),
-MDFB the image resized to ``size``. The first ``warmup_epochs`` train the generator with L1 only,
-then the discriminator(s) join with the full loss. Adam (β1 = 0.5) with the source's learning
-rates and schedules; epochs are mapped to steps by ``steps_per_epoch`` (default: one pass over the
-training images), so small CPU runs keep the schedule's shape. Checkpoints (atomic, with optimizer
-and RNG state) allow exact resume; every ``val_every`` steps the generator is scored on a few
-fixed held-out images and masks (PSNR/SSIM) and a grid image is written. The run folder holds
+:func:`train_inpaint` trains any generator of ``GENERATORS`` (DeepGIN, MDFB, ...) from its recipe
+(:mod:`tubeloc.inpaint.generators`): each step draws ``batch_images`` training images and gives
+each all three mask kinds (rect, free-form, CA; spec §1: batch 4 → 12 samples); a recipe with
+``train_subsample`` (DeepGIN) sees one pixel-unshuffle phase of a ``2·size`` resized image
+(spec §2 "sub-sample image"), the others the image resized to ``size``. The first
+``warmup_epochs`` train the generator with its reconstruction terms only, then the
+discriminator(s) join with the full loss. Adam (β1 = 0.5) with the recipe's learning rates and
+schedule; epochs are mapped to steps by ``steps_per_epoch`` (default: one pass over the training
+images), so small CPU runs keep the schedule's shape. Checkpoints (atomic, with optimizer and RNG
+state) allow exact resume; every ``val_every`` steps the generator is scored on a few fixed
+held-out images and masks (PSNR/SSIM) and a grid image is written. The run folder holds
 ``config.json`` (resolved config + seed + versions), ``log.jsonl``, ``checkpoint.pt``,
 ``model.pt`` (shipping checkpoint, see :mod:`tubeloc.inpaint.deep`) and ``val/``.
+
+The run is four named steps: :func:`_start` (build or resume the run state), the data
+(:func:`_load_pool`, :func:`validation_set`), :func:`_train_step` (one D + G update) and
+:func:`_save_checkpoint` / :func:`_validate`; :func:`train_inpaint` strings them together.
 
 :func:`train_autoencoder` trains EN/DE for L1 reconstruction (not published: lr 2e-4, L1).
 """
@@ -24,80 +30,56 @@ import math
 import platform
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
 from tubeloc.errors import ConfigError, DataError
+from tubeloc.inpaint.generators import GENERATORS, GeneratorRecipe
+from tubeloc.inpaint.train_config import AutoencoderTrainConfig, TrainConfig
 from tubeloc.safeload import torch_load
+
+__all__ = [
+    "MASK_KINDS",
+    "AutoencoderTrainConfig",
+    "LossContext",
+    "TrainConfig",
+    "draw_masks",
+    "lr_factor",
+    "make_batch",
+    "resolve",
+    "score",
+    "train_autoencoder",
+    "train_inpaint",
+    "validation_set",
+]
 
 logger = logging.getLogger(__name__)
 
 MASK_KINDS = ("rect", "freeform", "ca")  # spec §1: one of each per image per step
 
 
-@dataclass(frozen=True)
-class TrainConfig:
-    """``tubeloc train inpaint`` settings (spec §2/§3 "Training"); ``None`` = model's default."""
-
-    model: Literal["deepgin", "mdfb"] = "deepgin"  # network to train
-    size: int = 256  # training crop size; spec "Training size 256 × 256"
-    batch_images: int = 4  # images per step (× 3 masks); spec "batch 4 × 3 masks"
-    warmup_epochs: float | None = None  # L1-only epochs; spec DeepGIN 10, MDFB 5
-    gan_epochs: float | None = None  # epochs with D; spec DeepGIN 100, MDFB 95
-    steps_per_epoch: int | None = None  # None = n_train_images // batch_images
-    lr_g: float | None = None  # generator lr; spec 1e-4 (both models)
-    lr_d: float | None = None  # discriminator lr; spec DeepGIN 4e-4, MDFB not published (4e-4)
-    beta1: float = 0.5  # Adam β1; spec §2/§3
-    beta2: float = 0.999  # Adam β2; not published, Adam default
-    feature_extractor: str = "autoencoder"  # perceptual/style/PDL features: vgg16|vgg19|autoencoder
-    feature_weights: str | None = None  # VGG state-dict file, or autoencoder checkpoint
-    autoencoder: str | None = None  # frozen EN/DE for MDFB's aux branch; None = shipped
-    pdl_form: Literal["cumulative", "sorted"] = "cumulative"  # spec §3 eq. 4.11-4.14 default
-    pdl_normalize: bool = False  # divide PDL by C·HW; not published (see losses.py), off
-    loss_weights: dict[str, float] = field(default_factory=dict)  # λ overrides (losses.py)
-    val_images: int = 6  # held-out images scored every val_every steps; not published
-    val_every: int = 200  # steps between validations
-    checkpoint_every: int = 100  # steps between checkpoints
-    threads: int = 1  # torch CPU threads (1 on the shared CPU)
-    device: str = "cpu"  # torch device
-    seed: int = 0  # RNG seed (data order, masks, initialization)
-    max_images: int | None = None  # use only the first N training images (tests, quick runs)
-    mask_area_max: float = 0.6  # masks with a larger hole ratio are redrawn; not published
-
-
-SOURCE_DEFAULTS: dict[str, dict[str, Any]] = {
-    # spec §2: warm-up 10 epochs, 100 with D, lr 1e-4 / 4e-4, constant 10 epochs then linear→0
-    "deepgin": {"warmup_epochs": 10.0, "gan_epochs": 100.0, "lr_g": 1e-4, "lr_d": 4e-4},
-    # spec §3: 5 warm-up epochs, 95 with D, lr 1e-4 halved at epochs 20, 40, 60, 80
-    "mdfb": {"warmup_epochs": 5.0, "gan_epochs": 95.0, "lr_g": 1e-4, "lr_d": 4e-4},
-}
-
-
 def resolve(config: TrainConfig) -> TrainConfig:
-    """Fill the ``None`` fields with the source's values for ``config.model``."""
-    filled = {k: v for k, v in SOURCE_DEFAULTS[config.model].items() if getattr(config, k) is None}
+    """Fill the ``None`` fields with the schedule of ``config.model``'s recipe.
+
+    Raises:
+        ConfigError: ``config.model`` is not a registered generator.
+    """
+    schedule = dataclasses.asdict(GENERATORS.entry(config.model).cls.schedule)
+    filled = {k: v for k, v in schedule.items() if getattr(config, k) is None}
     return dataclasses.replace(config, **filled)
 
 
 def lr_factor(model: str, epoch: float, warmup_epochs: float, gan_epochs: float) -> float:
-    """Multiplier of the base lr at ``epoch`` (fractional) for the source's schedules.
+    """Multiplier of the base lr at ``epoch`` (fractional) in the schedule of ``model``'s recipe.
 
     DeepGIN (spec §2): constant through warm-up and the first 10 GAN epochs, then linear decay to
     0 at the end. MDFB (spec §3): halved at epochs 20, 40, 60, 80 of 100 (scaled to the run's
     total when it is not 100).
     """
-    total = warmup_epochs + gan_epochs
-    if model == "deepgin":
-        start = warmup_epochs + min(10.0, gan_epochs)
-        if epoch <= start or total <= start:
-            return 1.0
-        return max(0.0, 1.0 - (epoch - start) / (total - start))
-    scale = total / 100.0 if total > 0 else 1.0
-    halvings = sum(epoch >= m * scale for m in (20, 40, 60, 80))
-    return 0.5**halvings
+    return GENERATORS.create(model).lr_factor(epoch, warmup_epochs, gan_epochs)
 
 
 # --------------------------------------------------------------------------------------- data
@@ -163,23 +145,27 @@ def make_batch(
 # ------------------------------------------------------------------------------ loss wiring
 
 
-class _Losses:
-    """Computes the generator and discriminator losses of one model (spec §2, §3)."""
+class LossContext:
+    """What a recipe's ``generator_loss`` works with (spec §2, §3): the λs, the run's settings,
+    the :mod:`~tubeloc.inpaint.losses` module and the frozen feature networks (built on use).
 
-    def __init__(self, model: str, config: TrainConfig, device: Any) -> None:
+    Constructing it validates ``config.loss_weights`` against the recipe's ``loss_weights``.
+    """
+
+    def __init__(self, recipe: GeneratorRecipe, config: TrainConfig, device: Any) -> None:
         from tubeloc.config import config_from_dict
         from tubeloc.inpaint import losses
 
-        self.model = model
+        self.model = recipe.name
         self.config = config
         self.losses = losses
-        weights_cls = losses.DeepGINLossWeights if model == "deepgin" else losses.MDFBLossWeights
-        self.weights: Any = config_from_dict(weights_cls, config.loss_weights, where="loss")
+        self.weights: Any = config_from_dict(recipe.loss_weights, config.loss_weights, where="loss")
         self.device = device
         self._extractor: Any = None
         self._autoencoder: Any = None
 
     def extractor(self) -> Any:
+        """The perceptual / style / PDL feature extractor (``config.feature_extractor``)."""
         if self._extractor is None:
             from tubeloc.inpaint.features import make_extractor
 
@@ -189,81 +175,14 @@ class _Losses:
         return self._extractor
 
     def autoencoder(self) -> Any:
+        """The frozen EN/DE autoencoder (``config.autoencoder``; the shipped one by default)."""
         if self._autoencoder is None:
             from tubeloc.inpaint.deep import load_autoencoder
 
             self._autoencoder, path = load_autoencoder(self.config.autoencoder)
             self._autoencoder.to(self.device)
-            logger.info("MDFB aux branch: frozen autoencoder %s", path)
+            logger.info("%s aux branch: frozen autoencoder %s", self.model, path)
         return self._autoencoder
-
-    def perceptual_layers(self) -> tuple[str, ...]:
-        wanted = ("relu1_1", "relu2_1", "relu3_1", "relu4_1", "relu5_1")  # spec §2 (VGG-19)
-        available = self.extractor().names
-        return tuple(w for w in wanted if w in available)
-
-    def generator(
-        self, outputs: dict[str, Any], image: Any, mask: Any, fake_scores: list[Any] | None
-    ) -> dict[str, Any]:
-        """Generator loss terms; ``fake_scores`` None = warm-up (L1 only)."""
-        import torch.nn.functional as F
-
-        L, w = self.losses, self.weights
-        terms: dict[str, Any] = {}
-        if self.model == "deepgin":
-            l1 = L.masked_l1(outputs["coarse"], image, mask, w.hole, w.valid)
-            if outputs["coarse"] is not outputs["out"]:
-                l1 = l1 + L.masked_l1(outputs["out"], image, mask, w.hole, w.valid)
-            if outputs["lr"] is not None:
-                l1 = l1 + L.masked_l1(outputs["lr"], F.avg_pool2d(image, 4), mask, w.hole, w.valid)
-            terms["l1"] = l1
-            if fake_scores is not None:
-                layers = self.perceptual_layers()
-                ext = self.extractor()
-                f_gt = {k: v.detach() for k, v in ext(image, layers).items()}
-                f_out = ext(outputs["out"], layers)
-                f_comp = ext(outputs["completed"], layers)
-                terms["adv"] = w.adv * L.hinge_g(fake_scores)
-                terms["perceptual"] = w.perceptual * (
-                    L.perceptual_loss(f_out, f_gt) + L.perceptual_loss(f_comp, f_gt)
-                )
-                terms["style"] = w.style * (L.style_loss(f_out, f_gt) + L.style_loss(f_comp, f_gt))
-                terms["tv"] = w.tv * L.tv_loss(outputs["completed"])
-        else:
-            terms["l1"] = L.masked_l1(outputs["out"], image, mask, w.hole, w.valid)
-            aux = outputs.get("aux")
-            if aux is not None:
-                ae = self.autoencoder()
-                image_aux = ae.decoder(aux)
-                terms["l1_aux"] = L.masked_l1(image_aux, image, mask, w.hole, w.valid)
-                if fake_scores is not None:
-                    with _no_grad():
-                        target = ae.encoder(image)
-                    terms["pd_aux"] = w.pd_aux * L.projected_distribution_loss(
-                        aux, target, self.config.pdl_form, self.config.pdl_normalize
-                    )
-            if fake_scores is not None:
-                ext = self.extractor()
-                f_gt = ext(image, ("relu4_2",))["relu4_2"].detach()
-                f_out = ext(outputs["completed"], ("relu4_2",))["relu4_2"]
-                terms["pd_main"] = w.pd_main * L.projected_distribution_loss(
-                    f_out, f_gt, self.config.pdl_form, self.config.pdl_normalize
-                )
-                terms["adv"] = w.adv * L.hinge_g(fake_scores)
-                terms["tv"] = w.tv * L.tv_loss(outputs["completed"])
-        return terms
-
-
-def _no_grad() -> Any:
-    import torch
-
-    return torch.no_grad()
-
-
-def _scores(model: str, discriminator: Any, masked: Any, image: Any) -> list[Any]:
-    if model == "deepgin":
-        return list(discriminator(masked, image))
-    return list(discriminator(image))
 
 
 # ------------------------------------------------------------------------------ validation
@@ -354,6 +273,201 @@ def run_dir_check(out: Path, resume: bool, overwrite: bool) -> None:
         raise DataError(f"nothing to resume: {out / 'checkpoint.pt'} not found")
 
 
+@dataclass
+class _Run:
+    """The state of one training run: what :func:`_save_checkpoint` writes and a resume reads."""
+
+    config: TrainConfig  # resolved (a resume: the run's saved settings)
+    recipe: GeneratorRecipe  # the generator's recipe with its network config
+    model_config: dict[str, Any]  # the network config as saved (``asdict(generator.config)``)
+    generator: Any
+    discriminator: Any
+    opt_g: Any
+    opt_d: Any
+    rng: np.random.Generator  # data order and masks
+    step: int = 0  # optimizer steps done
+    elapsed: float = 0.0  # seconds of training before this process (a resume)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """The schedule in steps."""
+
+    steps_per_epoch: int
+    warmup_epochs: float
+    gan_epochs: float
+    total_steps: int  # end of the schedule
+    warmup_steps: int  # steps before the discriminator joins
+    last_step: int  # where this call stops (``steps`` or the end of the schedule)
+
+
+def _start(
+    config: TrainConfig, out: Path, model_config: dict[str, Any] | None, resume: bool, device: Any
+) -> _Run:
+    """Step 1, setup / resume: the seeded generator, discriminator, optimizers and data RNG —
+    restored from ``out/checkpoint.pt`` (settings, weights, optimizers, RNGs) when resuming."""
+    import torch
+
+    state: dict[str, Any] | None = None
+    if resume:
+        state = torch_load(out / "checkpoint.pt", "checkpoint")
+        saved = state["train_config"]
+        config = dataclasses.replace(TrainConfig(**saved), threads=config.threads)
+        model_config = state["model_config"]
+    recipe = GENERATORS.create(
+        config.model, GENERATORS.make_config(config.model, dict(model_config or {}))
+    )
+    torch.manual_seed(config.seed)
+    generator = recipe.build().to(device)
+    discriminator = recipe.build_discriminator().to(device)
+    betas = (config.beta1, config.beta2)
+    run = _Run(
+        config=config,
+        recipe=recipe,
+        model_config=dataclasses.asdict(generator.config),
+        generator=generator,
+        discriminator=discriminator,
+        opt_g=torch.optim.Adam(generator.parameters(), lr=float(config.lr_g or 0.0), betas=betas),
+        opt_d=torch.optim.Adam(
+            discriminator.parameters(), lr=float(config.lr_d or 0.0), betas=betas
+        ),
+        rng=np.random.default_rng(config.seed),
+    )
+    if state is not None:
+        run.generator.load_state_dict(state["generator"])
+        run.discriminator.load_state_dict(state["discriminator"])
+        run.opt_g.load_state_dict(state["opt_g"])
+        run.opt_d.load_state_dict(state["opt_d"])
+        run.rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        run.step = int(state["step"])
+        run.elapsed = float(state.get("elapsed_s", 0.0))
+    return run
+
+
+def _plan(config: TrainConfig, n_images: int, steps: int | None) -> _Plan:
+    """The schedule of ``config`` (resolved) over ``n_images`` in steps; stop at ``steps``."""
+    steps_per_epoch = config.steps_per_epoch or max(1, n_images // config.batch_images)
+    assert config.warmup_epochs is not None and config.gan_epochs is not None
+    total_steps = round(steps_per_epoch * (config.warmup_epochs + config.gan_epochs))
+    return _Plan(
+        steps_per_epoch=steps_per_epoch,
+        warmup_epochs=config.warmup_epochs,
+        gan_epochs=config.gan_epochs,
+        total_steps=total_steps,
+        warmup_steps=round(steps_per_epoch * config.warmup_epochs),
+        last_step=min(total_steps, steps) if steps is not None else total_steps,
+    )
+
+
+def _write_run_config(out: Path, run: _Run, plan: _Plan, n_images: int, data: str | Path) -> None:
+    """``out/config.json``: the resolved settings, network config, schedule and versions."""
+    from tubeloc.fsutil import write_text
+
+    resolved = {
+        "train": dataclasses.asdict(run.config),
+        "model": run.model_config,
+        "n_train_images": n_images,
+        "steps_per_epoch": plan.steps_per_epoch,
+        "total_steps": plan.total_steps,
+        "warmup_steps": plan.warmup_steps,
+        "data": str(data),
+        "versions": _versions(),
+    }
+    write_text(out / "config.json", json.dumps(resolved, indent=2) + "\n", overwrite=True)
+
+
+def _train_step(
+    run: _Run, plan: _Plan, pool: np.ndarray, loss_fn: LossContext, device: Any
+) -> tuple[dict[str, float], float, bool]:
+    """Step 3, one update: the schedule's lr, a batch, then (GAN phase) one discriminator step
+    and one generator step. Returns (the loss record, the generator's lr, GAN phase?).
+
+    Raises:
+        DataError: a loss is not finite.
+    """
+    import torch
+
+    config, recipe = run.config, run.recipe
+    lr_g, lr_d = float(config.lr_g or 0.0), float(config.lr_d or 0.0)
+    epoch = run.step / plan.steps_per_epoch
+    factor = recipe.lr_factor(epoch, plan.warmup_epochs, plan.gan_epochs)
+    for group in run.opt_g.param_groups:
+        group["lr"] = lr_g * factor
+    for group in run.opt_d.param_groups:
+        group["lr"] = lr_d * factor
+    gan = run.step >= plan.warmup_steps
+    images_np, masks_np = make_batch(pool, run.rng, config, recipe.train_subsample)
+    image = torch.from_numpy(images_np.transpose(0, 3, 1, 2).copy()).to(device)
+    mask = torch.from_numpy(masks_np[:, None].astype(np.float32)).to(device)
+    masked = image * (1 - mask)
+    generator, discriminator = run.generator, run.discriminator
+    generator.train()
+    outputs = generator(image, mask)
+    record: dict[str, float] = {}
+    fake_scores = None
+    if gan:
+        discriminator.requires_grad_(True)
+        run.opt_d.zero_grad(set_to_none=True)
+        fake = outputs["completed"].detach()
+        d_loss = loss_fn.losses.hinge_d(
+            recipe.discriminator_scores(discriminator, masked, image),
+            recipe.discriminator_scores(discriminator, masked, fake),
+        )
+        d_loss.backward()
+        run.opt_d.step()
+        record["d"] = float(d_loss.detach())
+        discriminator.requires_grad_(False)
+        fake_scores = recipe.discriminator_scores(discriminator, masked, outputs["completed"])
+    terms = recipe.generator_loss(loss_fn, outputs, image, mask, fake_scores)
+    g_loss: Any = sum(terms.values())
+    run.opt_g.zero_grad(set_to_none=True)
+    g_loss.backward()
+    run.opt_g.step()
+    run.step += 1
+    record.update({k: float(v.detach()) for k, v in terms.items()})
+    record["g"] = float(g_loss.detach())
+    if not all(math.isfinite(v) for v in record.values()):
+        raise DataError(f"training diverged at step {run.step}: {record}")
+    return record, lr_g * factor, gan
+
+
+def _save_checkpoint(run: _Run, out: Path, plan: _Plan, n_images: int, t_start: float) -> None:
+    """Step 4a: ``checkpoint.pt`` (everything an exact resume needs) and ``model.pt`` (the
+    shipping checkpoint of the generator), both atomic."""
+    import torch
+
+    from tubeloc.inpaint.deep import checkpoint_dict
+
+    config, step = run.config, run.step
+    _save_torch(
+        {
+            "step": step,
+            "generator": run.generator.state_dict(),
+            "discriminator": run.discriminator.state_dict(),
+            "opt_g": run.opt_g.state_dict(),
+            "opt_d": run.opt_d.state_dict(),
+            "rng": run.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "train_config": dataclasses.asdict(config),
+            "model_config": run.model_config,
+            "elapsed_s": time.perf_counter() - t_start,
+        },
+        out / "checkpoint.pt",
+    )
+    meta = {
+        "train_size": config.size,
+        "step": step,
+        "gan_phase": step > plan.warmup_steps,
+        "n_train_images": n_images,
+        "wall_time_s": round(time.perf_counter() - t_start, 1),
+        "summary": f"{config.model} {run.recipe.summary(run.model_config)} {config.size}px "
+        f"step {step}",
+        "train_config": dataclasses.asdict(config),
+    }
+    _save_torch(checkpoint_dict(config.model, run.generator, meta), out / "model.pt")
+
+
 def train_inpaint(
     config: TrainConfig,
     data: str | Path,
@@ -366,10 +480,11 @@ def train_inpaint(
     files: Sequence[Path] | None = None,
     val_root: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Train DeepGIN or MDFB; returns a summary (final step, last losses and validation).
+    """Train a generator (``config.model``); returns a summary (final step, last losses and
+    validation).
 
     Args:
-        config: training settings (``None`` fields = the source's values).
+        config: training settings (``None`` fields = the recipe's schedule).
         data: ``shared/data/inpaint`` root (its :func:`~tubeloc.inpaint.data.train_files` are
             used) or any folder of images (all used for training).
         out: run folder.
@@ -381,10 +496,12 @@ def train_inpaint(
         files: explicit training images (overrides ``data``'s listing).
         val_root: data root for the validation images (default ``data`` when it is the data
             root; none otherwise).
+
+    Raises:
+        ConfigError: unknown model, bad ``model_config`` / ``loss_weights`` key, bad size.
+        DataError: missing data, a run folder in the way, nothing to resume, divergence.
     """
     import torch
-
-    from tubeloc.inpaint.deep import build, checkpoint_dict
 
     config = resolve(config)
     out = Path(out)
@@ -394,168 +511,59 @@ def train_inpaint(
     image_files, val_root = _training_files(data, files, val_root)
     if config.max_images:
         image_files = image_files[: config.max_images]
-    subsample = config.model == "deepgin"
-    loss_fn = _Losses(config.model, config, device)  # validates loss.* keys before any work
+    LossContext(GENERATORS.create(config.model), config, device)  # loss.* keys, before any work
     if config.size % 16:
         raise ConfigError(f"size must be a multiple of 16, got {config.size}")
 
-    if resume:
-        state = torch_load(out / "checkpoint.pt", "checkpoint")
-        saved = state["train_config"]
-        config = dataclasses.replace(TrainConfig(**saved), threads=config.threads)
-        model_config = state["model_config"]
-    lr_g, lr_d = float(config.lr_g or 0.0), float(config.lr_d or 0.0)
-    model_config = dict(model_config or {})
-    torch.manual_seed(config.seed)
-    generator = build(config.model, model_config).to(device)
-    model_config = dataclasses.asdict(generator.config)
-    discriminator = _build_discriminator(config.model, model_config).to(device)
-    opt_g = torch.optim.Adam(generator.parameters(), lr=lr_g, betas=(config.beta1, config.beta2))
-    opt_d = torch.optim.Adam(
-        discriminator.parameters(), lr=lr_d, betas=(config.beta1, config.beta2)
-    )
-    rng = np.random.default_rng(config.seed)
-    step = 0
-    elapsed = 0.0
-    if resume:
-        generator.load_state_dict(state["generator"])
-        discriminator.load_state_dict(state["discriminator"])
-        opt_g.load_state_dict(state["opt_g"])
-        opt_d.load_state_dict(state["opt_d"])
-        rng.bit_generator.state = state["rng"]
-        torch.set_rng_state(state["torch_rng"])
-        step = int(state["step"])
-        elapsed = float(state.get("elapsed_s", 0.0))
-
-    steps_per_epoch = config.steps_per_epoch or max(1, len(image_files) // config.batch_images)
-    assert config.warmup_epochs is not None and config.gan_epochs is not None
-    total_steps = round(steps_per_epoch * (config.warmup_epochs + config.gan_epochs))
-    warmup_steps = round(steps_per_epoch * config.warmup_epochs)
-    last_step = min(total_steps, steps) if steps is not None else total_steps
-
+    run = _start(config, out, model_config, resume, device)
+    config = run.config
+    plan = _plan(config, len(image_files), steps)
     out.mkdir(parents=True, exist_ok=True)
-    resolved = {
-        "train": dataclasses.asdict(config),
-        "model": model_config,
-        "n_train_images": len(image_files),
-        "steps_per_epoch": steps_per_epoch,
-        "total_steps": total_steps,
-        "warmup_steps": warmup_steps,
-        "data": str(data),
-        "versions": _versions(),
-    }
-    from tubeloc.fsutil import write_text
+    _write_run_config(out, run, plan, len(image_files), data)
 
-    write_text(out / "config.json", json.dumps(resolved, indent=2) + "\n", overwrite=True)
-
-    pool = _load_pool(image_files, config.size * (2 if subsample else 1), "loading", progress)
+    # step 2, data: the pooled training images and the fixed validation set
+    size = config.size * (2 if run.recipe.train_subsample else 1)
+    pool = _load_pool(image_files, size, "loading", progress)
     val = None
     if val_root is not None and config.val_images > 0:
         val = validation_set(val_root, config.val_images, config.size, config.seed + 1)
-    loss_fn = _Losses(config.model, config, device)  # the resumed config's weights
+
+    loss_fn = LossContext(run.recipe, config, device)  # the resumed config's weights
     log_path = out / "log.jsonl"
     bar: Any = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=last_step, initial=step, desc=f"train {config.model}", unit="step")
-    summary: dict[str, Any] = {"step": step}
-    t_start = time.perf_counter() - elapsed
-
-    def checkpoint() -> None:
-        _save_torch(
-            {
-                "step": step,
-                "generator": generator.state_dict(),
-                "discriminator": discriminator.state_dict(),
-                "opt_g": opt_g.state_dict(),
-                "opt_d": opt_d.state_dict(),
-                "rng": rng.bit_generator.state,
-                "torch_rng": torch.get_rng_state(),
-                "train_config": dataclasses.asdict(config),
-                "model_config": model_config,
-                "elapsed_s": time.perf_counter() - t_start,
-            },
-            out / "checkpoint.pt",
+        bar = tqdm(
+            total=plan.last_step, initial=run.step, desc=f"train {config.model}", unit="step"
         )
-        meta = {
-            "train_size": config.size,
-            "step": step,
-            "gan_phase": step > warmup_steps,
-            "n_train_images": len(image_files),
-            "wall_time_s": round(time.perf_counter() - t_start, 1),
-            "summary": f"{config.model} {_short(model_config)} {config.size}px step {step}",
-            "train_config": dataclasses.asdict(config),
-        }
-        _save_torch(checkpoint_dict(config.model, generator, meta), out / "model.pt")
-
-    while step < last_step:
-        epoch = step / steps_per_epoch
-        factor = lr_factor(config.model, epoch, config.warmup_epochs, config.gan_epochs)
-        for group in opt_g.param_groups:
-            group["lr"] = lr_g * factor
-        for group in opt_d.param_groups:
-            group["lr"] = lr_d * factor
-        gan = step >= warmup_steps
-        images_np, masks_np = make_batch(pool, rng, config, subsample)
-        image = torch.from_numpy(images_np.transpose(0, 3, 1, 2).copy()).to(device)
-        mask = torch.from_numpy(masks_np[:, None].astype(np.float32)).to(device)
-        masked = image * (1 - mask)
-        generator.train()
-        outputs = generator(image, mask)
-        record: dict[str, float] = {}
-        if gan:
-            discriminator.requires_grad_(True)
-            opt_d.zero_grad(set_to_none=True)
-            fake = outputs["completed"].detach()
-            d_loss = loss_fn.losses.hinge_d(
-                _scores(config.model, discriminator, masked, image),
-                _scores(config.model, discriminator, masked, fake),
-            )
-            d_loss.backward()
-            opt_d.step()
-            record["d"] = float(d_loss.detach())
-            discriminator.requires_grad_(False)
-            fake_scores = _scores(config.model, discriminator, masked, outputs["completed"])
-        else:
-            fake_scores = None
-        terms = loss_fn.generator(outputs, image, mask, fake_scores)
-        g_loss: Any = sum(terms.values())
-        opt_g.zero_grad(set_to_none=True)
-        g_loss.backward()
-        opt_g.step()
-        step += 1
-        record.update({k: float(v.detach()) for k, v in terms.items()})
-        record["g"] = float(g_loss.detach())
-        if not all(math.isfinite(v) for v in record.values()):
-            raise DataError(f"training diverged at step {step}: {record}")
+    summary: dict[str, Any] = {"step": run.step}
+    t_start = time.perf_counter() - run.elapsed
+    while run.step < plan.last_step:
+        record, lr_g, gan = _train_step(run, plan, pool, loss_fn, device)
+        step = run.step
         entry: dict[str, Any] = {
             "step": step,
-            "lr_g": lr_g * factor,
+            "lr_g": lr_g,
             "phase": "gan" if gan else "warmup",
             "time_s": round(time.perf_counter() - t_start, 2),
             **{k: round(v, 6) for k, v in record.items()},
         }
-        if val is not None and (step % config.val_every == 0 or step == last_step):
-            entry["val"] = _validate(generator, val, out / "val" / f"step{step:07d}.png")
+        if val is not None and (step % config.val_every == 0 or step == plan.last_step):
+            entry["val"] = _validate(run.generator, val, out / "val" / f"step{step:07d}.png")
         _append(log_path, entry)
         summary = entry
         if bar is not None:
             bar.update(1)
             bar.set_postfix(l1=f"{record['l1']:.4f}")
-        if step % config.checkpoint_every == 0 or step == last_step:
-            checkpoint()
+        if step % config.checkpoint_every == 0 or step == plan.last_step:
+            _save_checkpoint(run, out, plan, len(image_files), t_start)
     if bar is not None:
         bar.close()
-    if step == 0 or not (out / "model.pt").exists():
-        checkpoint()
+    if run.step == 0 or not (out / "model.pt").exists():
+        _save_checkpoint(run, out, plan, len(image_files), t_start)
     summary["out"] = str(out)
     return summary
-
-
-def _short(model_config: dict[str, Any]) -> str:
-    keys = ("ngf", "width", "block", "attention", "back_projection", "coarse_only", "variant")
-    return ",".join(f"{k}={model_config[k]}" for k in keys if k in model_config)
 
 
 def _validate(generator: Any, val: tuple[np.ndarray, np.ndarray, list[str]], png: Path) -> dict:
@@ -575,15 +583,6 @@ def _validate(generator: Any, val: tuple[np.ndarray, np.ndarray, list[str]], png
 def _append(path: Path, entry: dict[str, Any]) -> None:
     with open(path, "a", encoding="utf-8") as fh:
         fh.write(json.dumps(entry) + "\n")
-
-
-def _build_discriminator(model: str, model_config: dict[str, Any]) -> Any:
-    from tubeloc.inpaint.nets import DeepGINDiscriminator, DiscriminatorConfig, SNPatchGAN
-
-    # small generators get proportionally small discriminators (ndf = ngf; not published)
-    if model == "deepgin":
-        return DeepGINDiscriminator(DiscriminatorConfig(ndf=int(model_config["ngf"])))
-    return SNPatchGAN(DiscriminatorConfig(ndf=max(8, round(64 * model_config["width"]))))
 
 
 def _training_files(
@@ -608,21 +607,6 @@ def _training_files(
 
 
 # ------------------------------------------------------------------------------ autoencoder
-
-
-@dataclass(frozen=True)
-class AutoencoderTrainConfig:
-    """``tubeloc train autoencoder`` settings (reconstruction; none published by the source)."""
-
-    width: float = 0.25  # EN/DE channel multiplier (1.0 = VGG-16 widths); must match MDFB width
-    size: int = 128  # training image size (random crops of the size·1.25 resized image)
-    batch: int = 8  # images per step; not published
-    steps: int = 2000  # optimizer steps; not published
-    lr: float = 2e-4  # Adam lr; not published
-    threads: int = 1  # torch CPU threads
-    seed: int = 0  # RNG seed
-    max_images: int | None = None  # first N training images only
-    checkpoint_every: int = 200  # steps between checkpoints
 
 
 def train_autoencoder(

@@ -18,35 +18,15 @@ output); the MSSA skips are reduced to half their channels; after each skip conc
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
-
 import torch
 from torch import nn
 from torch.nn import functional as F
 
+from tubeloc.inpaint.generators.deepgin import DeepGINConfig
 from tubeloc.inpaint.nets.layers import NonLocalBlock, act, conv, small_init_
 
 SPD_RATES_8 = (1, 2, 3, 4, 5, 6, 8, 10)  # spec §2, r = 8 (G1)
 SPD_RATES_4 = (2, 3, 4, 5)  # spec §2, r = 4 (G2)
-
-
-@dataclass(frozen=True)
-class DeepGINConfig:
-    """DeepGIN generator configuration (spec ``inpaint.md`` §2, ablation table 4.1)."""
-
-    ngf: int = 64  # base width; spec §2 "Base width ngf = 64"
-    block: Literal["standard", "dilated", "spd"] = "spd"  # residual block type; table 4.1
-    attention: Literal["none", "sa", "mssa"] = "mssa"  # G2 attention; table 4.1 (SA / MSSA)
-    back_projection: bool = True  # BP at H/4 with learned weight map; table 4.1 "+BP"
-    coarse_only: bool = False  # G1 only (8.2 M at ngf 64); table 4.1 "coarse-only"
-    n_blocks: int = 6  # residual blocks in each generator; spec §2 "six SPD blocks"
-    dilated_rate: int = 2  # rate of the "dilated" ablation block; not published, chosen 2
-    init_scale: float = 0.1  # Kaiming normal × 0.1; spec §2 "small initialization"
-
-    def __post_init__(self) -> None:
-        if self.ngf < 8 or self.ngf % 8:
-            raise ValueError(f"ngf must be a positive multiple of 8, got {self.ngf}")
 
 
 class ResBlock(nn.Module):

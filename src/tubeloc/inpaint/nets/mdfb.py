@@ -24,44 +24,12 @@ channels and each fusion outputs ``C/2``; CA uses 3 × 3 patches and softmax sca
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
-
 import torch
 from torch import nn
 from torch.nn import functional as F
 
+from tubeloc.inpaint.generators.mdfb import SD_RATES, MDFBConfig
 from tubeloc.inpaint.nets.layers import GatedConv2d, act, conv, small_init_
-
-MDFB_RATES = (1, 2, 3, 4, 6, 8, 10)  # spec §3: seven rates listed for six convs
-SD_RATES = (2, 4, 8, 16)  # spec §3: SD / SDFB rates for blocks 1-4
-
-
-@dataclass(frozen=True)
-class MDFBConfig:
-    """Gated MDFB generator configuration (spec ``inpaint.md`` §3; ablation table in targets)."""
-
-    width: float = 1.0  # channel multiplier; 1.0 = 128 channels at H/4 (spec §3)
-    variant: Literal["mdfb", "sd", "sdfb"] = "mdfb"  # spec §3 ablations SD / SDFB
-    rates: tuple[int, ...] = MDFB_RATES[:6]  # MDFB dilation rates; spec §3, our default first 6
-    n_blocks: int = 4  # number of MDFBs; spec §3 "Four MDFBs"
-    aux: bool = True  # build the auxiliary CA branch (used in training); spec §3
-    concat_aux: bool = False  # "concatenate D_a" reading: keep CA at test time; spec §3, off
-    ca_downsample: int = 1  # CA on features pooled by this factor (1 = at H/4); memory option
-    ca_softmax_scale: float = 10.0  # CA softmax temperature; DeepFill v1, not in the source
-    init_scale: float = 1.0  # Kaiming-normal scale; not published for this model, chosen 1.0
-
-    def __post_init__(self) -> None:
-        if self.width <= 0:
-            raise ValueError(f"width must be > 0, got {self.width}")
-        if self.variant == "mdfb" and len(self.rates) != 6:
-            raise ValueError(f"MDFB needs six rates, got {self.rates}")
-        if self.concat_aux and not self.aux:
-            raise ValueError("concat_aux needs aux=True")
-
-    def channels(self, base: int) -> int:
-        """``base`` channels scaled by :attr:`width` (at least 4, even)."""
-        return max(4, 2 * round(base * self.width / 2))
 
 
 class MDFB(nn.Module):
