@@ -17,7 +17,6 @@ reference traversal.
 from __future__ import annotations
 
 import dataclasses
-import json
 import logging
 import shutil
 from dataclasses import dataclass
@@ -26,14 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from tubeloc import __version__
 from tubeloc.config import config_to_dict
 from tubeloc.errors import ConfigError, DataError
 from tubeloc.fsutil import atomic_dir
 from tubeloc.io.groundtruth import GroundTruth, read_ground_truth, synchronized
+from tubeloc.provenance import git_hash, package_version, write_run_record
 from tubeloc.synth.profiles import ProfileConfig, make_motion, parse_profile_spec
 from tubeloc.synth.route import (
-    _git_hash,
     _write_csv,
     manifest_text,
     write_ground_truth_csv,
@@ -92,11 +90,7 @@ def source_indices(
 def _frame_count(path: Path) -> int:
     from tubeloc.io.frames import open_source
 
-    source = open_source(path)
-    n = source._available()
-    if n is None:
-        raise DataError(f"{path}: frame count unknown; cannot check the ground truth size")
-    return n
+    return open_source(path).require_total()
 
 
 def resample_traversal(
@@ -154,12 +148,11 @@ def resample_traversal(
             )
         gt = synchronized(n_source, n_reference)
     else:
-        kwargs: dict[str, Any] = {}
-        if Path(ground_truth).suffix.lower() in (".csv", ".txt"):
-            kwargs["query_names"] = source.name_to_index()
-            if reference.is_dir():
-                kwargs["reference_names"] = FolderSource(reference, SourceOptions()).name_to_index()
-        gt = read_ground_truth(ground_truth, n_source, n_reference, **kwargs)
+        # frame names resolve in a pairs CSV (io.groundtruth.FORMATS: other readers ignore them)
+        names: dict[str, Any] = {"query_names": source.name_to_index()}
+        if reference.is_dir():
+            names["reference_names"] = FolderSource(reference, SourceOptions()).name_to_index()
+        gt = read_ground_truth(ground_truth, n_source, n_reference, **names)
     gt.check_sizes(n_source, n_reference)
     name = name or f"{query.name}_{profile.kind}"
     if not all(c.isalnum() or c in "_-" for c in name) or name in ("gt", "reference"):
@@ -215,8 +208,8 @@ def resample_traversal(
         )
         (tmp / "manifest.toml").write_text(text, encoding="utf-8")
         info = {
-            "tubeloc_version": __version__,
-            "git_hash": _git_hash(),
+            "tubeloc_version": package_version("tubeloc"),
+            "git_hash": git_hash(short=False) or "",
             "seed": seed,
             "fps": fps,
             "query": str(query.resolve()),
@@ -228,8 +221,6 @@ def resample_traversal(
             "frames": len(src),
             "source_frames": n_source,
         }
-        (tmp / "resample_config.json").write_text(
-            json.dumps(info, indent=2) + "\n", encoding="utf-8"
-        )
+        write_run_record(tmp / "resample_config.json", info)
     log.info("resampled %s: %d -> %d frames", query, n_source, len(src))
     return ResampleResult(out / "manifest.toml", out / name, src, n_source, new_gt)
