@@ -35,26 +35,17 @@ def _masks(folder: Path, stems: list[str], shape: tuple[int, int] = (40, 56)) ->
         cv2.imwrite(str(folder / f"{s}.png"), m)
 
 
+def _clean(frames: Path, out: Path, *extra: str) -> int:
+    """``tubeloc clean FRAMES -o OUT EXTRA...``."""
+    return main(["clean", str(frames), "-o", str(out), *extra])
+
+
 def test_clean_with_folder_masks(tmp_path: Path, capsys) -> None:
     frames = _frames(tmp_path / "frames")
     _masks(tmp_path / "masks", ["f000", "f001", "f003_mask"])  # f002 has nothing to remove
     out = tmp_path / "clean"
-    rc = main(
-        [
-            "clean",
-            str(tmp_path / "frames"),
-            "--masks",
-            str(tmp_path / "masks"),
-            "-o",
-            str(out),
-            "--model",
-            "telea",
-            "--dilate",
-            "1",
-            "--save-masks",
-        ]
-    )
-    assert rc == 0
+    extra = ["--model", "telea", "--dilate", "1", "--save-masks"]
+    assert _clean(tmp_path / "frames", out, "--masks", str(tmp_path / "masks"), *extra) == 0
     assert "3 frame(s) cleaned" in capsys.readouterr().out
     assert sorted(p.name for p in out.glob("*.png")) == [f"f{i:03d}.png" for i in range(4)]
     assert len(list((out / "masks").glob("*.png"))) == 4
@@ -70,87 +61,24 @@ def test_clean_with_folder_masks(tmp_path: Path, capsys) -> None:
 
 
 def test_clean_refuses_and_bad_inputs(tmp_path: Path, capsys) -> None:
-    _frames(tmp_path / "frames")
+    frames, masks, o = tmp_path / "frames", str(tmp_path / "masks"), tmp_path / "o"
+    _frames(frames)
     _masks(tmp_path / "masks", ["f000"])
     out = tmp_path / "clean"
     out.mkdir()
     (out / "mine.png").write_bytes(b"keep")
-    args = ["clean", str(tmp_path / "frames"), "--masks", str(tmp_path / "masks"), "-o", str(out)]
-    assert main(args) == 1
+    assert _clean(frames, out, "--masks", masks) == 1
     assert (out / "mine.png").read_bytes() == b"keep" and len(list(out.iterdir())) == 1
-    assert (
-        main(
-            [
-                "clean",
-                str(tmp_path / "nope"),
-                "--masks",
-                str(tmp_path / "masks"),
-                "-o",
-                str(tmp_path / "o"),
-            ]
-        )
-        == 1
-    )
-    assert (
-        main(
-            [
-                "clean",
-                str(tmp_path / "frames"),
-                "--masks",
-                str(tmp_path / "nomasks"),
-                "-o",
-                str(tmp_path / "o"),
-            ]
-        )
-        == 1
-    )
-    assert main(["clean", str(tmp_path / "frames"), "-o", str(tmp_path / "o")]) == 2  # no source
-    assert (
-        main(
-            [
-                "clean",
-                str(tmp_path / "frames"),
-                "--masks",
-                str(tmp_path / "masks"),
-                "--model",
-                "lama",
-                "-o",
-                str(tmp_path / "o"),
-            ]
-        )
-        == 2
-    )
+    assert _clean(tmp_path / "nope", o, "--masks", masks) == 1
+    assert _clean(frames, o, "--masks", str(tmp_path / "nomasks")) == 1
+    assert _clean(frames, o) == 2  # no mask source
+    assert _clean(frames, o, "--masks", masks, "--model", "lama") == 2
     _masks(tmp_path / "small", ["f000"], (20, 28))
     capsys.readouterr()
-    assert (
-        main(
-            [
-                "clean",
-                str(tmp_path / "frames"),
-                "--masks",
-                str(tmp_path / "small"),
-                "-o",
-                str(tmp_path / "o"),
-            ]
-        )
-        == 1
-    )
+    assert _clean(frames, o, "--masks", str(tmp_path / "small")) == 1
     assert "28×20 but the image is 56×40" in capsys.readouterr().err
-    assert not (tmp_path / "o").exists()  # atomic: nothing half-written
-    assert (
-        main(
-            [
-                "clean",
-                str(tmp_path / "frames"),
-                "--masks",
-                str(tmp_path / "small"),
-                "--resize-mask",
-                "-o",
-                str(tmp_path / "o"),
-            ]
-        )
-        == 0
-    )
+    assert not o.exists()  # atomic: nothing half-written
+    assert _clean(frames, o, "--masks", str(tmp_path / "small"), "--resize-mask") == 0
 
 
 def test_clean_video(tmp_path: Path) -> None:
@@ -164,14 +92,14 @@ def test_clean_video(tmp_path: Path) -> None:
     writer.release()
     _masks(tmp_path / "masks", ["frame_000001"], (48, 64))
     out = tmp_path / "clean"
-    assert main(["clean", str(video), "--masks", str(tmp_path / "masks"), "-o", str(out)]) == 0
+    assert _clean(video, out, "--masks", str(tmp_path / "masks")) == 0
     assert sorted(p.name for p in out.iterdir()) == [f"frame_{i:06d}.png" for i in range(3)]
 
 
 @pytest.mark.skipif(HAS_MEDIAPIPE, reason="mediapipe is installed")
 def test_persons_without_mediapipe_is_a_clear_error(tmp_path: Path, capsys) -> None:
     _frames(tmp_path / "frames")
-    assert main(["clean", str(tmp_path / "frames"), "--persons", "-o", str(tmp_path / "o")]) == 1
+    assert _clean(tmp_path / "frames", tmp_path / "o", "--persons") == 1
     err = capsys.readouterr().err
     assert "mediapipe 0.10.14" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o").exists()
@@ -193,20 +121,6 @@ def test_persons_with_mediapipe(tmp_path: Path) -> None:
 def test_clean_persons_end_to_end(tmp_path: Path) -> None:
     _frames(tmp_path / "frames", n=2)
     out = tmp_path / "clean"
-    assert (
-        main(
-            [
-                "clean",
-                str(tmp_path / "frames"),
-                "--persons",
-                "--dilate",
-                "2",
-                "--save-masks",
-                "-o",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    assert _clean(tmp_path / "frames", out, "--persons", "--dilate", "2", "--save-masks") == 0
     assert sorted(p.name for p in out.glob("*.png")) == ["f000.png", "f001.png"]
     assert len(list((out / "masks").glob("*.png"))) == 2

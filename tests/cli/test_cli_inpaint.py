@@ -42,27 +42,15 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
 # ---- masks -------------------------------------------------------------------------------------
 
 
+def _masks(out: Path, *extra: str) -> int:
+    """``tubeloc inpaint masks --out OUT EXTRA...``."""
+    return main(["inpaint", "masks", "--out", str(out), *extra])
+
+
 def test_masks_command(tmp_path: Path, capsys) -> None:
     out = tmp_path / "m"
-    assert (
-        main(
-            [
-                "inpaint",
-                "masks",
-                "--kind",
-                "freeform",
-                "--n",
-                "4",
-                "--seed",
-                "3",
-                "--size",
-                "32",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    freeform = ["--kind", "freeform", "--n", "4", "--seed", "3", "--size", "32"]
+    assert _masks(out, *freeform) == 0
     index = json.loads((out / "index.json").read_text())
     assert index["n"] == 4 and index["kind"] == "freeform" and index["polarity"] == "white = hole"
     assert len(list(out.glob("*.png"))) == 4
@@ -70,48 +58,13 @@ def test_masks_command(tmp_path: Path, capsys) -> None:
     assert m.shape == (32, 32) and set(np.unique(m)) <= {0, 255}
     assert index["masks"][0]["hole_ratio"] == pytest.approx((m > 0).mean(), abs=1e-4)
     before = _snapshot(out)
-    assert main(["inpaint", "masks", "--kind", "rect", "--n", "2", "--out", str(out)]) == 1
+    assert _masks(out, "--kind", "rect", "--n", "2") == 1
     assert _snapshot(out) == before  # refused, nothing changed
     assert "exists" in capsys.readouterr().err
-    again = tmp_path / "m2"
-    assert (
-        main(
-            [
-                "inpaint",
-                "masks",
-                "--kind",
-                "freeform",
-                "--n",
-                "4",
-                "--seed",
-                "3",
-                "--size",
-                "32",
-                "--out",
-                str(again),
-            ]
-        )
-        == 0
-    )
-    assert _snapshot(again) == before  # reproducible
-    assert main(["inpaint", "masks", "--kind", "blobs", "--out", str(tmp_path / "x")]) == 2
-    assert (
-        main(
-            [
-                "inpaint",
-                "masks",
-                "--kind",
-                "rect",
-                "--set",
-                "rect.min_side=0.5",
-                "--n",
-                "2",
-                "--out",
-                str(tmp_path / "y"),
-            ]
-        )
-        == 0
-    )
+    assert _masks(tmp_path / "m2", *freeform) == 0
+    assert _snapshot(tmp_path / "m2") == before  # reproducible
+    assert _masks(tmp_path / "x", "--kind", "blobs") == 2
+    assert _masks(tmp_path / "y", "--kind", "rect", "--set", "rect.min_side=0.5", "--n", "2") == 0
 
 
 # ---- eval --------------------------------------------------------------------------------------
@@ -122,27 +75,9 @@ def test_eval_results_schema(images: Path, tmp_path: Path) -> None:
     masks_dir.mkdir()
     _mask_file(masks_dir / "a.png")
     out = tmp_path / "ev"
-    rc = main(
-        [
-            "inpaint",
-            "eval",
-            "--images",
-            str(images),
-            "--masks",
-            f"rect,freeform,ca,{masks_dir}",
-            "--n",
-            "2",
-            "--seed",
-            "0",
-            "--size",
-            "32",
-            "--methods",
-            "telea,ns",
-            "--out",
-            str(out),
-        ]
-    )
-    assert rc == 0
+    args = ["inpaint", "eval", "--images", str(images), "--masks", f"rect,freeform,ca,{masks_dir}"]
+    args += ["--n", "2", "--seed", "0", "--size", "32", "--methods", "telea,ns"]
+    assert main([*args, "--out", str(out)]) == 0
     results = json.loads((out / "results.json").read_text())
     assert set(results["methods"]) == {"telea", "ns"}
     for table in results["methods"].values():
@@ -174,20 +109,8 @@ def test_eval_bad_inputs(images: Path, tmp_path: Path, capsys) -> None:
     assert "holds no images" in capsys.readouterr().err
     assert main([*base, "--images", str(images), "--masks", "rect,stars", "--out", out]) == 2
     assert "unknown mask kind 'stars'" in capsys.readouterr().err
-    rc = main(
-        [
-            *base,
-            "--images",
-            str(images),
-            "--methods",
-            "deepgin",
-            "--weights",
-            f"deepgin={tmp_path / 'missing.pt'}",
-            "--out",
-            out,
-        ]
-    )
-    assert rc == 1
+    deepgin = ["--methods", "deepgin", "--weights", f"deepgin={tmp_path / 'missing.pt'}"]
+    assert main([*base, "--images", str(images), *deepgin, "--out", out]) == 1
     err = capsys.readouterr().err
     assert "deepgin: not available" in err and len(err.strip().splitlines()) == 1
     assert main([*base, "--images", str(images), "--lpips-weights", "x.pt", "--out", out]) == 2
@@ -234,86 +157,29 @@ def test_eval_on_test_split_and_objects(data_root: Path, tmp_path: Path) -> None
 # ---- run ---------------------------------------------------------------------------------------
 
 
+def _run(image: Path, mask: Path, out: Path, *extra: str) -> int:
+    """``tubeloc inpaint run IMAGE --mask MASK -o OUT EXTRA...``."""
+    return main(["inpaint", "run", str(image), "--mask", str(mask), "-o", str(out), *extra])
+
+
 def test_run_single_image(images: Path, tmp_path: Path, capsys) -> None:
     mask = _mask_file(tmp_path / "mask.png")
     out = tmp_path / "out.png"
-    assert (
-        main(
-            [
-                "inpaint",
-                "run",
-                str(images / "im0.png"),
-                "--mask",
-                str(mask),
-                "-o",
-                str(out),
-                "--model",
-                "ns",
-            ]
-        )
-        == 0
-    )
+    assert _run(images / "im0.png", mask, out, "--model", "ns") == 0
     src = cv2.imread(str(images / "im0.png"))
     res = cv2.imread(str(out))
     hole = cv2.imread(str(mask), cv2.IMREAD_GRAYSCALE) > 127
     assert np.array_equal(res[~hole], src[~hole]) and not np.array_equal(res[hole], src[hole])
     before = out.read_bytes()
-    assert (
-        main(
-            [
-                "inpaint",
-                "run",
-                str(images / "im0.png"),
-                "--mask",
-                str(mask),
-                "-o",
-                str(out),
-                "--model",
-                "telea",
-            ]
-        )
-        == 1
-    )
+    assert _run(images / "im0.png", mask, out, "--model", "telea") == 1
     assert out.read_bytes() == before and "--overwrite" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "inpaint",
-                "run",
-                str(images / "im0.png"),
-                "--mask",
-                str(mask),
-                "-o",
-                str(out),
-                "--model",
-                "telea",
-                "--overwrite",
-            ]
-        )
-        == 0
-    )
+    assert _run(images / "im0.png", mask, out, "--model", "telea", "--overwrite") == 0
     assert out.read_bytes() != before
     # the mask inverted (black = hole) with --invert gives the same result
     inv = tmp_path / "inv.png"
     cv2.imwrite(str(inv), 255 - cv2.imread(str(mask), cv2.IMREAD_GRAYSCALE))
     out2 = tmp_path / "out2.png"
-    assert (
-        main(
-            [
-                "inpaint",
-                "run",
-                str(images / "im0.png"),
-                "--mask",
-                str(inv),
-                "--invert",
-                "-o",
-                str(out2),
-                "--model",
-                "telea",
-            ]
-        )
-        == 0
-    )
+    assert _run(images / "im0.png", inv, out2, "--invert", "--model", "telea") == 0
     assert out2.read_bytes() == out.read_bytes()
 
 
@@ -321,53 +187,19 @@ def test_run_bad_inputs(images: Path, tmp_path: Path, capsys) -> None:
     mask = _mask_file(tmp_path / "mask.png")
     small = _mask_file(tmp_path / "small.png", 24, 32)
     out = tmp_path / "o.png"
-    img = str(images / "im0.png")
-    assert (
-        main(["inpaint", "run", str(tmp_path / "no.png"), "--mask", str(mask), "-o", str(out)]) == 1
-    )
-    assert main(["inpaint", "run", img, "--mask", str(tmp_path / "no.png"), "-o", str(out)]) == 1
-    assert main(["inpaint", "run", img, "--mask", str(small), "-o", str(out)]) == 1
+    img = images / "im0.png"
+    assert _run(tmp_path / "no.png", mask, out) == 1
+    assert _run(img, tmp_path / "no.png", out) == 1
+    assert _run(img, small, out) == 1
     err = capsys.readouterr().err
     assert "32×24 but the image is 64×48" in err.splitlines()[-1]
-    assert main(["inpaint", "run", img, "--mask", str(small), "--resize-mask", "-o", str(out)]) == 0
+    assert _run(img, small, out, "--resize-mask") == 0
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"garbage")
-    assert (
-        main(["inpaint", "run", str(bad), "--mask", str(mask), "-o", str(tmp_path / "b.png")]) == 1
-    )
+    assert _run(bad, mask, tmp_path / "b.png") == 1
     assert "not a readable image" in capsys.readouterr().err
-    assert (
-        main(
-            [
-                "inpaint",
-                "run",
-                img,
-                "--mask",
-                str(mask),
-                "-o",
-                str(tmp_path / "c.png"),
-                "--model",
-                "lama",
-            ]
-        )
-        == 2
-    )
-    assert (
-        main(
-            [
-                "inpaint",
-                "run",
-                img,
-                "--mask",
-                str(mask),
-                "-o",
-                str(tmp_path / "c.png"),
-                "--strategy",
-                "zoom",
-            ]
-        )
-        == 2
-    )
+    assert _run(img, mask, tmp_path / "c.png", "--model", "lama") == 2
+    assert _run(img, mask, tmp_path / "c.png", "--strategy", "zoom") == 2
     assert not (tmp_path / "c.png").exists() and not (tmp_path / "b.png").exists()
 
 
@@ -377,32 +209,16 @@ def test_run_folder_paired_by_stem(images: Path, tmp_path: Path, capsys) -> None
     for i in range(3):
         _mask_file(masks / f"im{i}_mask.png")
     out = tmp_path / "cleaned"
-    assert main(["inpaint", "run", str(images), "--mask", str(masks), "-o", str(out)]) == 0
+    assert _run(images, masks, out) == 0
     assert sorted(p.name for p in out.iterdir()) == ["im0.png", "im1.png", "im2.png"]
     (masks / "im2_mask.png").unlink()
     out2 = tmp_path / "cleaned2"
-    assert main(["inpaint", "run", str(images), "--mask", str(masks), "-o", str(out2)]) == 1
+    assert _run(images, masks, out2) == 1
     assert "no mask for im2.png" in capsys.readouterr().err and not out2.exists()
     one = _mask_file(tmp_path / "one.png")
-    assert main(["inpaint", "run", str(images), "--mask", str(one), "-o", str(out)]) == 1
+    assert _run(images, one, out) == 1
     assert (
-        main(
-            [
-                "inpaint",
-                "run",
-                str(images),
-                "--mask",
-                str(one),
-                "-o",
-                str(out),
-                "--overwrite",
-                "--strategy",
-                "crop",
-                "--set",
-                "crop.margin=4",
-            ]
-        )
-        == 0
+        _run(images, one, out, "--overwrite", "--strategy", "crop", "--set", "crop.margin=4") == 0
     )
 
 
@@ -418,23 +234,7 @@ def test_run_1024_each_strategy(strategy: str, tmp_path: Path) -> None:
         mask[r : r + 60, c : c + 90] = 255
     cv2.imwrite(str(tmp_path / "m.png"), mask)
     out = tmp_path / "o.png"
-    assert (
-        main(
-            [
-                "inpaint",
-                "run",
-                str(tmp_path / "big.png"),
-                "--mask",
-                str(tmp_path / "m.png"),
-                "-o",
-                str(out),
-                "--model",
-                "telea",
-                "--strategy",
-                strategy,
-            ]
-        )
-        == 0
-    )
+    big, m = tmp_path / "big.png", tmp_path / "m.png"
+    assert _run(big, m, out, "--model", "telea", "--strategy", strategy) == 0
     res = cv2.imread(str(out))
     assert np.array_equal(res[mask == 0], image[mask == 0])

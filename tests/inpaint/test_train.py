@@ -100,39 +100,34 @@ def test_tiny_run_lowers_l1(image_folder: Path, tmp_path: Path) -> None:
     assert inpainter.native_size == 32 and inpainter.network.config.coarse_only
 
 
+# the GAN phase's terms of each generator's recipe, on top of L1
+GAN_TERMS = {
+    "deepgin": ("d", "adv", "perceptual", "style", "tv", "l1"),
+    "mdfb": ("d", "adv", "pd_aux", "pd_main", "tv", "l1", "l1_aux"),
+}
+TINY = {"deepgin": {"ngf": 8}, "mdfb": {"width": 0.0625}}
+
+
 @pytest.mark.slow
+@pytest.mark.parametrize("model", ["deepgin", "mdfb"])
 def test_resume_is_exact_through_the_gan_phase(
-    image_folder: Path, tiny_autoencoder: Path, tmp_path: Path
+    model: str, image_folder: Path, tiny_autoencoder: Path, tmp_path: Path
 ) -> None:
     config = TrainConfig(
-        model="mdfb", size=32, batch_images=1, warmup_epochs=1, gan_epochs=1,
+        model=model, size=32, batch_images=1, warmup_epochs=1, gan_epochs=1,
         steps_per_epoch=2, val_images=0, checkpoint_every=1,
         autoencoder=str(tiny_autoencoder), feature_weights=str(tiny_autoencoder),
     )  # fmt: skip
-    model = {"width": 0.0625}
-    straight = train_inpaint(config, image_folder, tmp_path / "a", model, steps=4)
+    straight = train_inpaint(config, image_folder, tmp_path / "a", TINY[model], steps=4)
     assert straight["phase"] == "gan"
-    for key in ("d", "adv", "pd_aux", "pd_main", "tv", "l1", "l1_aux"):
-        assert key in straight, key
-    train_inpaint(config, image_folder, tmp_path / "b", model, steps=2)
-    resumed = train_inpaint(config, image_folder, tmp_path / "b", model, steps=4, resume=True)
+    for key in GAN_TERMS[model]:
+        assert key in straight and np.isfinite(straight[key]), key
+    train_inpaint(config, image_folder, tmp_path / "b", TINY[model], steps=2)
+    resumed = train_inpaint(config, image_folder, tmp_path / "b", TINY[model], steps=4, resume=True)
     assert resumed["step"] == 4 and resumed["g"] == straight["g"]
     a = torch.load(tmp_path / "a" / "model.pt", weights_only=True)["state_dict"]
     b = torch.load(tmp_path / "b" / "model.pt", weights_only=True)["state_dict"]
     assert all(torch.equal(a[k], b[k]) for k in a)
-
-
-@pytest.mark.slow
-def test_deepgin_gan_phase_terms(
-    image_folder: Path, tiny_autoencoder: Path, tmp_path: Path
-) -> None:
-    config = TrainConfig(
-        model="deepgin", size=32, batch_images=1, warmup_epochs=1, gan_epochs=1,
-        steps_per_epoch=1, val_images=0, feature_weights=str(tiny_autoencoder),
-    )  # fmt: skip
-    summary = train_inpaint(config, image_folder, tmp_path / "run", {"ngf": 8}, steps=2)
-    for key in ("d", "adv", "perceptual", "style", "tv", "l1"):
-        assert key in summary and np.isfinite(summary[key]), key
 
 
 def test_refusals(image_folder: Path, tmp_path: Path) -> None:
@@ -146,6 +141,8 @@ def test_refusals(image_folder: Path, tmp_path: Path) -> None:
         train_inpaint(config, image_folder, tmp_path / "none", {"ngf": 8}, resume=True)
     with pytest.raises(ConfigError, match="multiple of 16"):
         train_inpaint(TrainConfig(size=40), image_folder, tmp_path / "s", {"ngf": 8})
+    with pytest.raises(ConfigError, match="unknown deep inpainter 'lama'"):
+        train_inpaint(TrainConfig(model="lama"), image_folder, tmp_path / "l")
     with pytest.raises(DataError, match="not found"):
         train_inpaint(config, tmp_path / "missing", tmp_path / "m", {"ngf": 8})
 

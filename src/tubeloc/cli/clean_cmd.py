@@ -23,6 +23,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from tubeloc.cli.common import default_of
 from tubeloc.cli.inpaint_cmd import (
     LOSSY_SUFFIXES,
     VIDEO_SUFFIXES,
@@ -51,11 +52,14 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     src.add_argument(
         "--persons", action="store_true", help="person masks from mediapipe (optional extra)"
     )
+    from tubeloc.inpaint.persons import PersonConfig
+
+    threshold, model = (default_of(PersonConfig, k) for k in ("threshold", "model_selection"))
     p.add_argument(
-        "--person-threshold", type=float, default=0.5, help="person probability threshold"
+        "--person-threshold", type=float, default=threshold, help="person probability threshold"
     )
     p.add_argument(
-        "--person-model", type=int, default=0, choices=(0, 1), help="0 general, 1 landscape"
+        "--person-model", type=int, default=model, choices=(0, 1), help="0 general, 1 landscape"
     )
     p.add_argument("--save-masks", action="store_true", help="also write the masks used")
     add_mask_options(p, required=False)

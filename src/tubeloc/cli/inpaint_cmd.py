@@ -22,7 +22,13 @@ import os
 from pathlib import Path
 from typing import Any
 
-from tubeloc.cli.common import split_list
+from tubeloc.cli.common import (
+    checked_overrides,
+    default_of,
+    library_default,
+    show_default,
+    split_list,
+)
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +45,9 @@ def default_data_root() -> Path:
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
+    from tubeloc.inpaint.api import make_inpainter
+    from tubeloc.inpaint.evaluate import EvalConfig
+
     p = sub.add_parser(
         "inpaint",
         help="inpainting: evaluation masks, evaluation, prediction",
@@ -73,9 +82,12 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         help="image folder, or 'test' (the held-out split; 'test:faces' etc. for one group)",
     )
     e.add_argument("--masks", default="rect,freeform,ca", help="kinds and/or mask folders")
-    e.add_argument("--n", type=int, default=100, help="image/mask pairs per kind (default 100)")
-    e.add_argument("--size", type=int, default=256, help="evaluation size in px (default 256)")
-    e.add_argument("--methods", default="telea,ns,biharmonic", help="comma-separated methods")
+    e.add_argument("--n", type=int, **library_default(EvalConfig, "n", "image/mask pairs per kind"))
+    e.add_argument(
+        "--size", type=int, **library_default(EvalConfig, "size", "evaluation size in px")
+    )
+    methods = show_default(default_of(EvalConfig, "methods"))
+    e.add_argument("--methods", default=methods, help="comma-separated methods")
     e.add_argument(
         "--weights",
         action="append",
@@ -83,11 +95,20 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         metavar="NAME=PATH",
         help="weights file of a deep method (repeatable; default: the shipped weights)",
     )
-    e.add_argument("--device", default="cpu", help="torch device of deep methods (default cpu)")
-    e.add_argument("--data-root", type=Path, default=None, help="data folder (default shared)")
-    e.add_argument("--report-rows", type=int, default=4, help="samples per kind in the report")
     e.add_argument(
-        "--strategy", default="auto", help="large-image strategy (auto | direct | subsample | ...)"
+        "--device", **library_default(make_inpainter, "device", "torch device of deep methods")
+    )
+    e.add_argument("--data-root", type=Path, default=None, help="data folder (default shared)")
+    e.add_argument(
+        "--report-rows",
+        type=int,
+        default=default_of(EvalConfig, "report_rows"),
+        help="samples per kind in the report",
+    )
+    e.add_argument(
+        "--strategy",
+        default=default_of(EvalConfig, "strategy"),
+        help="large-image strategy (auto | direct | subsample | ...)",
     )
     e.add_argument("--lpips-weights", default=None, help="LPIPS backbone weights (refused)")
     e.add_argument("--fid-weights", default=None, help="FID Inception weights (refused)")
@@ -113,12 +134,17 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def add_mask_options(p: argparse.ArgumentParser, required: bool) -> None:
     """Mask reading flags shared by ``inpaint run`` and ``clean``."""
+    from tubeloc.inpaint.mask_io import read_mask
+
     g = p.add_argument_group("mask options")
     if required:
         g.add_argument("--mask", type=Path, required=True, metavar="FILE|DIR", help="mask(s)")
     g.add_argument("--invert", action="store_true", help="black = hole (MAT-style masks)")
     g.add_argument(
-        "--threshold", type=float, default=0.5, help="gray level (0..1) above which = white"
+        "--threshold",
+        type=float,
+        default=default_of(read_mask, "threshold"),
+        help="gray level (0..1) above which = white",
     )
     g.add_argument("--dilate", type=int, default=0, metavar="PX", help="grow holes by PX")
     g.add_argument(
@@ -128,18 +154,17 @@ def add_mask_options(p: argparse.ArgumentParser, required: bool) -> None:
 
 def add_model_options(p: argparse.ArgumentParser) -> None:
     """Model flags of ``inpaint run`` and ``clean`` (checked by :func:`check_model_options`)."""
-    from tubeloc.inpaint.generators import GENERATORS
+    from tubeloc.inpaint.api import STRATEGY_NAMES, inpaint, model_names
 
-    models = " | ".join(["telea", "ns", "biharmonic", *GENERATORS.names()])
     g = p.add_argument_group("model options")
-    g.add_argument("--model", default="telea", help=models)
+    g.add_argument("--model", default=default_of(inpaint, "model"), help=" | ".join(model_names()))
     g.add_argument(
         "--strategy",
-        default="auto",
-        help="auto | direct | resize | crop | tile | subsample (large images)",
+        default=default_of(inpaint, "strategy"),
+        help=f"{' | '.join(STRATEGY_NAMES)} (large images)",
     )
     g.add_argument("--weights", type=Path, default=None, help="deep model weights file")
-    g.add_argument("--device", default="cpu", help="torch device of deep models (default cpu)")
+    g.add_argument("--device", **library_default(inpaint, "device", "torch device of deep models"))
 
 
 def check_model_options(args: argparse.Namespace) -> None:
@@ -158,19 +183,6 @@ def _progress(args: argparse.Namespace, items: list[Any], label: str) -> Any:
     from tubeloc.cli.common import progress, want_progress
 
     return progress(items, len(items), label, want_progress(args))
-
-
-def _namespaced(args: argparse.Namespace, allowed: set[str]) -> dict[str, dict[str, Any]]:
-    from tubeloc.cli.common import resolve_overrides
-    from tubeloc.errors import ConfigError
-
-    overrides = resolve_overrides(args)
-    for ns in overrides:
-        if ns not in allowed:
-            raise ConfigError(
-                f"unknown config namespace {ns!r} (valid: {', '.join(sorted(allowed))})"
-            )
-    return overrides
 
 
 def _check_out_dir(out: Path, overwrite: bool) -> None:
@@ -194,7 +206,7 @@ def run_masks(args: argparse.Namespace) -> int:
 
     if args.n < 1 or args.size < 8:
         raise ConfigError(f"need --n >= 1 and --size >= 8, got {args.n}, {args.size}")
-    overrides = _namespaced(args, set(MASKS.names()))
+    overrides = checked_overrides(args, set(MASKS.names()))
     options = overrides.get(args.kind, {})
     if args.kind in OBJECT_KINDS:
         root = args.data_root or default_data_root()
@@ -286,7 +298,7 @@ def run_eval(args: argparse.Namespace) -> int:
     for name in weights:
         if name not in methods:
             raise ConfigError(f"--weights {name}=...: {name} is not among --methods")
-    overrides = _namespaced(args, set(model_names()))
+    overrides = checked_overrides(args, set(model_names()))
     _check_out_dir(args.out, args.overwrite)
     data_root = args.data_root or default_data_root()
     images = resolve_images(args.images, data_root)
@@ -396,7 +408,7 @@ def run_run(args: argparse.Namespace) -> int:
     from tubeloc.inpaint.large import STRATEGIES
 
     check_model_options(args)
-    overrides = _namespaced(args, set(model_names()) | set(STRATEGIES.names()))
+    overrides = checked_overrides(args, set(model_names()) | set(STRATEGIES.names()))
     if args.input.is_dir():
         images = list_images(args.input, recursive=False)
         if not images:

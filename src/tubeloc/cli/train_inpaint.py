@@ -19,12 +19,12 @@ torch is imported only when a command runs.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 from pathlib import Path
 from typing import Any
 
+from tubeloc.cli.common import show_default, with_default
 from tubeloc.errors import ConfigError, DataError
 from tubeloc.inpaint.generators import GENERATORS
 from tubeloc.inpaint.train_config import AutoencoderTrainConfig, TrainConfig
@@ -43,19 +43,16 @@ FLAGS = {
     "threads": "threads",
     "device": "device",
 }
-AUTOENCODER_FLAGS = ("width", "size", "steps", "threads")  # flag = AutoencoderTrainConfig field
+AUTOENCODER_FLAGS = {"width": "width", "size": "size", "steps": "steps", "threads": "threads"}
 
 
-def _default(config_cls: type, key: str) -> str:
-    """``(default V)`` with ``V`` the default of field ``key`` of ``config_cls``."""
-    defaults = {f.name: f.default for f in dataclasses.fields(config_cls)}
-    return f"(default {defaults[key]})"
-
-
-def _per_model(key: str) -> str:
-    """``(default: deepgin 10, mdfb 5)``: field ``key`` of each generator's schedule."""
-    values = [f"{n} {getattr(GENERATORS.entry(n).cls.schedule, key):g}" for n in GENERATORS.names()]
-    return f"(default: {', '.join(values)})"
+def _per_model(text: str, key: str) -> str:
+    """``text (default: deepgin 10, mdfb 5)``: field ``key`` of each generator's schedule."""
+    values = [
+        f"{n} {show_default(getattr(GENERATORS.entry(n).cls.schedule, key))}"
+        for n in GENERATORS.names()
+    ]
+    return f"{text} (default: {', '.join(values)})"
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -74,24 +71,24 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--model", choices=models, required=True, help="network")
     p.add_argument("--data", default="train", help="data root, image folder, or 'train'")
     p.add_argument("--out", "-o", type=Path, help="run folder (required unless --print-params)")
-    p.add_argument("--size", type=int, help=f"training size {_default(TrainConfig, 'size')}")
+    p.add_argument("--size", type=int, help=with_default("training size", TrainConfig, "size"))
     p.add_argument(
         "--batch",
         type=int,
-        help=f"images per step, × 3 masks {_default(TrainConfig, 'batch_images')}",
+        help=with_default("images per step, × 3 masks", TrainConfig, "batch_images"),
     )
     p.add_argument("--steps", type=int, help="stop after this many steps in total")
     p.add_argument("--steps-per-epoch", type=int, help="steps per epoch of the schedule")
     p.add_argument(
-        "--warmup-epochs", type=float, help=f"L1-only epochs {_per_model('warmup_epochs')}"
+        "--warmup-epochs", type=float, help=_per_model("L1-only epochs", "warmup_epochs")
     )
-    p.add_argument("--gan-epochs", type=float, help=f"epochs with D {_per_model('gan_epochs')}")
-    p.add_argument("--lr-g", type=float, help=f"generator lr {_per_model('lr_g')}")
-    p.add_argument("--lr-d", type=float, help=f"discriminator lr {_per_model('lr_d')}")
+    p.add_argument("--gan-epochs", type=float, help=_per_model("epochs with D", "gan_epochs"))
+    p.add_argument("--lr-g", type=float, help=_per_model("generator lr", "lr_g"))
+    p.add_argument("--lr-d", type=float, help=_per_model("discriminator lr", "lr_d"))
     p.add_argument(
-        "--threads", type=int, help=f"torch CPU threads {_default(TrainConfig, 'threads')}"
+        "--threads", type=int, help=with_default("torch CPU threads", TrainConfig, "threads")
     )
-    p.add_argument("--device", help=f"torch device {_default(TrainConfig, 'device')}")
+    p.add_argument("--device", help=with_default("torch device", TrainConfig, "device"))
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--progress", action="store_true", help="progress bar even when not a tty")
     p.add_argument(
@@ -111,10 +108,10 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     a.add_argument("--data", default="train", help="data root, image folder, or 'train'")
     a.add_argument("--out", "-o", type=Path, required=True, help="run folder")
     ae = AutoencoderTrainConfig
-    a.add_argument("--width", type=float, help=f"channel multiplier {_default(ae, 'width')}")
-    a.add_argument("--size", type=int, help=f"training crop size {_default(ae, 'size')}")
-    a.add_argument("--steps", type=int, help=f"optimizer steps {_default(ae, 'steps')}")
-    a.add_argument("--threads", type=int, help=f"torch CPU threads {_default(ae, 'threads')}")
+    a.add_argument("--width", type=float, help=with_default("channel multiplier", ae, "width"))
+    a.add_argument("--size", type=int, help=with_default("training crop size", ae, "size"))
+    a.add_argument("--steps", type=int, help=with_default("optimizer steps", ae, "steps"))
+    a.add_argument("--threads", type=int, help=with_default("torch CPU threads", ae, "threads"))
     a.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     a.add_argument("--progress", action="store_true", help="progress bar even when not a tty")
     a.set_defaults(func=run_autoencoder)
@@ -153,18 +150,31 @@ def data_path(text: str) -> Path:
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
-    from tubeloc.cli.common import resolve_overrides
+    from tubeloc.cli.common import checked_overrides
 
-    overrides = resolve_overrides(args)
-    for ns in overrides:
-        if ns not in NAMESPACES:
-            raise ConfigError(f"unknown config namespace {ns!r} (valid: {', '.join(NAMESPACES)})")
-    return overrides
+    return checked_overrides(args, NAMESPACES)
+
+
+def _train_config(
+    args: argparse.Namespace,
+    overrides: dict[str, dict[str, Any]],
+    config_cls: type,
+    flags: dict[str, str],
+    **fixed: Any,
+) -> Any:
+    """``config_cls`` from ``--set train.*``, the ``flags`` given (flag → field) and ``fixed``;
+    the seed from ``--seed`` unless ``--set train.seed`` gives one."""
+    from tubeloc.config import config_from_dict
+
+    values = {**overrides.get("train", {}), **fixed}
+    for flag, key in flags.items():
+        if getattr(args, flag) is not None:
+            values[key] = getattr(args, flag)
+    values.setdefault("seed", args.seed)
+    return config_from_dict(config_cls, values, where="train")
 
 
 def run_inpaint(args: argparse.Namespace) -> int:
-    from tubeloc.config import config_from_dict
-
     overrides = _overrides(args)
     model_config = dict(overrides.get("model", {}))
     if args.print_params:
@@ -179,15 +189,10 @@ def run_inpaint(args: argparse.Namespace) -> int:
         raise ConfigError("train inpaint: --out is required")
     from tubeloc.inpaint.train import train_inpaint
 
-    values = dict(overrides.get("train", {}))
-    values["model"] = args.model
-    for flag, key in FLAGS.items():
-        if getattr(args, flag) is not None:
-            values[key] = getattr(args, flag)
-    values.setdefault("seed", args.seed)
+    fixed: dict[str, Any] = {"model": args.model}
     if "loss" in overrides:
-        values["loss_weights"] = {k: float(v) for k, v in overrides["loss"].items()}
-    config = config_from_dict(TrainConfig, values, where="train")
+        fixed["loss_weights"] = {k: float(v) for k, v in overrides["loss"].items()}
+    config = _train_config(args, overrides, TrainConfig, FLAGS, **fixed)
     from tubeloc.cli.common import want_progress
 
     summary = train_inpaint(
@@ -205,16 +210,10 @@ def run_inpaint(args: argparse.Namespace) -> int:
 
 
 def run_autoencoder(args: argparse.Namespace) -> int:
-    from tubeloc.config import config_from_dict
     from tubeloc.inpaint.train import train_autoencoder
 
     overrides = _overrides(args)
-    values = dict(overrides.get("train", {}))
-    for flag in AUTOENCODER_FLAGS:
-        if getattr(args, flag) is not None:
-            values[flag] = getattr(args, flag)
-    values.setdefault("seed", args.seed)
-    config = config_from_dict(AutoencoderTrainConfig, values, where="train")
+    config = _train_config(args, overrides, AutoencoderTrainConfig, AUTOENCODER_FLAGS)
     from tubeloc.cli.common import want_progress
 
     summary = train_autoencoder(

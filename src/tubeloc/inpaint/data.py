@@ -37,9 +37,9 @@ import hashlib
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from tubeloc import imageops
 from tubeloc.errors import DataError
 
 __all__ = [
@@ -188,13 +188,7 @@ def read_image(path: str | Path) -> np.ndarray:
     Raises:
         DataError: when the file is missing or not a readable image.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise DataError(f"image {p} not found")
-    bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise DataError(f"image {p} is not a readable image")
-    return np.ascontiguousarray(bgr[:, :, ::-1])
+    return imageops.read_image(path, "color", rgb=True)
 
 
 def load_image(
@@ -221,11 +215,7 @@ def load_image(
             rgb = _center_crop(rgb, height / width)
         elif fit != "resize":
             raise ValueError(f"fit must be 'crop' or 'resize', got {fit!r}")
-        if rgb.shape[:2] != (height, width):
-            shrink = height * width < rgb.shape[0] * rgb.shape[1]
-            rgb = cv2.resize(
-                rgb, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC
-            )
+        rgb = imageops.resize_to(rgb, (width, height), enlarge="cubic")
     return rgb.astype(np.float32) / 255.0
 
 

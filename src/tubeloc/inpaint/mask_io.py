@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tubeloc import imageops
 from tubeloc.errors import DataError
 
 __all__ = [
@@ -83,13 +84,7 @@ def read_mask(path: str | Path, invert: bool = False, threshold: float = 0.5) ->
         DataError: when the file is missing or not a readable image.
     """
     p = Path(path)
-    if not p.is_file():
-        raise DataError(f"mask {p} not found")
-    data = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if data is None:
-        raise DataError(f"mask {p} is not a readable image")
-    if data.ndim == 3 and data.shape[2] in (3, 4):  # BGR(A) → RGB(A); only order matters here
-        data = data[:, :, [2, 1, 0, 3][: data.shape[2]]]
+    data = imageops.read_image(p, "unchanged", rgb=True, what="mask")  # bit depth, alpha kept
     try:
         return as_mask(data, invert=invert, threshold=threshold)
     except ValueError as exc:
@@ -106,8 +101,7 @@ def resize_mask(mask: np.ndarray, height: int, width: int) -> np.ndarray:
     """``mask`` at ``height × width`` by nearest neighbour (stays binary); no copy if equal."""
     if mask.shape == (height, width):
         return mask
-    out = cv2.resize(mask.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST)
-    return out.astype(bool)
+    return imageops.resize_to(mask.astype(np.uint8), (width, height), "nearest").astype(bool)
 
 
 def match_size(

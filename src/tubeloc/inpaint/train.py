@@ -27,7 +27,6 @@ import dataclasses
 import json
 import logging
 import math
-import platform
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -249,18 +248,10 @@ def _save_torch(obj: Any, path: Path) -> None:
 
 
 def _versions() -> dict[str, str]:
-    import torch
+    """The run's provenance record (:func:`tubeloc.provenance.versions` with torch)."""
+    from tubeloc.provenance import versions
 
-    import tubeloc
-    from tubeloc.eval.run import git_hash
-
-    return {
-        "tubeloc": tubeloc.__version__,
-        "git": git_hash() or "unknown",
-        "torch": torch.__version__,
-        "python": platform.python_version(),
-        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
-    }
+    return versions(extra=("torch",))
 
 
 def run_dir_check(out: Path, resume: bool, overwrite: bool) -> None:
@@ -362,7 +353,7 @@ def _plan(config: TrainConfig, n_images: int, steps: int | None) -> _Plan:
 
 def _write_run_config(out: Path, run: _Run, plan: _Plan, n_images: int, data: str | Path) -> None:
     """``out/config.json``: the resolved settings, network config, schedule and versions."""
-    from tubeloc.fsutil import write_text
+    from tubeloc.provenance import write_run_record
 
     resolved = {
         "train": dataclasses.asdict(run.config),
@@ -374,7 +365,7 @@ def _write_run_config(out: Path, run: _Run, plan: _Plan, n_images: int, data: st
         "data": str(data),
         "versions": _versions(),
     }
-    write_text(out / "config.json", json.dumps(resolved, indent=2) + "\n", overwrite=True)
+    write_run_record(out / "config.json", resolved, overwrite=True)
 
 
 def _train_step(
@@ -642,17 +633,15 @@ def train_autoencoder(
         rng.bit_generator.state = state["rng"]
         step = int(state["step"])
     out.mkdir(parents=True, exist_ok=True)
-    from tubeloc.fsutil import write_text
+    from tubeloc.provenance import write_run_record
 
-    write_text(
-        out / "config.json",
-        json.dumps(
-            {"train": dataclasses.asdict(config), "n_train_images": len(image_files),
-             "data": str(data), "versions": _versions()},
-            indent=2,
-        ) + "\n",
-        overwrite=True,
-    )  # fmt: skip
+    record = {
+        "train": dataclasses.asdict(config),
+        "n_train_images": len(image_files),
+        "data": str(data),
+        "versions": _versions(),
+    }
+    write_run_record(out / "config.json", record, overwrite=True)
     big = round(config.size * 1.25 / 8) * 8
     pool = _load_pool(image_files, big, "loading", progress)
     t0 = time.perf_counter()
