@@ -14,7 +14,11 @@ Layout (``inpaint.md``; imports stay light — nothing here imports torch):
 * :mod:`.api` — :func:`~.api.inpaint`, the one-call Python API.
 * :mod:`.evaluate`, :mod:`.report`, :mod:`.objects` — ``tubeloc inpaint eval``, its report, and
   object-shaped evaluation masks.
-* ``nets/``, ``losses``, ``train``, ``deep``, ``export`` — the networks (torch, imported lazily).
+* :mod:`.generators` — the registry ``GENERATORS``: one recipe per deep model (``deepgin``,
+  ``mdfb``) with its config, network builder, losses, discriminator, schedule, native size,
+  default large-image strategy, shipped weights and model card (torch-free).
+* ``nets/``, ``losses``, ``train``, ``deep``, ``export`` — the networks (torch, imported lazily);
+  ``train_config`` — the training settings (light, read by the CLI).
 
 The image convention everywhere: ``float32 (H, W, 3)`` RGB in ``[0, 1]`` (or ``uint8``), masks
 ``bool (H, W)`` with ``True`` = missing / to remove.

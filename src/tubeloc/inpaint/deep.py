@@ -238,7 +238,7 @@ def load_inpainter(
     Raises:
         ConfigError: unknown name. DataError: missing or wrong-architecture weights.
     """
-    recipe = GENERATORS.entry(name)  # ConfigError "unknown deep inpainter ..." listing them
+    entry = GENERATORS.entry(name)  # ConfigError "unknown deep inpainter ..." listing them
     net, data = load_network(name, weights)
     if device != "cpu":
         import torch
@@ -249,7 +249,7 @@ def load_inpainter(
             raise ConfigError(f"device {device!r} unusable: {exc}") from None
         _wrap_device(net, device)
     meta = data.get("meta", {})
-    size = int(meta.get("train_size", recipe.cls.native_size))
+    size = int(meta.get("train_size", entry.cls.native_size))
     path = resolve_weights(name, weights)
     description = f"{name} {path.name} ({meta.get('summary', 'no summary')})"
     logger.info("loaded %s", description)
