@@ -22,7 +22,13 @@ import os
 from pathlib import Path
 from typing import Any
 
-from tubeloc.cli.common import split_list
+from tubeloc.cli.common import (
+    checked_overrides,
+    default_of,
+    library_default,
+    show_default,
+    split_list,
+)
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +45,9 @@ def default_data_root() -> Path:
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
+    from tubeloc.inpaint.api import make_inpainter
+    from tubeloc.inpaint.evaluate import EvalConfig
+
     p = sub.add_parser(
         "inpaint",
         help="inpainting: evaluation masks, evaluation, prediction",
@@ -73,9 +82,12 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         help="image folder, or 'test' (the held-out split; 'test:faces' etc. for one group)",
     )
     e.add_argument("--masks", default="rect,freeform,ca", help="kinds and/or mask folders")
-    e.add_argument("--n", type=int, default=100, help="image/mask pairs per kind (default 100)")
-    e.add_argument("--size", type=int, default=256, help="evaluation size in px (default 256)")
-    e.add_argument("--methods", default="telea,ns,biharmonic", help="comma-separated methods")
+    e.add_argument("--n", type=int, **library_default(EvalConfig, "n", "image/mask pairs per kind"))
+    e.add_argument(
+        "--size", type=int, **library_default(EvalConfig, "size", "evaluation size in px")
+    )
+    methods = show_default(default_of(EvalConfig, "methods"))
+    e.add_argument("--methods", default=methods, help="comma-separated methods")
     e.add_argument(
         "--weights",
         action="append",
@@ -83,11 +95,20 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         metavar="NAME=PATH",
         help="weights file of a deep method (repeatable; default: the shipped weights)",
     )
-    e.add_argument("--device", default="cpu", help="torch device of deep methods (default cpu)")
-    e.add_argument("--data-root", type=Path, default=None, help="data folder (default shared)")
-    e.add_argument("--report-rows", type=int, default=4, help="samples per kind in the report")
     e.add_argument(
-        "--strategy", default="auto", help="large-image strategy (auto | direct | subsample | ...)"
+        "--device", **library_default(make_inpainter, "device", "torch device of deep methods")
+    )
+    e.add_argument("--data-root", type=Path, default=None, help="data folder (default shared)")
+    e.add_argument(
+        "--report-rows",
+        type=int,
+        default=default_of(EvalConfig, "report_rows"),
+        help="samples per kind in the report",
+    )
+    e.add_argument(
+        "--strategy",
+        default=default_of(EvalConfig, "strategy"),
+        help="large-image strategy (auto | direct | subsample | ...)",
     )
     e.add_argument("--lpips-weights", default=None, help="LPIPS backbone weights (refused)")
     e.add_argument("--fid-weights", default=None, help="FID Inception weights (refused)")
@@ -113,12 +134,17 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def add_mask_options(p: argparse.ArgumentParser, required: bool) -> None:
     """Mask reading flags shared by ``inpaint run`` and ``clean``."""
+    from tubeloc.inpaint.mask_io import read_mask
+
     g = p.add_argument_group("mask options")
     if required:
         g.add_argument("--mask", type=Path, required=True, metavar="FILE|DIR", help="mask(s)")
     g.add_argument("--invert", action="store_true", help="black = hole (MAT-style masks)")
     g.add_argument(
-        "--threshold", type=float, default=0.5, help="gray level (0..1) above which = white"
+        "--threshold",
+        type=float,
+        default=default_of(read_mask, "threshold"),
+        help="gray level (0..1) above which = white",
     )
     g.add_argument("--dilate", type=int, default=0, metavar="PX", help="grow holes by PX")
     g.add_argument(
@@ -127,34 +153,36 @@ def add_mask_options(p: argparse.ArgumentParser, required: bool) -> None:
 
 
 def add_model_options(p: argparse.ArgumentParser) -> None:
+    """Model flags of ``inpaint run`` and ``clean`` (checked by :func:`check_model_options`)."""
+    from tubeloc.inpaint.api import STRATEGY_NAMES, inpaint, model_names
+
     g = p.add_argument_group("model options")
-    g.add_argument("--model", default="telea", help="telea | ns | biharmonic | deepgin | mdfb")
+    g.add_argument("--model", default=default_of(inpaint, "model"), help=" | ".join(model_names()))
     g.add_argument(
         "--strategy",
-        default="auto",
-        help="auto | direct | resize | crop | tile | subsample (large images)",
+        default=default_of(inpaint, "strategy"),
+        help=f"{' | '.join(STRATEGY_NAMES)} (large images)",
     )
     g.add_argument("--weights", type=Path, default=None, help="deep model weights file")
-    g.add_argument("--device", default="cpu", help="torch device of deep models (default cpu)")
+    g.add_argument("--device", **library_default(inpaint, "device", "torch device of deep models"))
+
+
+def check_model_options(args: argparse.Namespace) -> None:
+    """``--model`` and ``--strategy`` of :func:`add_model_options`, before any work.
+
+    Raises:
+        ConfigError: an unknown model or strategy, listing the valid ones.
+    """
+    from tubeloc.inpaint.api import check_model, check_strategy
+
+    check_model(args.model, "model")
+    check_strategy(args.strategy)
 
 
 def _progress(args: argparse.Namespace, items: list[Any], label: str) -> Any:
     from tubeloc.cli.common import progress, want_progress
 
     return progress(items, len(items), label, want_progress(args))
-
-
-def _namespaced(args: argparse.Namespace, allowed: set[str]) -> dict[str, dict[str, Any]]:
-    from tubeloc.cli.common import resolve_overrides
-    from tubeloc.errors import ConfigError
-
-    overrides = resolve_overrides(args)
-    for ns in overrides:
-        if ns not in allowed:
-            raise ConfigError(
-                f"unknown config namespace {ns!r} (valid: {', '.join(sorted(allowed))})"
-            )
-    return overrides
 
 
 def _check_out_dir(out: Path, overwrite: bool) -> None:
@@ -178,7 +206,7 @@ def run_masks(args: argparse.Namespace) -> int:
 
     if args.n < 1 or args.size < 8:
         raise ConfigError(f"need --n >= 1 and --size >= 8, got {args.n}, {args.size}")
-    overrides = _namespaced(args, set(MASKS.names()))
+    overrides = checked_overrides(args, set(MASKS.names()))
     options = overrides.get(args.kind, {})
     if args.kind in OBJECT_KINDS:
         root = args.data_root or default_data_root()
@@ -248,7 +276,7 @@ def resolve_images(spec: str, data_root: Path) -> list[Path]:
 def run_eval(args: argparse.Namespace) -> int:
     from tubeloc.errors import ConfigError, DataError
     from tubeloc.fsutil import atomic_dir
-    from tubeloc.inpaint.api import MODELS, STRATEGY_NAMES, make_inpainter
+    from tubeloc.inpaint.api import check_model, check_strategy, make_inpainter, model_names
     from tubeloc.inpaint.evaluate import EvalConfig, evaluate, format_table, resolve_mask_kinds
     from tubeloc.inpaint.metrics import refuse_backbone_metric
 
@@ -262,19 +290,15 @@ def run_eval(args: argparse.Namespace) -> int:
     if not methods:
         raise ConfigError("--methods is empty")
     for name in methods:
-        if name not in MODELS:
-            raise ConfigError(f"unknown method {name!r} (valid: {', '.join(MODELS)})")
+        check_model(name, "method")
     if len(set(methods)) != len(methods):
         raise ConfigError(f"--methods repeats a method: {args.methods}")
-    if args.strategy not in STRATEGY_NAMES:
-        raise ConfigError(
-            f"unknown strategy {args.strategy!r} (valid: {', '.join(STRATEGY_NAMES)})"
-        )
+    check_strategy(args.strategy)
     weights = _parse_weights(args.weights)
     for name in weights:
         if name not in methods:
             raise ConfigError(f"--weights {name}=...: {name} is not among --methods")
-    overrides = _namespaced(args, set(MODELS))
+    overrides = checked_overrides(args, set(model_names()))
     _check_out_dir(args.out, args.overwrite)
     data_root = args.data_root or default_data_root()
     images = resolve_images(args.images, data_root)
@@ -325,6 +349,19 @@ def load_user_mask(path: Path, shape: tuple[int, ...], args: argparse.Namespace)
     return dilate(mask, args.dilate) if args.dilate else mask
 
 
+def masks_by_stem(folder: Path) -> dict[str, Path]:
+    """The mask files of ``folder`` by the image stem they belong to: ``<stem>.*`` or
+    ``<stem>_mask.*`` (the first in sorted order wins)."""
+    from tubeloc.inpaint.data import list_images
+
+    by_stem: dict[str, Path] = {}
+    for p in list_images(folder, recursive=False):
+        by_stem.setdefault(p.stem, p)
+        if p.stem.endswith("_mask"):
+            by_stem.setdefault(p.stem[: -len("_mask")], p)
+    return by_stem
+
+
 def pair_masks(images: list[Path], mask: Path) -> list[Path]:
     """The mask of each image: ``mask`` itself (a file) or ``mask/<stem>.*`` (``<stem>_mask.*``).
 
@@ -332,17 +369,12 @@ def pair_masks(images: list[Path], mask: Path) -> list[Path]:
         DataError: naming the first image without a mask.
     """
     from tubeloc.errors import DataError
-    from tubeloc.inpaint.data import list_images
 
     if mask.is_file():
         return [mask] * len(images)
     if not mask.is_dir():
         raise DataError(f"mask {mask} not found")
-    by_stem: dict[str, Path] = {}
-    for p in list_images(mask, recursive=False):
-        by_stem.setdefault(p.stem, p)
-        if p.stem.endswith("_mask"):
-            by_stem.setdefault(p.stem[: -len("_mask")], p)
+    by_stem = masks_by_stem(mask)
     missing = [p for p in images if p.stem not in by_stem]
     if missing:
         raise DataError(f"no mask for {missing[0].name} in {mask} ({len(missing)} images lack one)")
@@ -371,17 +403,12 @@ def run_run(args: argparse.Namespace) -> int:
 
     from tubeloc.errors import ConfigError, DataError, OutputExistsError
     from tubeloc.fsutil import write_bytes
-    from tubeloc.inpaint.api import MODELS, STRATEGY_NAMES, inpaint, make_inpainter
+    from tubeloc.inpaint.api import inpaint, make_inpainter, model_names
     from tubeloc.inpaint.data import IMAGE_SUFFIXES, list_images, read_image
     from tubeloc.inpaint.large import STRATEGIES
 
-    if args.model not in MODELS:
-        raise ConfigError(f"unknown model {args.model!r} (valid: {', '.join(MODELS)})")
-    if args.strategy not in STRATEGY_NAMES:
-        raise ConfigError(
-            f"unknown strategy {args.strategy!r} (valid: {', '.join(STRATEGY_NAMES)})"
-        )
-    overrides = _namespaced(args, set(MODELS) | set(STRATEGIES.names()))
+    check_model_options(args)
+    overrides = checked_overrides(args, set(model_names()) | set(STRATEGIES.names()))
     if args.input.is_dir():
         images = list_images(args.input, recursive=False)
         if not images:

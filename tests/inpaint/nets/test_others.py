@@ -24,7 +24,7 @@ def test_autoencoder_shapes_names_and_gradients(batch: tuple) -> None:
     assert net(image).shape == image.shape
     taps = net.encoder.taps(image, ("relu1_1", "relu4_2"))
     assert taps["relu1_1"].shape == (2, 8, 64, 64) and taps["relu4_2"].shape == (2, 64, 8, 8)
-    assert float(taps["relu4_2"].min()) >= 0.0
+    assert float(taps["relu4_2"].detach().min()) >= 0.0
     (net(image) - image).abs().mean().backward()
     assert_all_grads(net)
     assert layer_names()[:3] == ["relu1_1", "relu1_2", "relu2_1"] and layer_names()[-1] == "relu4_3"
