@@ -558,16 +558,13 @@ class HogConfig:
     working_size: tuple[int, int] = (640, 480)
     # (width, height) px of a histogram cell; source: 8x8 (§6).
     cell_size: tuple[int, int] = (8, 8)
-    # (width, height) px of a normalization block, tiled without overlap; source: 32x32 = 4x4
-    # cells, so 144 values per block (§6).
+    # (width, height) px of a normalization block, tiled without overlap; source: 32x32 (§6).
     block_size: tuple[int, int] = (32, 32)
     # unsigned orientation bins over 0..180 degrees; source: 9 (§6).
     nbins: int = 9
-    # rings of blocks dropped on every side (the region of interest); source: 1, which keeps
-    # 18x13 = 234 of 20x15 blocks (§6).
+    # rings of blocks dropped on every side (the region of interest); source: 1 (§6).
     roi_margin: int = 1
-    # "opencv" or "numpy" (identical values up to float rounding). Not published; chosen by
-    # measurement: OpenCV computes this layout ~4x faster (5 vs 22 ms per 640x480 frame).
+    # "opencv" or "numpy" (same values); not published, measured: results §8.1.
     backend: Backend = "opencv"
 
     def __post_init__(self) -> None:
@@ -619,17 +616,17 @@ class HogCalcConfig:
     input_size: tuple[int, int] = (160, 120)
     # OpenCV window (width, height); source: 16x32 (deep.md §1, CALC).
     win_size: tuple[int, int] = (16, 32)
-    # block (width, height) and its stride; source: 16x16 and 16x16.
+    # block (width, height); source: 16x16 (deep.md §1).
     block_size: tuple[int, int] = (16, 16)
+    # block stride (width, height); source: 16x16 (deep.md §1).
     block_stride: tuple[int, int] = (16, 16)
     # cell (width, height); source: 8x8.
     cell_size: tuple[int, int] = (8, 8)
     # unsigned orientation bins; source: 2.
     nbins: int = 2
-    # window stride; not stated by the source, which calls compute() with OpenCV's default (the
-    # cell size, 8x8): that is what makes 19 x 12 windows x 16 = 3648 values.
+    # window stride; OpenCV's default (the cell size) the source relies on: results §8.2.
     win_stride: tuple[int, int] = (8, 8)
-    # "opencv" or "numpy"; not published, chosen by measurement (OpenCV ~1.3x faster here).
+    # "opencv" or "numpy" (same values); not published, measured: results §8.2.
     backend: Backend = "opencv"
 
     def __post_init__(self) -> None:

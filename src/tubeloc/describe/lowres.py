@@ -572,10 +572,7 @@ class LowResConfig:
     patch: int = 8
     # query search window s in px at working size; source: 5 px (eq. 3.2-3.3, §9).
     max_shift: int = 5
-    # grid step of the query shifts. Not published (the source searches every pixel); chosen by
-    # measurement: on GardensPoint (single-NN precision, tolerance 2) step 5 (9 shifts) scored
-    # 0.475 / 0.330 (day-day / day-night) against 0.465 / 0.330 for step 1 (121 shifts) and
-    # 0.430 / 0.305 without shifts, at ~1/13 of step 1's query cost.
+    # grid step of the query shifts, px; not published (source: every px), measured: results §8.3.
     shift_step: int = 5
 
     def __post_init__(self) -> None:

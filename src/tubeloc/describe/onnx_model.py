@@ -35,15 +35,15 @@ class OnnxConfig:
 
     # the .onnx file (required; no weights are shipped or downloaded for third-party models).
     path: str = ""
-    # (width, height) the frame is resized to; 224x224 = the usual ImageNet input (a default
-    # for convenience, set it to your model's).
+    # (width, height) the frame is resized to; 224x224, the usual ImageNet input (set your model's).
     input_size: tuple[int, int] = (224, 224)
     # "gray" (1 channel) or "rgb" (3 channels, the luma image repeated).
     channels: Literal["gray", "rgb"] = "rgb"
     # pixel scale before mean/std: 1/255 maps uint8 to [0, 1].
     scale: float = 1.0 / 255.0
-    # per-channel mean and std after scaling (one value = all channels); ImageNet's by default.
+    # per-channel mean after scaling (one value = all channels); ImageNet's by default.
     mean: tuple[float, ...] = (0.485, 0.456, 0.406)
+    # per-channel std after scaling (one value = all channels); ImageNet's by default.
     std: tuple[float, ...] = (0.229, 0.224, 0.225)
     # memory layout of the model input: "nchw" (PyTorch exports) or "nhwc" (TensorFlow).
     layout: Literal["nchw", "nhwc"] = "nchw"

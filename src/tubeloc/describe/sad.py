@@ -43,10 +43,7 @@ class SadConfig:
 
     # Thumbnail (width, height): 64 x 32 in OpenSeqSLAM; 64 x 48 in the source study.
     size: tuple[int, int] = (64, 32)
-    # Resize kernel. OpenSeqSLAM uses Matlab's antialiased lanczos3; "area" is the closest
-    # OpenCV kernel for strong downsampling and matched or beat "linear" (what C++ ports use)
-    # on 6 of 8 nn / causal-SeqSLAM GardensPoint+Corridor cells (e.g. Corridor SeqSLAM 0.505
-    # vs 0.423 at tol 2).
+    # Resize kernel; "area", OpenCV's closest to OpenSeqSLAM's lanczos3 (measured: results §8.4).
     interpolation: Literal["area", "linear", "cubic", "lanczos", "nearest"] = "area"
     # Contrast-limited adaptive histogram equalization (not in OpenSeqSLAM; C++ ports use it).
     clahe: bool = False
@@ -58,10 +55,7 @@ class SadConfig:
     clahe_stage: Literal["small", "full"] = "small"
     # Patch side of the normalization, in thumbnail pixels (OpenSeqSLAM: 8).
     patch: int = 8
-    # Patch normalization: "minmax" = stretch each patch to 0..255 (OpenSeqSLAM mode 0, FMPR);
-    # "zscore" = (p - mean) / std per patch (OpenSeqSLAM's default mode 1); "none" = raw
-    # thumbnail. "minmax" measured best for causal SeqSLAM on GardensPoint day_left->day_right
-    # (0.635 vs 0.600 at tol 2), within 0.03 of "zscore" on the other pairings.
+    # Patch normalization (patch_normalize); "minmax" = OpenSeqSLAM mode 0 (measured: results §8.4).
     patch_norm: PatchNorm = "minmax"
     # zscore only: grey levels per standard deviation in the stored uint8 (128 + scale * z).
     zscore_scale: float = 32.0

@@ -40,15 +40,11 @@ from tubeloc.route.routemap import DescriptorSet
 class NNConfig:
     """Settings of the ``nn`` matcher."""
 
-    # Descriptor it runs on (registered name). "lowres" (FMPR's own, so FMPR vs nn isolates
-    # what the temporal logic adds) matched or beat "sad" and "ldb" on all 4 GardensPoint /
-    # Corridor pairings by precision at full recall, tol 2 (e.g. day_right->night_right 0.33
-    # vs 0.23 / 0.105; benchmarks/seqslam_reference_check.py).
+    # Descriptor it runs on (registered name); "lowres", FMPR's own (measured: results §8.5).
     descriptor: str = "lowres"
     # Confidence: "ratio" (uniqueness against the best outside the window) or "similarity".
     score: Literal["ratio", "similarity"] = "ratio"
-    # Rows around the best excluded from the second-best search (|row - best| <= window // 2);
-    # not published, 10 like SeqSLAM's R_recent.
+    # Rows around the best the second-best search skips (|row - best| <= window // 2); ours, 10.
     ratio_window: int = 10
     # Candidates returned for Recall@K.
     top_k: int = 10

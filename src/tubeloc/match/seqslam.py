@@ -90,27 +90,32 @@ REFERENCE_RUN_ONE_TILE: dict[str, dict[str, object]] = {
 
 @dataclass(frozen=True)
 class SeqSLAMConfig:
-    """Settings of the ``seqslam`` matcher (defaults: OpenSeqSLAM unless noted)."""
+    """Settings of the ``seqslam`` matcher (defaults: OpenSeqSLAM unless noted).
+
+    ``port = True`` reproduces the conventions of public C++ SeqSLAM ports (the peer run of
+    issue 11): an even enhancement window (rows ``i - w/2 .. i + w/2 - 1``), centred windows one
+    frame longer behind than ahead, velocities snapped to whole-row line starts
+    (``v = k / (ds // 2)``), and only full windows and lines that stay inside the reference set
+    scored (every other cell scores 0, so a query near either end of the stream answers the
+    first reference row). Off: our conventions (module docstring), which score partial windows
+    and lines.
+    """
 
     # Descriptor it runs on; SeqSLAM's own patch-normalized thumbnail.
     descriptor: str = "sad"
     # Sequence length in query frames (OpenSeqSLAM ds = 10).
     ds: int = 10
-    # Lowest / highest velocity, reference frames per query frame (OpenSeqSLAM 0.8 / 1.2).
+    # Lowest velocity, reference frames per query frame (OpenSeqSLAM 0.8).
     v_min: float = 0.8
+    # Highest velocity, reference frames per query frame (OpenSeqSLAM 1.2).
     v_max: float = 1.2
     # Velocities tried, linspace(v_min, v_max, n) (OpenSeqSLAM's vskip 0.1 gives 5).
     n_velocities: int = 5
-    # "causal": lines end at the current query (answer now; our default, online).
-    # "centred": lines centred on the answered query (OpenSeqSLAM, offline; lookahead ds // 2).
+    # "causal" (ours: answer now, online) or "centred" (OpenSeqSLAM, offline); module docstring.
     window: Literal["causal", "centred"] = "causal"
     # R_window: references in the contrast-enhancement window, i - w//2 .. i + w//2 (10).
     enhance_window: int = 10
-    # Floor of the local sigma as a fraction of the column's std. Not in OpenSeqSLAM (= 0
-    # there); 1.0 chosen by measurement: without it a window of near-equal distances (inside
-    # the matching basin, or a flat stretch) turns noise into strong z-scores and causal
-    # SeqSLAM fell below single NN on GardensPoint day_left->day_right and Corridor; with it
-    # it beats NN on all four pairings (benchmarks/seqslam_reference_check.py).
+    # Floor of the local sigma, share of the column's std; ours (0 = OpenSeqSLAM), results §8.6.
     sigma_floor: float = 1.0
     # R_recent: rows around the best excluded from the second-best search (OpenSeqSLAM 10).
     unique_window: int = 10
@@ -118,12 +123,7 @@ class SeqSLAMConfig:
     threshold: float | None = None
     # Candidates returned for Recall@K.
     top_k: int = 10
-    # Reproduce the conventions of public C++ SeqSLAM ports (the peer run of issue 11): an even
-    # enhancement window (rows i - w/2 .. i + w/2 - 1), centred windows one frame longer behind
-    # than ahead, velocities snapped to whole-row line starts (v = k / (ds // 2)), and only full
-    # windows and lines that stay inside the reference set scored (every other cell scores 0,
-    # so a query near either end of the stream answers the first reference row). Off: our
-    # conventions (module docstring), which score partial windows and lines.
+    # The C++ ports' conventions (issue 11's peer; class docstring); off = ours, results §8.6.
     port: bool = False
 
     def __post_init__(self) -> None:

@@ -13,7 +13,7 @@ float32 rows (:func:`embed`): ``cosine`` descriptors as they are, ``hamming`` on
 ±1 bits (so ``C = 1 − 2 · hamming``), ``l1`` ones as float. With ``center = "mean"`` (our
 choice, not published) the mean reference descriptor is subtracted before normalizing: without
 it every pair of frames of one route has a cosine near 1 (non-negative features), and ratios of
-two scores rarely fall below the source's thresholds (measured: see :class:`TubingConfig`).
+two scores rarely fall below the source's thresholds (measured: docs/results.md §8.7).
 ``center = "none"`` is the source's plain cosine. ``center = "domain"`` (also ours) centres the
 references on their mean and each query on a running mean of the drive's own queries (started
 at the reference mean with the weight of ``domain_prior`` frames; ``domain_window`` caps the
@@ -109,56 +109,35 @@ STATE_REINITIALIZING = "reinitializing"
 class TubingConfig:
     """Settings of the ``tubing`` matcher (``deep.md`` §3–§4; our additions marked)."""
 
-    # Descriptor it runs on (registered name): the learned CALC-style descriptor, as in the
-    # source (deep.md §1; shipped model "ours"). Any other works (--set tubing.descriptor=lowres;
-    # measured in benchmarks/deep_quality.py).
+    # Descriptor it runs on (registered name); source: the learned CALC-style one (deep.md §1).
     descriptor: str = "calc"
-    # T%: share of the database kept as candidates after an unconfident first query, in
-    # percent; source: 10 (deep.md §3).
+    # T%: percent of the database kept as candidates after an unsure first query; source: 10 (§3).
     top_percent: float = 10.0
     # alpha: rows searched behind a candidate (the vehicle may be slower); source: 5 (§3, §4).
     alpha: int = 5
     # beta: rows searched ahead of a candidate; source: 10 (§3, §4).
     beta: int = 10
-    # W: window (rows) around the best excluded from the second-best search of the ratio
-    # test, |row - best| <= W // 2; source: 3 (§3).
+    # W: rows around the best the ratio test's second best skips (<= W // 2 away); source: 3 (§3).
     window: int = 3
     # th_init: ratio-test threshold of the initialization; source: 0.8 (§3).
     th_init: float = 0.8
     # th_recg: ratio-test threshold of the recognition (tracking); source: 0.75 (§4).
     th_recg: float = 0.75
-    # Direction of the ratio test: "ours" = second-best / best < th (deep.md's reading);
-    # "literal" = best / second-best < th, as the source prints it.
+    # Ratio test: "ours" second / best < th (deep.md's reading), "literal" as the source prints.
     ratio: Literal["ours", "literal"] = "ours"
-    # Fading factor of eq. 3.30-3.31: "ours" = C(q_t, q_a) (query-query, the stated intent);
-    # "literal" = C(q_t, p_a) with p_a the reference the candidate held at frame a.
+    # Fading factor of eq. 3.30-3.31: "ours" C(q_t, q_a) (the stated intent), "literal" C(q_t, p_a).
     fade: Literal["ours", "literal"] = "ours"
-    # Centring before L2-normalizing; not published, our choice by measurement. "none" = the
-    # source's plain cosine; "mean" = subtract the mean reference descriptor from references
-    # and queries; "domain" = the references minus their mean, each query minus a running mean
-    # of the *queries* seen since reset(), so a drive under another condition (night) is centred
-    # on its own appearance, not the map's. benchmarks/deep_quality.py, mean max F1 at tol 5
-    # over its 10 pairings: "mean" vs "none": lowres 0.705 vs 0.577, hog_calc 0.629 vs 0.347;
-    # "domain" vs "mean" (2026-12-15, shipped calc models): calc_ours 0.550 vs 0.451,
-    # calc_warp 0.519 vs 0.482, lowres 0.731 vs 0.705, initialization precision up for all
-    # three (docs/results.md §7.2) -> the default.
+    # Centring before L2-normalizing (module docstring); "none" = source, measured: results §8.7.
     center: Literal["mean", "none", "domain"] = "domain"
-    # center = "domain": the running query mean starts at the reference mean with the weight of
-    # ``domain_prior`` query frames (the first query alone would centre to zero);
-    # ``domain_window`` > 0 caps the weight of the past (an exponential moving average over
-    # about that many frames, for a drive whose condition changes), 0 = the mean over the whole
-    # drive. Not tuned: 10 and 0 were the first values tried. Trade-off: a drive under the
-    # map's own condition that covers part of the route is centred on that part, not on the
-    # whole map ("mean" sees exactly the map's similarities there).
+    # "domain": frames of weight the reference mean starts the query mean with; ours, results §8.7.
     domain_prior: float = 10.0
+    # "domain": > 0 = moving average over ~this many frames, 0 = whole drive; ours, results §8.7.
     domain_window: int = 0
-    # Past query frames whose evidence the tube keeps; not published, chosen by us to bound the
-    # cost per frame (the source's mean tube at initialization: 27.3 frames).
+    # Past query frames the tube keeps; ours, bounds the cost (source's mean tube: 27.3 frames).
     max_tube: int = 100
     # Merge candidates that land on the same reference row (keep the highest WSS); our choice.
     merge: bool = True
-    # Tracking: a fresh candidate on every unoccupied row of the search space each frame (see
-    # the module docstring); our reading of §4. False = only the candidates of the reset.
+    # Tracking: a fresh candidate on every free row of the search space (False: reset's); ours, §4.
     refill: bool = True
     # Match.score: "ratio" = 1 - second/best (clipped to 0..1) or "wss" = the best WSS.
     score: Literal["ratio", "wss"] = "ratio"

@@ -52,6 +52,7 @@ class ProfileConfig:
     """A speed profile (see the module docstring). Speeds are in the caller's units per second;
     relative values are fractions of ``speed``. Defaults chosen to look like city driving."""
 
+    # the profile's kind (module docstring); a constant speed unless a traversal asks otherwise
     kind: Literal["constant", "varying", "stops", "nordland"] = "constant"
     speed: float = 8.0  # mean cruising speed (8 m/s = 29 km/h, city traffic)
     variation: float = 0.3  # relative amplitude of smooth speed changes (varying, stops)

@@ -60,9 +60,9 @@ class TraversalConfig:
     reference; its defaults (day, constant speed, few occluders) suit a reference."""
 
     name: str = "reference"  # folder name and manifest key (letters, digits, _ and -)
-    condition: ConditionConfig = field(default_factory=ConditionConfig)
-    profile: ProfileConfig = field(default_factory=ProfileConfig)
-    occluders: OccluderConfig = field(default_factory=OccluderConfig)
+    condition: ConditionConfig = field(default_factory=ConditionConfig)  # light and weather
+    profile: ProfileConfig = field(default_factory=ProfileConfig)  # speed along the route
+    occluders: OccluderConfig = field(default_factory=OccluderConfig)  # vehicles and pedestrians
     lateral_offset: float = 0.0  # m right of the lane centre (viewpoint change)
     lateral_wander: float = 0.08  # m, slow steering wobble around the offset (over ~60 m)
     yaw_jitter_deg: float = 0.3  # slow heading wobble (over ~20 m); no roll, no pitch
@@ -108,8 +108,8 @@ class SynthConfig:
     geotags: bool = True  # add fake lat,lon columns to metadata.csv
     origin: tuple[float, float] = (45.0, 7.0)  # lat, lon of route position (0, 0)
     seed: int = 0  # dataset seed (world and traversals)
-    world: WorldConfig = field(default_factory=WorldConfig)
-    traversals: tuple[TraversalConfig, ...] = (TraversalConfig(),)
+    world: WorldConfig = field(default_factory=WorldConfig)  # the street (buildings, trees)
+    traversals: tuple[TraversalConfig, ...] = (TraversalConfig(),)  # the first = the reference
 
     def __post_init__(self) -> None:
         if not self.length > 0:

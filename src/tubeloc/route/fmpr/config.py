@@ -17,71 +17,46 @@ class FmprBuildConfig:
     """Settings of FMPR's offline route learning (``fmpr.md`` §2–§6, §9).
 
     The whole-frame descriptor's settings (size, border, patch, shift search) are those of the
-    ``LowResDescriptor`` passed to :func:`build_fmpr_map`, not fields here.
+    ``LowResDescriptor`` passed to :func:`build_fmpr_map`, not fields here. All geometry (motion
+    region, HOG blocks, patches) is at ``working_size``. The measurements behind the defaults
+    that are not the source's: docs/results.md §8.8.
     """
 
-    # (width, height) every frame is resized to; all geometry (motion region, HOG blocks,
-    # patches) is at this size. Source: 640x480 (§9). Both sides must be multiples of 32 (HOG
-    # blocks tile the frame).
+    # (width, height) every frame is resized to, multiples of 32 (HOG blocks); source: 640x480.
     working_size: tuple[int, int] = (640, 480)
-    # Region of the motion-type classification (§1 table, §2): 256x64 in front of the vehicle,
-    # reduced to 64x16, patch 8 (source); its place is not published (see MOTION_REGION).
+    # Motion-type region (§2): source 256x64 -> 64x16, patch 8; its place is ours (MOTION_REGION).
     motion_region: RegionSpec = MOTION_REGION
-    # Shift search of d_i, px at working size (eq. 3.2-3.3 applied to the motion region). Not
-    # published ("small, a few px"). Chosen by measurement (benchmarks/fmpr_offline.py, section
-    # stops: F1 of stop and of not-normal detection on 7 routes with exactly known stops, each
-    # clean and with ±2 px camera shake): ±4 px step 2 (25 shifts) 0.873 mean F1 against 0.814
-    # without a search; ±2 step 1 (25 shifts) 0.874, ±4 step 1 (81 shifts, 5x the cost) 0.875.
+    # Shift search of d_i (eq. 3.2-3.3), ± px at working size; measured: results §8.8.
     motion_max_shift: int = 4
+    # Step of that shift search, px; not published, measured: results §8.8.
     motion_shift_step: int = 2
-    # Tube-smoothing window of d, frames (centred offline, causal online). Not published;
-    # chosen by the same measurement: 1 (no smoothing) beat 3, 5 and 7 on the mean (0.873 vs
-    # 0.825-0.849) and on the worst sequence (our routes have no isolated static-looking frames
-    # while moving, which is what smoothing would help against).
+    # Tube-smoothing window of d, frames (centred offline, causal online); measured: results §8.8.
     motion_window: int = 1
-    # T_stop and T_dead-slow as fractions of a quantile of the sequence's own d (§2: not
-    # published; "e.g. fractions of its median"). Chosen by the same measurement: 0.40 / 0.45.
+    # T_stop as a fraction of a quantile of the sequence's own d (§2); measured: results §8.8.
     stop_fraction: float = 0.4
+    # T_dead-slow as a fraction of that quantile (§2); measured: results §8.8.
     dead_slow_fraction: float = 0.45
-    # The quantile of d those fractions refer to. Chosen by the same measurement: 0.75 (the
-    # median, 0.835 mean F1, fails on routes that stand still half the time or more).
+    # The quantile of d those fractions refer to; measured: results §8.8.
     threshold_quantile: float = 0.75
-    # Lowest value (APD, 0..255) either threshold may take, so exactly repeated frames (d = 0)
-    # are stops even in a sequence that never moves. Our choice: far below any real change.
+    # Lowest value (APD, 0..255) either threshold may take (d = 0 is a stop); ours, results §8.8.
     min_threshold: float = 0.5
-    # Absolute overrides of T_stop / T_dead-slow (APD units); None = derived as above.
+    # Absolute T_stop (APD units); None = derived as above.
     t_stop: float | None = None
+    # Absolute T_dead-slow (APD units); None = derived as above.
     t_dead_slow: float | None = None
-    # Tunnel frames (§2 refinement b): mean luma below this (0..255) -> "tunnel" (no features,
-    # treated like a stop). Not published; our choice: 15, far below any frame of our data sets
-    # (mean luma >= 47 on GardensPoint day/night and the synthetic day/dusk/night routes).
-    # None disables the test.
+    # Tunnel (§2 b, a stop): mean luma below this, 0..255, None = off; ours, results §8.8.
     t_tunnel: float | None = 15.0
-    # Stop frame offset (§2 refinement a, not specified by the source; our reading in
-    # motion.extend_stops): frames after every detected stop that are relabelled stop.
-    # Default 0: our data has no queues behind other vehicles.
+    # Frames after each stop relabelled stop (§2 a; motion.extend_stops); ours, results §8.8.
     stop_offset: int = 0
-    # Frame rate f of eq. 3.5 when the source has no timestamps (frames per second of the
-    # recording; divided by the source's step). From timestamps (median spacing) when known.
-    # Source: 25 fps (§9).
+    # f of eq. 3.5 without timestamps (÷ the source's step; else their spacing); source: 25 (§9).
     fps: float = 25.0
-    # L_expected of eq. 3.5: expected key-frame interval, seconds. Not published; our choice:
-    # 4 s gives a potential key frame every ~7 s of driving and an official one every ~8-15 s
-    # on the synthetic routes (benchmarks/fmpr_offline.py, section keyframes).
+    # L_expected of eq. 3.5: expected key-frame interval, s; not published, results §8.8.
     l_expected: float = 4.0
-    # Reference rows within ±radius of a candidate / key frame are left out of θ_p (§5) and of
-    # the global effectiveness (§6): they show the same place. Our choice (not in the source);
-    # radius chosen by measurement: d_{p,i} reaches 92 % (synthetic demo, 10 fps) and 96 %
-    # (GardensPoint) of its far-away level 10 rows from p, 54 % / 80 % at 1 row.
+    # Rows ± a candidate left out of θ_p (§5) and of E_G (§6) (same place); ours, results §8.8.
     neighbourhood_radius: int = 10
-    # Rows either side of a key frame whose APD to it is "the same place" on this route (its
-    # apd_near, keyframes.apd_scales), stored for per-key-frame SS bounds (eq. 3.21, the
-    # matcher's ss_bounds = "keyframe"). Our addition; 2: d_{p,i} at 1 / 2 rows lies at
-    # ~35-45 / ~47-60 on the synthetic demo street, where queries of the same place under other
-    # light give 47-84.
+    # Rows ± a key frame giving its "same place" APD (apd_near, eq. 3.21); ours, results §8.8.
     ss_near_radius: int = 2
-    # w_b of eq. 3.10: linear from `top` (first RoI block row) to `bottom` (last RoI row). Not
-    # published ("grows towards the bottom rows"); our choice.
+    # w_b of eq. 3.10, linear from the first to the last RoI block row; not published, ours.
     bottom_weight: tuple[float, float] = (0.5, 1.0)
     # Rings of blocks outside the region of interest. Source: 1 (234 of 300 blocks, §6).
     roi_margin: int = 1
@@ -89,21 +64,15 @@ class FmprBuildConfig:
     global_search: int = 2
     # T_cut-off of the effective-block cut (§6). Source: 0.001.
     t_cutoff: float = 0.001
-    # Offline patch shifts, px (±24 in steps of 4 = 169 versions, §6).
+    # Offline patch shifts, ± px; source: 24 (in steps of 4 = 169 versions, §6).
     patch_max_shift: int = 24
+    # Step of the offline patch shifts, px; source: 4 (§6).
     patch_shift_step: int = 4
     # (width, height) of each key frame's stored thumbnail (tubeloc map show); (0, 0) = none.
     thumbnail_size: tuple[int, int] = (160, 120)
-    # Speed knob: the global-effectiveness statistic compares key frames with every
-    # global_stride-th frame only (cell grids are kept for those frames only). Chosen by
-    # measurement (benchmarks/fmpr_offline.py, section stride; synthetic routes at 10 and 25
-    # fps): against stride 1, stride 2 keeps E_G's block ranking (Spearman >= 0.997) and 95 % of
-    # the top-10 E_M blocks at 0.55x the HOG time (total learning 30 s instead of 40 s for 5 000
-    # frames); stride 4: >= 0.983, 88-94 %. Which blocks pass the T_cut-off cut changes more
-    # (Jaccard 0.5-0.6 already at stride 2): the cut reacts to tiny changes of E_M.
+    # Speed knob: E_G compares key frames with every global_stride-th frame only; results §8.8.
     global_stride: int = 2
-    # Frames per batch of the global statistic (~3.5 MB of blocks per frame). Chosen by
-    # measurement: 8 frames ran at 2.6 ms per frame against 3.6 ms for 16 (cache-sized blocks).
+    # Frames per batch of the global statistic (~3.5 MB of blocks each); measured: results §8.8.
     global_batch: int = 8
     # Cell grids beyond this many MB go to memory-mapped files in a temporary folder.
     cell_memory_mb: int = 1024
