@@ -1,9 +1,15 @@
-"""Shared fixtures: fixed-seed RNG, the real-data root (skips when absent)."""
+"""Shared fixtures: fixed-seed RNG, the real-data root (skips when absent), test-only plug-ins."""
 
 from __future__ import annotations
 
+import contextlib
+import importlib.util
 import os
+import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 import pytest
@@ -28,3 +34,26 @@ def data_root() -> Path:
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     return REPO
+
+
+@contextlib.contextmanager
+def _plugin(path: Path, registry: Any, name: str) -> Iterator[ModuleType]:
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses and type hints look their module up there
+    try:
+        spec.loader.exec_module(module)  # its decorator registers ``name``
+        assert name in registry, f"{path.name} did not register {name!r}"
+        yield module
+    finally:
+        registry._entries.pop(name, None)  # the registry has no public unregister; tests only
+        del sys.modules[spec.name]
+
+
+@pytest.fixture(scope="session")
+def plugin() -> Callable[[Path, Any, str], contextlib.AbstractContextManager[ModuleType]]:
+    """``with plugin(path, REGISTRY, name) as module:`` imports a test-only plug-in module (which
+    registers ``name`` in ``REGISTRY``) for the block and unregisters it afterwards, so the other
+    tests see the registry as shipped."""
+    return _plugin

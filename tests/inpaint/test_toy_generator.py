@@ -5,9 +5,7 @@ with no change anywhere in tubeloc."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -29,17 +27,10 @@ TOY = Path(__file__).with_name("toy_generator.py")
 
 
 @pytest.fixture(scope="module")
-def toy() -> Iterator[ModuleType]:
-    """Import the toy module (which registers ``toy``); unregister it afterwards so the other
-    tests see the registry as shipped."""
-    spec = importlib.util.spec_from_file_location("toy_generator", TOY)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses and type hints look their module up there
-    spec.loader.exec_module(module)
-    yield module
-    GENERATORS._entries.pop("toy")  # the registry has no public unregister; tests only
-    del sys.modules[spec.name]
+def toy(plugin) -> Iterator[ModuleType]:
+    """The toy module, imported (it registers ``toy``) for this module's tests only."""
+    with plugin(TOY, GENERATORS, "toy") as module:
+        yield module
 
 
 @pytest.fixture(scope="module")

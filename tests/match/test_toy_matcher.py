@@ -4,9 +4,7 @@ through the registry, ``create_matcher``, the evaluation API, ``tubeloc eval`` a
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -27,17 +25,10 @@ TOY = Path(__file__).with_name("toy_matcher.py")
 
 
 @pytest.fixture(scope="module")
-def toy() -> Iterator[ModuleType]:
-    """Import the toy module (which registers ``toy``); unregister it afterwards so the other
-    tests see the registry as shipped."""
-    spec = importlib.util.spec_from_file_location("toy_matcher", TOY)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses and type hints look their module up there
-    spec.loader.exec_module(module)
-    yield module
-    MATCHERS._entries.pop("toy")  # the registry has no public unregister; tests only
-    del sys.modules[spec.name]
+def toy(plugin) -> Iterator[ModuleType]:
+    """The toy module, imported (it registers ``toy``) for this module's tests only."""
+    with plugin(TOY, MATCHERS, "toy") as module:
+        yield module
 
 
 def _drive(n: int, shift: int = 0, seed: int = 1) -> np.ndarray:
