@@ -156,6 +156,26 @@ def no_io(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
             _seen = None
 
 
+def test_the_io_watch_sees_reads_writes_and_listings(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    np.save(tmp_path / "a.npy", np.zeros(3))
+    cv2.imwrite(str(tmp_path / "a.png"), np.zeros((4, 4), np.uint8))
+    for act in (
+        lambda: (tmp_path / "a.npy").read_bytes(),
+        lambda: (tmp_path / "b.txt").write_text("x"),
+        lambda: list(tmp_path.iterdir()),
+        lambda: np.load(tmp_path / "a.npy"),
+        lambda: cv2.imread(str(tmp_path / "a.png")),
+    ):
+        with pytest.raises(AssertionError, match="I/O in a constructor"):
+            with no_io(monkeypatch):
+                act()
+    with no_io(monkeypatch):  # pure computation and already-imported modules pass
+        importlib.import_module("tubeloc.match.nn")
+        np.zeros(3).sum()
+
+
 # ---- documentation of classes and configs -------------------------------------------------------
 
 
