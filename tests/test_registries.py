@@ -28,6 +28,7 @@ from __future__ import annotations
 import ast
 import contextlib
 import dataclasses
+import functools
 import importlib
 import inspect
 import io
@@ -179,6 +180,7 @@ def test_the_io_watch_sees_reads_writes_and_listings(
 # ---- documentation of classes and configs -------------------------------------------------------
 
 
+@functools.cache
 def _own_field_notes(cls: type) -> dict[str, list[str]]:
     """The comment lines of each field that ``cls``'s own body declares (see module docstring)."""
     try:
