@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
-import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-from tubeloc.inpaint.nets import (  # noqa: E402
+from tubeloc.inpaint.nets import (
     Autoencoder,
     AutoencoderConfig,
     DeepGINDiscriminator,
     DiscriminatorConfig,
     SNPatchGAN,
 )
-from tubeloc.inpaint.nets.autoencoder import layer_names  # noqa: E402
+from tubeloc.inpaint.nets.autoencoder import layer_names
 
-from .conftest import assert_all_grads  # noqa: E402
+from .conftest import assert_all_grads
 
 
 def test_autoencoder_shapes_names_and_gradients(batch: tuple) -> None:
@@ -26,7 +24,7 @@ def test_autoencoder_shapes_names_and_gradients(batch: tuple) -> None:
     assert net(image).shape == image.shape
     taps = net.encoder.taps(image, ("relu1_1", "relu4_2"))
     assert taps["relu1_1"].shape == (2, 8, 64, 64) and taps["relu4_2"].shape == (2, 64, 8, 8)
-    assert float(taps["relu4_2"].min()) >= 0.0
+    assert float(taps["relu4_2"].detach().min()) >= 0.0
     (net(image) - image).abs().mean().backward()
     assert_all_grads(net)
     assert layer_names()[:3] == ["relu1_1", "relu1_2", "relu2_1"] and layer_names()[-1] == "relu4_3"
