@@ -151,6 +151,22 @@ def test_recall_at_100_precision_top_two_correct():
     assert M.pr_curve(reported, worst_first, gt, 0, "C").recall_at_100_precision == 0.0
 
 
+def test_recall_at_precision_99():
+    gt = synchronized(200, 200)
+    reported = np.arange(200)
+    reported[150] = 0  # the 151st best answer is wrong; the 199th too
+    reported[198] = 5
+    scores = np.linspace(1, 0, 200)
+    curve = M.pr_curve(reported, scores, gt, 0, "C")
+    assert curve.recall_at_100_precision == pytest.approx(150 / 200)
+    # 198 kept with one error: 197/198 = 0.995 >= 0.99; all 200 with two: 0.99 exactly
+    assert curve.recall_at_precision(0.99) == pytest.approx(198 / 200)
+    assert curve.recall_at_precision(0.999) == pytest.approx(150 / 200)
+    assert M.evaluate_method(reported, scores, gt, [0])["recall_at_99_precision"]["0"] == (
+        pytest.approx(198 / 200)
+    )
+
+
 def test_auc_of_a_perfect_method_is_one():
     gt = synchronized(37, 37)
     reported, scores = np.arange(37), np.linspace(1, 0, 37)
@@ -199,6 +215,7 @@ def test_evaluate_method_schema(mixed):
         "f1_max",
         "auc",
         "recall_at_100_precision",
+            "recall_at_99_precision",
         "f1_max_retrieval",
         "auc_retrieval",
         "recall_A_at_full",

@@ -127,12 +127,12 @@ def test_report_structure(tmp_path, metrics, images):
     doc = _parse(text)
     assert [r[0] for r in doc.rows] == list(metrics["methods"])
     n_cols = {len(r) for r in doc.rows}
-    # method + 6 metrics x 2 tolerances + R@1/5/10 + 3 timings
-    assert n_cols == {1 + 12 + 3 + 3}
+    # method + 7 metrics x 2 tolerances + R@1/5/10 + 3 timings
+    assert n_cols == {1 + 14 + 3 + 3}
     fmpr = doc.rows[0]
     assert fmpr[1] == f"{metrics['methods']['fmpr']['precision_at_full_recall']['5']:.3f}"
-    assert fmpr[13:16] == ["–", "–", "–"]  # no candidates -> no Recall@K
-    assert doc.rows[2][13] == f"{metrics['methods'][NASTY]['recall_at_k']['1']:.3f}"
+    assert fmpr[15:18] == ["–", "–", "–"]  # no candidates -> no Recall@K
+    assert doc.rows[2][15] == f"{metrics['methods'][NASTY]['recall_at_k']['1']:.3f}"
     header = " ".join(doc.header_text)
     for label in (
         "P@R=1",

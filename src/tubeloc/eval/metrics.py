@@ -65,6 +65,7 @@ TOLERANCE_METRICS: tuple[str, ...] = (
     "f1_max",  # (B)
     "auc",  # (B)
     "recall_at_100_precision",  # (C)
+    "recall_at_99_precision",  # (C): a deployed localizer's operating point (issue 11)
     "f1_max_retrieval",  # (C)
     "auc_retrieval",  # (C)
     "recall_A_at_full",  # extras for reports: recall with every answer kept
@@ -190,6 +191,11 @@ class PRCurve:
         """Largest recall among points of precision exactly 1 (0 if there is none)."""
         perfect = self.precision == 1.0
         return float(np.max(self.recall[perfect])) if perfect.any() else 0.0
+
+    def recall_at_precision(self, precision: float) -> float:
+        """Largest recall among points of precision >= ``precision`` (0 if there is none)."""
+        ok = np.isfinite(self.precision) & (self.precision >= precision - 1e-12)
+        return float(np.max(self.recall[ok])) if ok.any() else 0.0
 
 
 @dataclass(frozen=True)
@@ -436,7 +442,8 @@ def evaluate_method(
 
             precision_at_full_recall {tol: x}   all conventions
             f1_max, auc              {tol: x}   convention (B)
-            recall_at_100_precision, f1_max_retrieval, auc_retrieval {tol: x}   (C)
+            recall_at_100_precision, recall_at_99_precision, f1_max_retrieval,
+            auc_retrieval            {tol: x}   (C)
             recall_A_at_full, recall_B_at_full, recall_C_at_full {tol: x}
             recall_at_k {K: x} at recall_at_k_tolerance (the smallest tolerance),
             recall_at_k_by_tolerance {tol: {K: x}}   (all three None without candidates)
@@ -453,6 +460,7 @@ def evaluate_method(
         out["f1_max"][t] = b.f1_max
         out["auc"][t] = b.auc
         out["recall_at_100_precision"][t] = c.recall_at_100_precision
+        out["recall_at_99_precision"][t] = c.recall_at_precision(0.99)
         out["f1_max_retrieval"][t] = c.f1_max
         out["auc_retrieval"][t] = c.auc
         for conv in CONVENTIONS:

@@ -76,6 +76,7 @@ _TOL_COLUMNS: tuple[tuple[str, str], ...] = (
     ("f1_max", "F1max (B)"),
     ("auc", "AUC (B)"),
     ("recall_at_100_precision", "R@100P (C)"),
+    ("recall_at_99_precision", "R@P0.99 (C)"),
     ("f1_max_retrieval", "F1max (C)"),
     ("auc_retrieval", "AUC (C)"),
 )

@@ -720,7 +720,7 @@ def print_table(metrics: Mapping[str, Any], file: Any = None) -> None:
         ["method"]
         + [f"P@R=1 t{t}" for t in tols]
         + [f"F1max t{t}" for t in tols]
-        + [f"R@100P t{tols[0]}", "R@1", "ms/frame"]
+        + [f"R@100P t{tols[0]}", f"R@P.99 t{tols[0]}", "R@1", "ms/frame"]
     )
     rows = []
     for name, m in metrics["methods"].items():
@@ -731,6 +731,7 @@ def print_table(metrics: Mapping[str, Any], file: Any = None) -> None:
             + [_cell(m, "precision_at_full_recall", t) for t in tols]
             + [_cell(m, "f1_max", t) for t in tols]
             + [_cell(m, "recall_at_100_precision", tols[0])]
+            + [_cell(m, "recall_at_99_precision", tols[0])]
             + ["-" if r1 is None else f"{r1:.3f}", "-" if ms is None else f"{ms:.2f}"]
         )
     widths = [max(len(str(x)) for x in col) for col in zip(head, *rows, strict=False)]
