@@ -46,12 +46,15 @@ def test_version_and_help(capsys) -> None:
     assert main([]) == 2
 
 
+PLAIN = ["--methods", "nn,seqslam,ablem"]  # a plain map of the baselines' descriptors
+
+
 def test_map_build_info_and_no_overwrite(traversals, tmp_path, capsys) -> None:
     ref, _ = traversals
     out = tmp_path / "route.tlmap"
-    assert main(["map", "build", str(ref), "-o", str(out), "-q"]) == 0
+    assert main(["map", "build", str(ref), "-o", str(out), "-q", *PLAIN]) == 0
     built = json.loads(capsys.readouterr().out)
-    assert built["frames"] == 40
+    assert built["frames"] == 40 and built["method"] == "descriptors"
     route = RouteMap.load(out)
     assert {d.name for d in route.descriptor_sets.values()} >= {"ldb"}
     assert main(["map", "info", str(out)]) == 0
@@ -61,15 +64,25 @@ def test_map_build_info_and_no_overwrite(traversals, tmp_path, capsys) -> None:
     assert main(["map", "build", str(ref), "-o", str(out), "-q"]) == 1
     assert "--overwrite" in capsys.readouterr().err
     assert out.read_bytes() == before
+    # without --method(s): the map the recommended method (fmpr) needs
+    default = tmp_path / "default.tlmap"
+    assert main(["map", "build", str(ref), "-o", str(default), "-q"]) == 0
+    assert json.loads(capsys.readouterr().out)["method"] == "fmpr"
+    assert RouteMap.load(default).meta["builder"] == "fmpr"
+    assert main(["map", "build", str(ref), "-o", str(tmp_path / "x.tlmap"),
+                 "--methods", "fmpr,nn"]) == 2  # fmt: skip
+    assert "need different route maps" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("method", ["nn", "seqslam", "ablem"])
+@pytest.mark.parametrize("method", ["nn", "seqslam", "ablem", None])
 def test_localize_streams_json_lines(traversals, tmp_path, capsys, method) -> None:
     ref, qry = traversals
     out = tmp_path / "route.tlmap"
-    assert main(["map", "build", str(ref), "-o", str(out), "-q"]) == 0
+    build = [] if method is None else PLAIN  # None: the defaults (the recommended fmpr)
+    assert main(["map", "build", str(ref), "-o", str(out), "-q", *build]) == 0
     capsys.readouterr()
-    assert main(["localize", str(out), str(qry), "--method", method, "-q"]) == 0
+    chosen = [] if method is None else ["--method", method]
+    assert main(["localize", str(out), str(qry), *chosen, "-q"]) == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     assert len(lines) == 40
     assert set(lines[0]) >= {"query", "reference", "score", "state", "ms"}
@@ -81,26 +94,30 @@ def test_localize_streams_json_lines(traversals, tmp_path, capsys, method) -> No
 def test_localize_out_file_and_csv(traversals, tmp_path, capsys) -> None:
     ref, qry = traversals
     route = tmp_path / "route.tlmap"
-    main(["map", "build", str(ref), "-o", str(route), "-q"])
+    main(["map", "build", str(ref), "-o", str(route), "-q", *PLAIN])
     res = tmp_path / "res.csv"
-    assert main(["localize", str(route), str(qry), "--format", "csv", "--out", str(res), "-q"]) == 0
+    nn = ["--method", "nn"]
+    assert main(["localize", str(route), str(qry), *nn, "--format", "csv", "--out", str(res),
+                 "-q"]) == 0  # fmt: skip
     rows = res.read_text().splitlines()
     assert rows[0].startswith("query,name,reference") and len(rows) == 41
-    assert main(["localize", str(route), str(qry), "--out", str(res), "-q"]) == 1  # exists
+    assert main(["localize", str(route), str(qry), *nn, "--out", str(res), "-q"]) == 1  # exists
 
 
 def test_usage_errors_exit_2(traversals, tmp_path, capsys) -> None:
     ref, qry = traversals
     route = tmp_path / "route.tlmap"
-    main(["map", "build", str(ref), "-o", str(route), "-q"])
+    main(["map", "build", str(ref), "-o", str(route), "-q", *PLAIN])
     capsys.readouterr()
     assert main(["localize", str(route), str(qry), "--method", "nope"]) == 2
     err = capsys.readouterr().err
     assert "unknown matcher 'nope'" in err and "seqslam" in err and "Traceback" not in err
-    assert main(["localize", str(route), str(qry), "--set", "nn.bogus=1"]) == 2
+    assert main(["localize", str(route), str(qry), "--method", "nn", "--set", "nn.bogus=1"]) == 2
     assert "unknown config key nn.bogus" in capsys.readouterr().err
     assert main(["localize", str(route), str(qry), "--set", "nosuch.key=1"]) == 2
     assert main(["eval", "--methods", "nn", "--out", str(tmp_path / "x")]) == 2
+    assert main(["localize", str(route), str(qry), "--method", "nn",
+                 "--min-confidence", "1.5"]) == 2  # fmt: skip
 
 
 def test_runtime_errors_exit_1(tmp_path, capsys) -> None:
@@ -149,6 +166,7 @@ def test_eval_writes_metrics_and_report(traversals, tmp_path, capsys) -> None:
             "f1_max",
             "auc",
             "recall_at_100_precision",
+            "recall_at_99_precision",
             "f1_max_retrieval",
             "auc_retrieval",
         ):
@@ -214,7 +232,7 @@ def test_localize_pipe_streams_before_end(traversals, tmp_path) -> None:
     """`tubeloc localize ... | head -3` gets its lines before the route is processed."""
     ref, qry = traversals
     route = tmp_path / "route.tlmap"
-    main(["map", "build", str(ref), "-o", str(route), "-q"])
+    main(["map", "build", str(ref), "-o", str(route), "-q", *PLAIN])
     proc = subprocess.Popen(
         [sys.executable, "-m", "tubeloc", "localize", str(route), str(qry), "--method", "nn"],
         stdout=subprocess.PIPE,

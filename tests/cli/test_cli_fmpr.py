@@ -84,6 +84,7 @@ def test_fmpr_map_build_show_localize(street, tmp_path, capsys) -> None:
         "tunnel",
         "lost",
         "relocalized",
+        "unknown",  # confidence below the default --min-confidence
     } | {f"keyframe:{k.id}" for k in model.keyframes}
     # a start index outside the map is a usage error naming the problem
     assert (
@@ -104,7 +105,7 @@ def test_fmpr_map_build_show_localize(street, tmp_path, capsys) -> None:
     assert "99999" in capsys.readouterr().err
     # a plain map is refused by fmpr with a clear message
     plain = tmp_path / "plain.tlmap"
-    assert main(["map", "build", str(ref), "-o", str(plain), "-q"]) == 0
+    assert main(["map", "build", str(ref), "-o", str(plain), "-q", "--methods", "nn"]) == 0
     capsys.readouterr()
     assert (
         main(["localize", str(plain), str(street.parent / "night_stops"), "--method", "fmpr", "-q"])

@@ -328,7 +328,8 @@ def test_exact_repeats_are_held_as_stops(refs: np.ndarray, route: RouteMap) -> N
     assert all(s in ("stopped", "dead_slow") for s in states[22:35])  # inside the stop
     assert states[0] == "start" and states[-1] == "tracking"
     held = out[25]
-    assert (held.ref_index, held.score) == (out[19].ref_index, out[19].score)  # repeated
+    last = next(a for a in reversed(out[:25]) if a.state not in ("stopped", "dead_slow"))
+    assert (held.ref_index, held.score) == (last.ref_index, last.score)  # repeated
 
 
 def test_spec_motion_rule_stalls_on_repeats_that_ours_holds(refs: np.ndarray) -> None:
@@ -396,9 +397,9 @@ def test_keyframe_recognition_resets_drift(refs: np.ndarray) -> None:
     kf = keyframe(refs, 35, 0, [(1, 1, 2, 3), (2, 2, 3, 4)])
     route = make_map(refs, [kf])
     truth, shown = drift_query(refs)
-    common = dict(adaptive_zeta=False, zeta=3, relocalize=False, keyframe_radius=None,
-                  keyframe_skip=100, ss_lower=10.0, ss_upper=60.0, peak_lookahead=1,
-                  trace=True)  # fmt: skip
+    common = dict(tracker="tube", adaptive_zeta=False, zeta=3, relocalize=False,
+                  keyframe_radius=None, keyframe_skip=100, ss_lower=10.0, ss_upper=60.0,
+                  peak_lookahead=1, trace=True)  # fmt: skip
     with_kf = matcher(**common)
     got = reported(run(with_kf, route, refs[shown]))
     without = reported(run(matcher("fmpr_nokf", **common), route, refs[shown]))
@@ -431,18 +432,19 @@ def test_fixed_ss_bounds_saturate_below_their_scale(refs: np.ndarray) -> None:
     source, without our verification); the verification rejects that early peak; bounds on the
     data's scale recognize it where it is."""
     route = make_map(refs, [keyframe(refs, 20, 0, [(1, 1, 2, 2)])])
-    source = matcher(trace=True, relocalize=False, keyframe_verify=False, keyframe_reset="keyframe")
+    source = matcher(tracker="tube", trace=True, relocalize=False, keyframe_verify=False,
+                     keyframe_reset="keyframe")  # fmt: skip
     out = run(source, route, refs[:30])
     assert source.trace[0]["keyframes"][0]["ss"] == 1.0
     assert [t["state"] for t in source.trace].index("keyframe:0") < 10  # early: wrong
     assert not np.array_equal(reported(out), np.arange(30))  # and the track jumps to row 20
-    verified = matcher(trace=True, relocalize=False)
+    verified = matcher(tracker="tube", trace=True, relocalize=False)
     out = run(verified, route, refs[:30])
     checked = [t["keyframes"][0] for t in verified.trace if "verified" in t["keyframes"].get(0, {})]
     assert checked and not checked[0]["verified"]
     assert "keyframe:0" not in [t["state"] for t in verified.trace[:20]]
     assert np.array_equal(reported(out), np.arange(30))
-    scaled = matcher(trace=True, relocalize=False, ss_lower=10.0, ss_upper=60.0)
+    scaled = matcher(tracker="tube", trace=True, relocalize=False, ss_lower=10.0, ss_upper=60.0)
     out = run(scaled, route, refs[:30])
     assert [t["state"] for t in scaled.trace].index("keyframe:0") == 23  # peak 20, +3 frames
     assert np.array_equal(reported(out), np.arange(30))
@@ -488,15 +490,23 @@ def test_drift_reset_with_verification_variants(refs: np.ndarray, tube: str, fra
     assert np.array_equal(got[37:], truth[37:])
 
 
-def test_relocalization_recovers_from_a_wrong_start(refs: np.ndarray, route: RouteMap) -> None:
+@pytest.mark.parametrize("tracker", ["tube", "belief"])
+def test_relocalization_recovers_from_a_wrong_start(
+    refs: np.ndarray, route: RouteMap, tracker: str
+) -> None:
+    """The tube: the lost-track test, then the sequence search jumps; the belief: the evidence
+    falls below chance, the sequence search seeds a challenger and it wins."""
     truth = np.arange(40)  # the journey never comes near the (wrong) start row 50
-    on = matcher(start_index=50, trace=True)
+    on = matcher(tracker=tracker, start_index=50, trace=True)
     got = reported(run(on, route, refs[truth]))
-    off = reported(run(matcher(start_index=50, relocalize=False), route, refs[truth]))
+    off = reported(
+        run(matcher(tracker=tracker, start_index=50, relocalize=False), route, refs[truth])
+    )
     jump = next(t["query"] for t in on.trace if t["state"] == "relocalized")
     assert jump <= 20  # lost_window (10) matched frames to notice, then the search
     assert np.array_equal(got[jump:], truth[jump:])
-    assert np.mean(off[jump:30] == truth[jump:30]) < 0.2  # a random walk (found it at ~31)
+    if tracker == "tube":  # without the search the tube random-walks (found it at ~31); the
+        assert np.mean(off[jump:30] == truth[jump:30]) < 0.2  # belief's band reaches it
 
 
 def test_unknown_start(refs: np.ndarray, route: RouteMap) -> None:
@@ -544,8 +554,9 @@ def test_map_with_other_descriptor_settings(route: RouteMap) -> None:
     other = create_matcher("fmpr", {"lowres": {**LOWRES, "max_shift": 0}})
     with pytest.raises(ConfigError, match="descriptor"):
         other.reset(route)
-    with pytest.raises(ConfigError, match="lowres"):
-        create_matcher("fmpr", {"fmpr": {"descriptor": "sad"}})
+    on_sad = create_matcher("fmpr", {"fmpr": {"descriptor": "sad"}})  # any descriptor tracks
+    with pytest.raises(ConfigError, match="descriptor"):
+        on_sad.reset(route)  # on the map built for it (default lowres + sad), not on this one
 
 
 @pytest.mark.parametrize("start", [-1, 60, 1000])

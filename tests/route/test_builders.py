@@ -161,5 +161,5 @@ def test_map_build_with_a_new_builder(toy_builder: None, tmp_path, monkeypatch, 
     printed = json.loads(capsys.readouterr().out)
     assert printed["method"] == "every_other" and printed["frames"] == 3
     assert RouteMap.load(out).frames.frame_index.tolist() == [0, 4, 8]
-    assert main([*argv, "--overwrite"]) == 2  # nn, seqslam, ablem: none uses that map
-    assert "none of --methods nn,seqslam,ablem uses that route map" in capsys.readouterr().err
+    assert main([*argv, "--overwrite"]) == 2  # the default fmpr does not use that map
+    assert "none of --methods fmpr uses that route map" in capsys.readouterr().err

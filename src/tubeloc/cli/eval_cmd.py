@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from tubeloc.cli.common import add_source_options, default_of, show_default, split_list
+from tubeloc.match import RECOMMENDED
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -42,7 +43,12 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     src.add_argument("--query", help="query traversal (folder or video)")
     src.add_argument("--gt", help="synchronized | none | FILE (.csv, .json, .npy, .bmp)")
     src.add_argument("--gt-kind", default="auto", choices=("auto", *FORMATS))
-    p.add_argument("--methods", default="nn,seqslam,ablem", help="comma-separated matchers")
+    p.add_argument(
+        "--methods",
+        default=RECOMMENDED,
+        help=f"comma-separated matchers (default {RECOMMENDED}, the recommended one; the peers: "
+        "nn,seqslam,seqslam_peer,ablem,tubing)",
+    )
     p.add_argument(
         "--tolerance",
         default=show_default(default_of(evaluate, "tolerances")),

@@ -1,4 +1,10 @@
-"""``tubeloc localize ROUTE QUERY --method M``: one JSON line per query frame, as computed."""
+"""``tubeloc localize ROUTE QUERY [--method M]``: one JSON line per query frame, as computed.
+
+Without ``--method`` the recommended matcher runs (:data:`tubeloc.match.RECOMMENDED`). An
+answer whose confidence is below ``--min-confidence`` (default: the matcher's own
+``min_confidence``; FMPR's score is a calibrated probability) is reported as state
+``unknown`` with reference ``null``: the frame is not placed on the map.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +17,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from tubeloc.cli.common import add_source_options, with_default
+from tubeloc.match import RECOMMENDED, default_min_confidence
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -25,7 +32,20 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     p.add_argument("route", type=Path, help="route map (.tlmap) from 'tubeloc map build'")
     p.add_argument("query", help="video file or image folder of the query traversal")
-    p.add_argument("--method", default="nn", help="matcher (see 'tubeloc list'; default nn)")
+    p.add_argument(
+        "--method",
+        default=RECOMMENDED,
+        help=f"matcher (see 'tubeloc list'; default {RECOMMENDED}, the recommended one)",
+    )
+    p.add_argument(
+        "--min-confidence",
+        type=float,
+        default=None,
+        metavar="P",
+        help="report an answer whose confidence is below P as state 'unknown' (reference null); "
+        "default: the method's own min_confidence setting (fmpr: 0.5 of its calibrated "
+        "probability; methods whose score is not a probability: 0 = every answer kept)",
+    )
     p.add_argument("--out", type=Path, default=None, help="write results here instead of stdout")
     p.add_argument("--format", choices=("jsonl", "csv"), default="jsonl", help="output format")
     p.add_argument(
@@ -83,21 +103,29 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         check_writable(args.out, args.overwrite)
     matcher = create_matcher(args.method, overrides)
+    floor = args.min_confidence
+    if floor is None:
+        floor = default_min_confidence(matcher.config)
+    elif not (0.0 <= floor <= 1.0):  # also refuses NaN
+        from tubeloc.errors import ConfigError
+
+        raise ConfigError(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
     route = RouteMap.load(args.route)
     source = open_source(args.query, source_options(args))
     row_of = route.frames.row_of()
 
     def emit(stream: IO[str], m: Any, meta: tuple[int, str], ms: float) -> None:
         q_index, q_name = meta
+        unknown = floor > 0 and m.ref_index >= 0 and not float(m.score) >= floor
         rec: dict[str, Any] = {
             "query": q_index,
             "name": q_name,
-            "reference": m.ref_index,
+            "reference": None if unknown else m.ref_index,
             "score": _clean(float(m.score)),
-            "state": m.state,
+            "state": "unknown" if unknown else m.state,
             "ms": round(ms, 3),
         }
-        row = row_of.get(m.ref_index)
+        row = None if unknown else row_of.get(m.ref_index)
         if row is not None:
             rec["ref_timestamp"] = _clean(float(route.frames.timestamp[row]))
             rec["ref_lat"] = _clean(float(route.frames.lat[row]))

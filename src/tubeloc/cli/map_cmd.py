@@ -9,8 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from tubeloc.cli.common import add_source_options, split_list
+from tubeloc.match import RECOMMENDED
 
-DEFAULT_METHODS = "nn,seqslam,ablem"
+DEFAULT_METHODS = RECOMMENDED
 
 
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -39,10 +40,10 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     b.add_argument(
         "--method",
         choices=BUILDERS.names(),
-        default="descriptors",
-        help="descriptors: describe every frame (nn, seqslam, ablem); fmpr: FMPR's offline route "
-        "learning (motion types, reference and key frames, HOG patches; settings: --set "
-        "fmpr_build.KEY=VALUE)",
+        default=None,
+        help="the route-map builder (default: the one the --methods need). descriptors: describe "
+        "every frame (nn, seqslam, ablem, tubing); fmpr: FMPR's offline route learning (motion "
+        "types, reference and key frames, HOG patches; settings: --set fmpr_build.KEY=VALUE)",
     )
     add_source_options(b)
     b.set_defaults(func=run_build)
@@ -97,25 +98,17 @@ def run_build(args: argparse.Namespace) -> int:
     overrides = checked_overrides(args)
     check_writable(args.out, args.overwrite)  # fail before the work, not after
     source = open_source(args.source, source_options(args))
+    method = args.method or _builder_for(split_list(args.methods), overrides)
     bar = Progress(
-        len(source), "learning" if args.method == "fmpr" else "describing", want_progress(args)
+        len(source), "learning" if method == "fmpr" else "describing", want_progress(args)
     )
-    if args.method == "fmpr":
-        from tubeloc.describe import DESCRIPTORS
-        from tubeloc.route.builders import fmpr_build_config
-        from tubeloc.route.fmpr import build_fmpr_map
-
-        if args.descriptor and split_list(args.descriptor) != ["lowres"]:
-            raise ConfigError("--method fmpr stores the lowres descriptor only")
-        descs = [DESCRIPTORS.create("lowres", **overrides.get("lowres", {}))]
-        route = build_fmpr_map(
-            source, fmpr_build_config(overrides), lowres=descs[0], on_frame=lambda _f: bar.update()
-        )
-        route.meta.setdefault("build_config", {}).update(
-            {"overrides": overrides, "source": str(args.source)}
-        )
-    elif args.method != "descriptors":
-        route, descs = _build_with(args.method, source, args, overrides, bar)
+    if method != "descriptors":
+        if args.descriptor:
+            raise ConfigError(
+                f"--descriptor applies to the plain map only; the {method} map stores what its "
+                f"--methods need (e.g. --set fmpr.descriptor=NAME)"
+            )
+        route, descs = _build_with(method, source, args, overrides, bar)
     else:
         descs = descriptors_for(
             split_list(args.methods),
@@ -141,7 +134,7 @@ def run_build(args: argparse.Namespace) -> int:
                 "route_map": str(args.out),
                 "frames": route.n_frames,
                 "descriptors": [d.name for d in descs],
-                "method": args.method,
+                "method": method,
                 "keyframes": len(route.keyframes),
                 "bytes": size,
                 "skipped_frames": len(source.skipped),
@@ -149,6 +142,23 @@ def run_build(args: argparse.Namespace) -> int:
         )
     )
     return 0
+
+
+def _builder_for(methods: list[str], overrides: dict[str, Any]) -> str:
+    """The one route-map builder the matchers need (a ConfigError when they need several)."""
+    from tubeloc.errors import ConfigError
+    from tubeloc.match import create_matcher
+    from tubeloc.route.builders import builder_of
+
+    need = {m: builder_of(create_matcher(m, overrides)) for m in methods}
+    kinds = sorted(set(need.values()))
+    if len(kinds) > 1:
+        raise ConfigError(
+            "--methods need different route maps ("
+            + ", ".join(f"{m}: {b}" for m, b in need.items())
+            + "); build one map per kind (--method NAME) or give --method"
+        )
+    return kinds[0] if kinds else "descriptors"
 
 
 def _build_with(

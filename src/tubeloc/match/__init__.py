@@ -16,12 +16,25 @@ from tubeloc.registry import Registry
 
 MATCHERS: Registry[Any] = Registry("matcher")
 
+#: The recommended matcher: what ``tubeloc localize``, ``tubeloc eval`` and ``tubeloc map build``
+#: use without ``--method(s)`` (the measurements behind it: README "Which method when",
+#: docs/results.md §8).
+RECOMMENDED = "fmpr"
+
 # Built-in matchers register themselves on import (explicit list, no scanning).
 from tubeloc.match import ablem as _ablem  # noqa: E402,F401
 from tubeloc.match import fmpr as _fmpr  # noqa: E402,F401
 from tubeloc.match import nn as _nn  # noqa: E402,F401
 from tubeloc.match import seqslam as _seqslam  # noqa: E402,F401
 from tubeloc.match import tubing as _tubing  # noqa: E402,F401
+
+
+def default_min_confidence(config: Any) -> float:
+    """The confidence below which a matcher's answer counts as "unknown" by default: its
+    config's ``min_confidence`` when its score is a probability, else 0 (keep every answer)."""
+    value = getattr(config, "min_confidence", None)
+    probability = getattr(config, "score", "belief") == "belief"
+    return float(value) if value is not None and probability else 0.0
 
 
 def create_matcher(name: str, overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Any:
@@ -42,10 +55,12 @@ def create_matcher(name: str, overrides: Mapping[str, Mapping[str, Any]] | None 
 
 __all__ = [
     "MATCHERS",
+    "RECOMMENDED",
     "Match",
     "Matcher",
     "MatcherBase",
     "create_matcher",
+    "default_min_confidence",
     "match_all",
     "run_matcher",
     "top_k",

@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from tubeloc.describe.base import l1_distances
@@ -76,6 +78,7 @@ def sequence_scores(
     references: np.ndarray,
     velocities: np.ndarray,
     half_window: int = 5,
+    distances: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Low-resolution sequence search over the whole map (our re-localization).
 
@@ -91,6 +94,8 @@ def sequence_scores(
         references: ``(n_ref, d) uint8`` pooled reference descriptors.
         velocities: ``(n_v,)`` reference rows per matched query frame.
         half_window: half-width of the enhancement window (rows).
+        distances: ``(query, references) -> (K, n_ref)`` distances; default APD
+            (:func:`tubeloc.describe.base.l1_distances` of uint8 descriptors).
 
     Returns:
         ``scores (n_ref,) float32`` (best line per end row), ``line (n_ref,) int64`` (index of
@@ -98,7 +103,7 @@ def sequence_scores(
     """
     n_q = query.shape[0]
     n_ref = references.shape[0]
-    dist = l1_distances(query, references)
+    dist = l1_distances(query, references) if distances is None else distances(query, references)
     offsets = line_offsets(n_q, n_q - 1, np.asarray(velocities, np.float64))
     pad = int(-offsets.min()) if offsets.size else 0
     enhanced = np.zeros((n_q, n_ref + pad), np.float32)

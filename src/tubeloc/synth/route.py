@@ -256,14 +256,25 @@ def _seasons() -> SynthConfig:
     """A long constant-speed drive by summer day and again in winter, for tiny frames.
 
     The proxy of the held-out rail route of issue 11 (Nordland-like: summer -> winter, constant
-    speed, 64 x 32 frames): rendered at 256 x 128 and meant to be read at 64 x 32
-    (``--resize 64x32``, area interpolation, as Nordland's thumbnails are made).
+    speed, 64 x 32 frames): a repetitive street (two window styles and wall colours, low
+    buildings, trees on most blocks, side streets far apart), rendered at 256 x 128 and meant to
+    be read at 64 x 32 (``--resize 64x32``, area interpolation, as Nordland's thumbnails are
+    made); the winter drive is overcast and hazy, with bare trees and snow.
     """
     return SynthConfig(
         name="synthetic street (seasons, constant speed)",
         length=2500.0,
         size=(256, 128),
         hfov_deg=80.0,
+        world=WorldConfig(
+            n_styles=1,
+            n_colours=2,
+            floors=(1, 2),
+            crossing_spacing=(400.0, 900.0),
+            tree_block_probability=1.0,
+            billboard_probability=0.05,
+            sign_spacing=(150.0, 400.0),
+        ),
         traversals=(
             TraversalConfig(
                 "reference",
@@ -274,12 +285,13 @@ def _seasons() -> SynthConfig:
             TraversalConfig(
                 "winter",
                 ConditionConfig(
-                    time="day", season="winter", overcast=0.9, sun_azimuth_deg=-30.0, exposure=0.9
+                    time="day", season="winter", overcast=1.0, sun_azimuth_deg=-30.0,
+                    exposure=0.8, haze_distance=60.0, noise=0.05,
                 ),
                 ProfileConfig("constant", speed=12.0),
-                lateral_offset=0.15,
+                lateral_offset=0.5,
                 seed=7,
-                description="day winter overcast, constant 12 m/s like the reference",
+                description="day winter overcast and hazy, constant 12 m/s like the reference",
             ),
         ),
     )

@@ -38,6 +38,70 @@ class FmprConfig:
     # frame maps to the next reference frame. None = unknown start: found by the sequence search
     # of the re-localization (our addition).
     start_index: int | None = 0
+    # How the position is tracked (our addition, issue 11): "belief" = the tube as a Bayes filter
+    # over (speed, row) on a band of rows (tubeloc.match.fmpr.belief: the evidence of every
+    # matched frame carried forward); "tube" = the source's line fit + search window (§8.2-8.4).
+    tracker: Literal["tube", "belief"] = "belief"
+    # belief: rows kept either side of the band's centre (the band follows the mass).
+    belief_band: int = 40
+    # belief: the speed grid, reference rows per matched query frame (v_min .. v_max by v_step).
+    belief_v_min: float = 0.1
+    belief_v_max: float = 5.0
+    belief_v_step: float = 0.1
+    # belief: speed change per matched frame (Gaussian sd, rows/frame) and the share of the
+    # speed mass spread over the whole grid each frame (sudden speed changes).
+    belief_drift: float = 0.1
+    belief_mixing: float = 0.001
+    # belief: a heavy tail of the speed change: this share of the mass changes speed with sd
+    # belief_tail_drift (occasional accelerations and braking).
+    belief_tail: float = 0.05
+    belief_tail_drift: float = 0.3
+    # belief: share of the way each speed reverts per matched frame towards the journey's
+    # typical speed (an exponential average of the mean speed with weight belief_typical per
+    # frame, starting at slope_prior): under weak evidence the speed stays the journey's own
+    # instead of wandering (0 = a plain random walk).
+    belief_reversion: float = 0.05
+    belief_typical: float = 0.02
+    # belief: frames the starting typical speed (slope_prior) weighs in the running mean of
+    # the speed (a few: the journey's own speed is learned in its first seconds).
+    belief_typical_prior: float = 5.0
+    # belief: the reversion grows from 0 to belief_reversion over this many matched frames
+    # (the speed is learned freely at the start of a journey, then held).
+    belief_reversion_ramp: int = 0
+    # belief: mass that moves past the route's last row leaves the map ("off": it becomes
+    # off-route probability, so a drive that goes on beyond the map is told "unknown") or stays
+    # on the last row ("wall", as the source's tube clips rows).
+    belief_end: Literal["off", "wall"] = "off"
+    # belief: answer hysteresis — keep to the best row within belief_reach rows of the
+    # previous answer moved at the mean speed unless the best row anywhere holds
+    # belief_switch times more mass (<= 1: the plain most likely row).
+    belief_reach: int = 8
+    belief_switch: float = 1.0
+    # belief: map rows (a fixed random sample) whose APDs give each frame's z-score scale and
+    # the chance level of the evidence.
+    belief_sample: int = 64
+    # belief: the z-scores of a frame's APDs against the median and MAD of the band rows
+    # ("band") or of the sample rows ("sample").
+    belief_scale: Literal["band", "sample"] = "band"
+    # belief: matched frames a challenger (seeded by the sequence search of a lost track) runs
+    # beside the track before the better one stays.
+    belief_challenge: int = 10
+    # belief: the off-route state (beyond the map's ends, or lost): per matched frame the
+    # probability to leave the route and to come back; its likelihood is the chance level.
+    belief_off_enter: float = 0.01
+    belief_off_leave: float = 0.1
+    # belief: the track counts as lost (-> the sequence search seeds a challenger) when the
+    # off-route probability exceeds this.
+    belief_lost_p: float = 0.5
+    # belief: also run the whole-map sequence search every this many matched frames (0 = only
+    # when lost), so a confidently wrong track meets a challenger.
+    belief_search_every: int = 0
+    # belief: weight of one frame's evidence (temperature of exp(-beta z); < 1 because
+    # consecutive frames are not independent).
+    belief_beta: float = 0.7
+    # belief: spread of the seeds (rows) and of the initial speed around slope_prior.
+    belief_row_sd: float = 2.0
+    belief_speed_sd: float = 0.5
     # Factor on the map's T_stop and T_dead-slow for this query (§8.1 uses the offline values;
     # a query with another noise level, e.g. at night, may need others). Our option; 1.0 kept:
     # 1.3 (night noise raises d) measured 0.523 / 0.652 / 0.628, 0.8 0.582 / 0.668 / 0.683
@@ -162,7 +226,12 @@ class FmprConfig:
     reloc_cooldown: int = 10
     # Confidence reported in Match.score: "similarity" (1 - apd/255) or "ss" (eq. 3.21; the
     # same ranking clipped at its bounds: PR AUC (B) 0.653 against 0.667).
-    score: Literal["similarity", "ss"] = "similarity"
+    score: Literal["similarity", "ss", "belief"] = "belief"
+    # belief score: rows either side of the answer whose posterior mass is the confidence.
+    score_tolerance: int = 2
+    # Answers below this confidence are reported "unknown" (tubeloc localize's default
+    # --min-confidence; only with score = "belief", a probability).
+    min_confidence: float = 0.5
     # Candidates returned for Recall@K (rows of the search window by APD).
     top_k: int = 10
     # Keep per-frame records in FmprMatcher.trace (for tubeloc map show and plots).
@@ -194,7 +263,25 @@ class FmprConfig:
             reloc_margin=0,
             reloc_cooldown=0,
             top_k=1,
+            belief_band=1,
+            belief_reach=0,
+            belief_sample=1,
+            belief_challenge=1,
+            belief_search_every=0,
+            belief_reversion_ramp=0,
+            belief_v_min=0,
+            belief_v_step=1e-3,
+            belief_drift=1e-6,
+            belief_mixing=0,
+            belief_beta=0,
+            belief_row_sd=1e-3,
+            belief_speed_sd=1e-3,
+            score_tolerance=0,
         )
+        if not 0.0 <= self.min_confidence <= 1.0:
+            raise ValueError(f"min_confidence must be in [0, 1], got {self.min_confidence}")
+        if not self.belief_v_min < self.belief_v_max or self.belief_mixing > 1:
+            raise ValueError("need belief_v_min < belief_v_max and belief_mixing <= 1")
         if not self.slope_min <= self.slope_max:
             raise ValueError(f"need slope_min <= slope_max, got {self.slope_min}, {self.slope_max}")
         if self.zeta_max < self.zeta:
@@ -209,6 +296,12 @@ class FmprConfig:
             raise ValueError(f"peak_threshold must be in [0, 1], got {self.peak_threshold}")
         if self.reloc_v_max < self.reloc_v_min:
             raise ValueError("need reloc_v_min <= reloc_v_max")
+
+    @property
+    def belief_velocities(self) -> np.ndarray:
+        """``(n,) float64`` the speed grid of the belief tracker."""
+        n = math.floor((self.belief_v_max - self.belief_v_min) / self.belief_v_step + 1e-9) + 1
+        return self.belief_v_min + self.belief_v_step * np.arange(n)
 
     @property
     def slopes(self) -> np.ndarray:

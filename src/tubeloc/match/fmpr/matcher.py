@@ -18,11 +18,13 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from tubeloc.describe.base import DescriptorBase
+from tubeloc.describe import DESCRIPTORS
+from tubeloc.describe.base import DescriptorBase, similarity_from_distance
 from tubeloc.describe.lowres import LowResDescriptor, check_luma, region_descriptors, resize_to
 from tubeloc.errors import ConfigError
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
+from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale
 from tubeloc.match.fmpr.config import FmprConfig, FmprNoKfConfig
 from tubeloc.match.fmpr.keyframes import (
     KeyFrameState,
@@ -95,6 +97,7 @@ class RouteState:
     kf_rows: np.ndarray
     start_row: int | None
     pooled: np.ndarray | None
+    sample_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 @dataclass
@@ -114,6 +117,9 @@ class JourneyState:
             last matched frames (sequence verification of a key frame).
         expected: index (in ``RouteState.keyframes``) of the next expected key frame.
         query_size: the journey's first frame size; size_warned: a size change was logged.
+        belief: the sequence belief (``tracker = "belief"``; ``None`` for the source's tube);
+        fresh: the belief was just seeded (the next matched frame updates it without a
+            prediction step).
     """
 
     tube: deque[tuple[int, int]]
@@ -130,6 +136,10 @@ class JourneyState:
     finals: deque[tuple[int, int]] = field(default_factory=lambda: deque(maxlen=64))
     query_size: tuple[int, int] | None = None
     size_warned: bool = False
+    belief: SequenceBelief | None = None
+    fresh: bool = True
+    challenger: SequenceBelief | None = None
+    challenge: list[tuple[float, float]] = field(default_factory=list)
 
 
 @MATCHERS.register("fmpr", config=FmprConfig)
@@ -143,25 +153,29 @@ class FmprMatcher(MatcherBase):
         self, config: FmprConfig | None = None, descriptor: DescriptorBase | None = None
     ) -> None:
         super().__init__(config or self._default_config(), descriptor)
-        if not isinstance(self.descriptor, LowResDescriptor):
-            raise ConfigError(
-                f"{self.name} runs on the lowres descriptor (fmpr.md §1), got "
-                f"{self.descriptor.name!r}"
-            )
-        self.lowres: LowResDescriptor = self.descriptor
         cfg: FmprConfig = self.config
         self._slopes = cfg.slopes
         self._velocities = np.linspace(cfg.reloc_v_min, cfg.reloc_v_max, cfg.reloc_velocities)
-        shifts = self.descriptor.shifts
-        if cfg.search_shifts == "all":
-            rows = np.arange(len(shifts))
-        elif cfg.search_shifts == "horizontal":
-            rows = np.flatnonzero(shifts[:, 0] == 0)
+        # the tracker runs on any descriptor; FMPR's own lowres (fmpr.md §1) also learns the
+        # motion types and key frames of the map (default settings when tracking on another)
+        self.generic = not isinstance(self.descriptor, LowResDescriptor)
+        if self.generic:
+            self.lowres: LowResDescriptor = DESCRIPTORS.create("lowres")
+            self._shift_rows: np.ndarray | None = None
+            self._query_shifts: np.ndarray | None = None
+            self._zero_shift = -1  # the middle row of describe_query's output
         else:
-            rows = np.flatnonzero((shifts[:, 0] == 0) & (shifts[:, 1] == 0))
-        self._shift_rows = rows
-        self._query_shifts = np.ascontiguousarray(shifts[rows])
-        self._zero_shift = int(np.flatnonzero((shifts[rows] == 0).all(axis=1))[0])
+            self.lowres = self.descriptor  # type: ignore[assignment]
+            shifts = self.lowres.shifts
+            if cfg.search_shifts == "all":
+                rows = np.arange(len(shifts))
+            elif cfg.search_shifts == "horizontal":
+                rows = np.flatnonzero(shifts[:, 0] == 0)
+            else:
+                rows = np.flatnonzero((shifts[:, 0] == 0) & (shifts[:, 1] == 0))
+            self._shift_rows = rows
+            self._query_shifts = np.ascontiguousarray(shifts[rows])
+            self._zero_shift = int(np.flatnonzero((shifts[rows] == 0).all(axis=1))[0])
         self.trace: list[dict[str, Any]] = []
         self.timing.update(
             dict.fromkeys(("motion", "tracking", "kf_stage1", "kf_stage2", "relocalize"), 0.0)
@@ -197,13 +211,19 @@ class FmprMatcher(MatcherBase):
         cfg: FmprConfig = self.config
         model = FmprModel.from_route_map(route_map)
         key = model.params.get("descriptor_key")
-        if key != self.descriptor.key:
+        if key != self.lowres.key:
             raise ConfigError(
                 f"{self.name}: the route map's FMPR model was built with descriptor {key!r}, "
-                f"this matcher uses {self.descriptor.key!r} (other lowres settings); rebuild the "
+                f"this matcher uses {self.lowres.key!r} (other lowres settings); rebuild the "
                 f"map or pass the settings it was built with (--set lowres.KEY=VALUE)"
             )
-        super().reset(route_map)  # the reference set (same key) and the query counter
+        if self.generic and not route_map.has_descriptors(self.descriptor.key):
+            raise ConfigError(
+                f"{self.name}: the route map holds no {self.descriptor.name!r} descriptors to "
+                f"track on; build it with the same settings (tubeloc map build --method fmpr "
+                f"--set fmpr.descriptor={self.descriptor.name})"
+            )
+        super().reset(route_map)  # the reference set (the tracking key) and the query counter
         refs = self.references
         data = np.ascontiguousarray(refs.data)
         frames = refs.frame_index
@@ -212,12 +232,17 @@ class FmprMatcher(MatcherBase):
         working_size = (width, height)
         frame_size = model.params.get("frame_size")
         reference_size = (int(frame_size[0]), int(frame_size[1])) if frame_size else None
-        if tuple(self.descriptor.config.working_size) != working_size:
+        if tuple(self.lowres.config.working_size) != working_size:
             raise ConfigError(
                 f"{self.name}: the descriptor's working size "
-                f"{tuple(self.descriptor.config.working_size)} differs from the map's "
+                f"{tuple(self.lowres.config.working_size)} differs from the map's "
                 f"{working_size}"
             )
+        if self.generic and cfg.keyframes and model.keyframes:
+            log.info(
+                "%s: key-frame recognition needs the lowres descriptor (stage 1 is its APD); "
+                "tracking on %s without key frames", self.name, self.descriptor.name,
+            )  # fmt: skip
         shifts = route_map.arrays.get("fmpr/patch_shifts")
         shifts = patch_shifts() if shifts is None else np.asarray(shifts)
         keyframes = [KeyFrameState(kf, len(shifts)) for kf in model.keyframes]
@@ -247,6 +272,9 @@ class FmprMatcher(MatcherBase):
             kf_rows=np.array([k.row for k in keyframes], np.int64),
             start_row=start_row,
             pooled=pooled,
+            sample_rows=np.sort(
+                np.random.default_rng(0).choice(n_ref, min(cfg.belief_sample, n_ref), False)
+            ),
         )
         self._restart()
 
@@ -265,6 +293,27 @@ class FmprMatcher(MatcherBase):
             lost=route.start_row is None,
             expected=int(np.searchsorted(route.kf_rows, start)),
         )
+        if cfg.tracker == "belief":
+            belief = SequenceBelief(
+                len(route.data),
+                cfg.belief_velocities,
+                cfg.belief_band,
+                cfg.belief_drift,
+                cfg.belief_mixing,
+                cfg.belief_beta,
+                cfg.belief_tail,
+                cfg.belief_tail_drift,
+                cfg.belief_off_enter,
+                cfg.belief_off_leave,
+                cfg.belief_reversion,
+                cfg.belief_typical,
+                cfg.belief_typical_prior,
+                cfg.belief_end,
+                cfg.belief_reversion_ramp,
+            )
+            belief.typical = cfg.slope_prior
+            belief.seed(start, cfg.slope_prior, cfg.belief_speed_sd, cfg.belief_row_sd)
+            self._journey_state.belief = belief
         self.trace = []
 
     # ---- one frame ---------------------------------------------------------------------------
@@ -274,7 +323,10 @@ class FmprMatcher(MatcherBase):
         self._route  # noqa: B018 - raises before reset()
         t0 = time.perf_counter()
         work = self._working(frame)
-        query = region_descriptors(work, self.lowres.region, self._query_shifts)
+        if self._query_shifts is None:  # another descriptor: its own query description
+            query = np.atleast_2d(self.descriptor.describe_query(frame))
+        else:
+            query = region_descriptors(work, self.lowres.region, self._query_shifts)
         t1 = time.perf_counter()
         match = self._timed_match(query, WorkingFrame(work))
         self.timing["extract"] = (t1 - t0) * 1e3
@@ -287,7 +339,9 @@ class FmprMatcher(MatcherBase):
         cfg: FmprConfig = self.config
         t0 = time.perf_counter()
         work = frame.image if isinstance(frame, WorkingFrame) else self._working(frame)
-        if len(query) == len(self.lowres.shifts) != len(self._shift_rows):
+        if self._shift_rows is None:
+            pass  # another descriptor: all of describe_query's rows
+        elif len(query) == len(self.lowres.shifts) != len(self._shift_rows):
             query = query[self._shift_rows]  # describe_query's rows of the shifts used
         elif len(query) != len(self._shift_rows):
             raise ValueError(
@@ -314,12 +368,15 @@ class FmprMatcher(MatcherBase):
                            if self._journey.tube else None, score=m.score)  # fmt: skip
                 self.trace.append(rec)
             return m
-        query = np.ascontiguousarray(query, np.uint8)
-        self._journey.history.append(query[self._zero_shift].copy())
+        query = np.ascontiguousarray(query, None if self.generic else np.uint8)
+        zero = len(query) // 2 if self._zero_shift < 0 else self._zero_shift
+        self._journey.history.append(query[zero].copy())
         if cfg.keyframes and cfg.keyframe_verify and cfg.verify_frames > 1:
             self._journey.recent.append((self._journey.clock, query.copy()))
         if self._journey.lost:
             m = self._search_start(query, query_index, rec)
+        elif self._journey.belief is not None:
+            m = self._track_belief(query, query_index, work, rec)
         else:
             m = self._track(query, query_index, work, rec)
         self._journey.last = m
@@ -391,7 +448,7 @@ class FmprMatcher(MatcherBase):
         clock = self._journey.clock
         n_ref = len(self._route.data)
         i_est, zeta, slope = self._predict(clock)
-        tested = self._tested_keyframes(i_est) if cfg.keyframes else []
+        tested = self._tested_keyframes(i_est) if cfg.keyframes and not self.generic else []
         probes = probe_rows(i_est, cfg.lost_offset, len(self._route.data)) if cfg.relocalize else []
         extra = [k.row for k in tested] + probes
         i_calc, final, window, lo, apd_est, extra_apd = self._search(query, i_est, zeta, extra)
@@ -441,7 +498,7 @@ class FmprMatcher(MatcherBase):
             if jumped is not None:
                 final = jumped
                 state = STATE_RELOCALIZED
-                apd_final = float(apd_rows(query, self._route.data[final : final + 1])[0])
+                apd_final = float(self._dist(query, self._route.data[final : final + 1])[0])
                 if rec is not None:
                     rec["final"] = final
         cands = self._answer_first(final, lo + np.argsort(window, kind="stable"))
@@ -454,6 +511,149 @@ class FmprMatcher(MatcherBase):
             apd_final,
         )
 
+    def _track_belief(
+        self, query: np.ndarray, query_index: int, work: np.ndarray, rec: dict[str, Any] | None
+    ) -> Match:
+        """One matched frame with the sequence belief (``tracker = "belief"``).
+
+        Predict; one :func:`apd_rows` call gives the APDs of the band rows, of a challenger's
+        band (while one runs), of the route's fixed sample rows (the scale of the z-scores and
+        the chance level of the evidence) and of the key frames tested; update. The evidence of
+        the frame against chance (log predictive likelihood minus that of the sample rows)
+        feeds the lost-track test; a lost track seeds a *challenger* belief where the whole-map
+        sequence search ends, and the two run side by side for ``belief_challenge`` frames:
+        the one that explained the frames better stays (state ``relocalized`` when the
+        challenger wins)."""
+        cfg: FmprConfig = self.config
+        journey = self._journey
+        route = self._route
+        belief = journey.belief
+        assert belief is not None
+        t0 = time.perf_counter()
+        clock = journey.clock
+        n_ref = len(route.data)
+        challenger = journey.challenger
+        if not journey.fresh:
+            belief.predict()
+            if challenger is not None:
+                challenger.predict()
+        journey.fresh = False
+        i_est = belief.map_row()
+        tested = self._tested_keyframes(i_est) if cfg.keyframes and not self.generic else []
+        width = belief.width
+        parts = [belief.rows()]
+        if challenger is not None:
+            parts.append(challenger.rows())
+        parts.append(route.sample_rows)
+        if tested:
+            parts.append(np.array([k.row for k in tested], np.int64))
+        apd = self._dist(query, route.data[np.concatenate(parts)])
+        window = apd[:width]
+        at = width
+        c_window = None
+        if challenger is not None:
+            c_window = apd[at : at + challenger.width]
+            at += challenger.width
+        sample = apd[at : at + len(route.sample_rows)]
+        kf_apd = apd[at + len(route.sample_rows) :]
+        common = robust_scale(sample)  # one scale for every belief: comparable evidence
+        null = null_evidence(sample, common, cfg.belief_beta)
+        own = None if cfg.belief_scale == "band" else common
+        lo = belief.lo
+        evidence = belief.predictive(window, common) - null
+        belief.update(window, own)
+        belief.observe_route(evidence)
+        belief.observe_speed()
+        journey.evidence.append(evidence)
+        state = STATE_START if clock == 0 and not journey.tube else STATE_TRACKING
+        if challenger is not None and c_window is not None:
+            c_evidence = challenger.predictive(c_window, common) - null
+            challenger.update(c_window, own)
+            challenger.observe_route(c_evidence)
+            challenger.observe_speed()
+            journey.challenge.append((evidence, c_evidence))
+            if len(journey.challenge) >= cfg.belief_challenge:
+                own, other = (sum(v) for v in zip(*journey.challenge, strict=True))
+                if other > own:  # the challenger explained the frames better: it takes over
+                    journey.belief = belief = challenger
+                    window, lo = c_window, challenger.lo
+                    journey.evidence.clear()
+                    journey.detectors = {}
+                    journey.finals.clear()
+                    state = STATE_RELOCALIZED
+                journey.challenger = None
+                journey.challenge.clear()
+        previous = journey.finals[-1][1] if journey.finals else None
+        final = belief.answer(previous, cfg.belief_reach, cfg.belief_switch, cfg.score_tolerance)
+        if state == STATE_RELOCALIZED:
+            journey.expected = int(np.searchsorted(route.kf_rows, final))
+        i_calc = lo + int(np.argmin(window))
+        slope = belief.velocity()
+        self.timing["tracking"] = (time.perf_counter() - t0) * 1e3
+        if rec is not None:
+            rec.update(i_est=i_est, i_calc=i_calc, zeta=width // 2, slope=slope,
+                       evidence=evidence,
+                       apd_calc=float(window[i_calc - lo]))  # fmt: skip
+        if tested and state != STATE_RELOCALIZED:
+            hit = self._keyframe_step(work, query, tested, kf_apd, clock, query_index, final, rec)
+            if hit is not None:
+                kf, peak_clock, row, _tracked = hit
+                # the key frame's row is where the vehicle was at the peak; now it is further
+                now = row + belief.velocity() * (clock - peak_clock)
+                final = min(max(math.floor(now + 0.5), 0), n_ref - 1)
+                belief.reseed_row(now, cfg.belief_row_sd)
+                state = f"keyframe:{kf.id}"
+                journey.expected = route.keyframes.index(kf) + 1
+                journey.detectors = {}
+        journey.tube.append((clock, final))
+        journey.finals.append((clock, final))
+        journey.slope = slope if math.isfinite(slope) else journey.slope
+        self._skip_passed_keyframes(final)
+        in_band = lo <= final <= lo + len(window) - 1
+        apd_final = (
+            float(window[final - lo])
+            if in_band
+            else float(self._dist(query, route.data[final : final + 1])[0])
+        )
+        if rec is not None:
+            rec["final"] = final
+        periodic = cfg.belief_search_every > 0 and clock % cfg.belief_search_every == 0
+        if (
+            cfg.relocalize
+            and journey.challenger is None
+            and clock >= journey.next_search
+            and len(journey.history) == cfg.reloc_length
+            and (belief.p_off > cfg.belief_lost_p or periodic)
+        ):
+            t2 = time.perf_counter()
+            journey.next_search = clock + max(1, cfg.reloc_cooldown)
+            scores, line, offsets = self._sequence_search()
+            best = int(np.argmin(scores))
+            if abs(best - final) > cfg.belief_reach:
+                off = offsets[line[best]]
+                speed = float((off[-1] - off[0]) / (len(off) - 1)) if len(off) > 1 else 1.0
+                challenger = SequenceBelief(
+                    n_ref, cfg.belief_velocities, cfg.belief_band, cfg.belief_drift,
+                    cfg.belief_mixing, cfg.belief_beta, cfg.belief_tail, cfg.belief_tail_drift,
+                    cfg.belief_off_enter, cfg.belief_off_leave,
+                    cfg.belief_reversion, cfg.belief_typical, cfg.belief_typical_prior,
+                    cfg.belief_end, cfg.belief_reversion_ramp,
+                )  # fmt: skip
+                challenger.typical = belief.typical
+                challenger.seed(best, speed, cfg.belief_speed_sd, cfg.belief_row_sd)
+                journey.challenger = challenger
+                journey.challenge.clear()
+            self.timing["relocalize"] = (time.perf_counter() - t2) * 1e3
+            if rec is not None:
+                rec["relocalization"] = {"best": best, "challenge": journey.challenger is not None}
+        cands = self._answer_first(final, lo + np.argsort(window, kind="stable"))
+        score = (
+            belief.confidence(final, cfg.score_tolerance)
+            if cfg.score == "belief"
+            else self._score(apd_final)
+        )
+        return Match(int(route.frames[final]), score, state, query_index, cands, apd_final)
+
     def _answer_first(self, answer: int, ranked: np.ndarray) -> np.ndarray:
         """``top_k`` candidates (original frame indices): the reported row first (so recall@1
         equals the answer's precision), then ``ranked`` (rows, best first) without it."""
@@ -461,8 +661,19 @@ class FmprMatcher(MatcherBase):
         rest = ranked[ranked != answer][: max(cfg.top_k - 1, 0)]
         return self._route.frames[np.concatenate([[answer], rest]).astype(np.int64)]
 
+    def _dist(self, query: np.ndarray, references: np.ndarray) -> np.ndarray:
+        """``(m,) float32`` distances of the query (its rows: shifts) to ``references``:
+        :func:`apd_rows` for lowres, the descriptor's own metric for another."""
+        if not self.generic:
+            return apd_rows(query, references)
+        if references.shape[0] == 0:
+            return np.zeros(0, np.float32)
+        return np.asarray(self.descriptor.distances(query, references), np.float32)
+
     def _score(self, apd: float) -> float:
         cfg: FmprConfig = self.config
+        if self.generic:
+            return float(similarity_from_distance(apd, self.descriptor.metric))
         if cfg.score == "ss":
             return similarity_score(apd, cfg.ss_lower, cfg.ss_upper)
         return 1.0 - apd / 255.0
@@ -476,9 +687,9 @@ class FmprMatcher(MatcherBase):
         lo, hi = max(0, i_est - zeta), min(n_ref - 1, i_est + zeta)
         if extra:
             rows = np.concatenate([np.arange(lo, hi + 1), np.asarray(extra, np.int64)])
-            apd = apd_rows(query, self._route.data[rows])
+            apd = self._dist(query, self._route.data[rows])
         else:
-            apd = apd_rows(query, self._route.data[lo : hi + 1])
+            apd = self._dist(query, self._route.data[lo : hi + 1])
         window = apd[: hi - lo + 1]
         j = int(np.argmin(window))
         i_calc = lo + j
@@ -596,7 +807,7 @@ class FmprMatcher(MatcherBase):
             (c, q) for c, q in self._journey.recent if abs(c - peak) <= cfg.verify_frames // 2
         ]
         if len(frames) < 2:
-            apd = apd_rows(detector.payload, self._route.data[lo : hi + 1])
+            apd = self._dist(detector.payload, self._route.data[lo : hi + 1])
         else:
             # row of frame c on the line through candidate row r at the peak: r + slope (c - peak)
             apd = np.zeros(hi - lo + 1, np.float64)
@@ -606,7 +817,7 @@ class FmprMatcher(MatcherBase):
                 a, b = max(0, lo + off), min(n_ref - 1, hi + off)
                 if a > b:
                     continue
-                apd[a - off - lo : b - off - lo + 1] += apd_rows(q, self._route.data[a : b + 1])
+                apd[a - off - lo : b - off - lo + 1] += self._dist(q, self._route.data[a : b + 1])
                 count[a - off - lo : b - off - lo + 1] += 1
             apd = np.where(count > 0, apd / np.maximum(count, 1), np.inf)
         return verify_keyframe(apd, lo, kf.row, cfg.verify_tolerance, cfg.verify_margin)
@@ -638,11 +849,22 @@ class FmprMatcher(MatcherBase):
         return self._route.pooled
 
     def _pool_rows(self, data: np.ndarray) -> np.ndarray:
-        return pool_rows(data, self.descriptor.config.out_size, self.config.reloc_pool)
+        if self.generic:
+            return data
+        return pool_rows(data, self.lowres.config.out_size, self.config.reloc_pool)
 
     def _sequence_search(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         queries = self._pool_rows(np.stack(self._journey.history))
-        return sequence_scores(queries, self._pooled_references(), self._velocities)
+        distances = None
+        if self.generic:
+            desc = self.descriptor
+
+            def distances(q: np.ndarray, refs: np.ndarray) -> np.ndarray:
+                return np.stack([desc.distances(row[None], refs) for row in q])
+
+        return sequence_scores(
+            queries, self._pooled_references(), self._velocities, distances=distances
+        )
 
     def _relocalize(self, position: int, clock: int, rec: dict[str, Any] | None) -> int | None:
         """Run the sequence search; the new row when the track jumps, else ``None``."""
@@ -673,6 +895,10 @@ class FmprMatcher(MatcherBase):
         self._journey.evidence.clear()
         self._journey.detectors = {}
         self._journey.expected = int(np.searchsorted(self._route.kf_rows, row))
+        belief = self._journey.belief
+        if belief is not None:
+            cfg: FmprConfig = self.config
+            belief.seed(row, self._journey.slope, cfg.belief_speed_sd, cfg.belief_row_sd)
 
     def _search_start(
         self, query: np.ndarray, query_index: int, rec: dict[str, Any] | None
@@ -683,7 +909,7 @@ class FmprMatcher(MatcherBase):
         scores, line, offsets = self._sequence_search()
         best = int(np.argmin(scores))
         self.timing["relocalize"] = (time.perf_counter() - t0) * 1e3
-        apd = float(apd_rows(query, self._route.data[best : best + 1])[0])
+        apd = float(self._dist(query, self._route.data[best : best + 1])[0])
         state = STATE_LOST
         if len(self._journey.history) == cfg.reloc_length:
             self._journey.lost = False

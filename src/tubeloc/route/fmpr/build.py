@@ -34,7 +34,7 @@ import logging
 import math
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,6 +45,7 @@ import numpy as np
 from tubeloc import __version__
 from tubeloc.config import config_to_dict
 from tubeloc.describe import DESCRIPTORS
+from tubeloc.describe.base import DescriptorBase
 from tubeloc.describe.hog import fmpr_hog
 from tubeloc.describe.lowres import LowResDescriptor
 from tubeloc.errors import DataError
@@ -111,6 +112,7 @@ class LearnedRoute:
             (rows in ``model.candidates`` order).
         fps: the frame rate used for eq. 3.5.
         timings: seconds per stage (:data:`STAGES`).
+        tracking: per other descriptor key, ``(descriptor, (n_ref, dim) reference rows)``.
     """
 
     model: FmprModel
@@ -120,6 +122,7 @@ class LearnedRoute:
     candidate_distances: np.ndarray
     fps: float
     timings: dict[str, float] = field(default_factory=dict)
+    tracking: dict[str, tuple[DescriptorBase, np.ndarray]] = field(default_factory=dict)
 
 
 class _Timer:
@@ -192,6 +195,7 @@ class _Pass:
     mean_intensity: list[float] = field(default_factory=list)
     lowres: list[np.ndarray] = field(default_factory=list)
     cell_rows: list[int] = field(default_factory=list)  # pass positions with stored cell grids
+    extra: dict[str, list[np.ndarray]] = field(default_factory=dict)  # tracking descriptors
     frame_size: tuple[int, int] | None = None  # (width, height) of the frames as decoded
 
 
@@ -217,10 +221,12 @@ def _single_pass(
     store: _CellStore,
     timer: _Timer,
     on_frame: Callable[[Frame], None] | None,
+    tracking: Sequence[DescriptorBase] = (),
 ) -> _Pass:
     meter = MotionMeter(config.motion_region, config.motion_max_shift, config.motion_shift_step)
     same_size = _same_size(lowres, config)
     out = _Pass()
+    out.extra = {d.key: [] for d in tracking}
     histogrammer = CellHistogrammer()
     frames = iter(source)
     while True:
@@ -236,6 +242,8 @@ def _single_pass(
             out.mean_intensity.append(float(cv2.mean(work)[0]))
         with timer.stage("descriptors"):
             out.lowres.append(lowres.describe(work if same_size else _luma(frame.image)))
+            for d in tracking:
+                out.extra[d.key].append(d.describe(_luma(frame.image)))
         position = len(out.index)
         if position % config.global_stride == 0:
             with timer.stage("hog_statistics"):
@@ -273,6 +281,7 @@ def learn_route(
     *,
     lowres: LowResDescriptor | None = None,
     on_frame: Callable[[Frame], None] | None = None,
+    tracking: Sequence[DescriptorBase] = (),
 ) -> LearnedRoute:
     """FMPR offline learning (§2–§6) of one reference traversal; see the module docstring.
 
@@ -281,6 +290,9 @@ def learn_route(
         config: build settings (defaults: :class:`FmprBuildConfig`).
         lowres: the whole-frame descriptor (default ``DESCRIPTORS.create("lowres")``).
         on_frame: called after each frame of the decoding pass (progress bars).
+        tracking: other descriptors the online tracker may run on (issue 11: FMPR's tracker
+            over any descriptor); each describes every frame in the same pass and is kept for
+            the reference rows (``LearnedRoute.tracking``).
 
     Returns:
         :class:`LearnedRoute`.
@@ -303,8 +315,12 @@ def learn_route(
     w, h = config.working_size
     store = _CellStore((h // 8, w // 8, 9), config.cell_memory_mb)
     try:
-        seen = _single_pass(source, config, lowres, store, timer, on_frame)
+        seen = _single_pass(source, config, lowres, store, timer, on_frame, tracking)
         learned = _learn(source, config, lowres, seen, store, timer)
+        learned.tracking = {
+            d.key: (d, np.stack([seen.extra[d.key][i] for i in learned.reference_rows.tolist()]))
+            for d in tracking
+        }
     finally:
         store.close()
     learned.timings = dict(timer.seconds)
@@ -363,7 +379,7 @@ def _learn(
             f"explicitly if this is wrong)"
         )
     refs = np.stack([seen.lowres[i] for i in ref_rows.tolist()])
-    seen.lowres = []  # the other rows are not needed any more
+    seen.lowres = []  # the other rows are not needed any more (the tracking ones: learn_route)
     fps = _frame_rate(frames.timestamp, config, source)
     d_ref = d[ref_rows]
     accumulated = np.cumsum(np.nan_to_num(d_ref.astype(np.float64), nan=0.0))
@@ -565,6 +581,7 @@ def build_fmpr_map(
     lowres: LowResDescriptor | None = None,
     on_frame: Callable[[Frame], None] | None = None,
     timings: dict[str, float] | None = None,
+    tracking: Sequence[DescriptorBase] = (),
 ) -> RouteMap:
     """Learn a route with FMPR (§2–§6) and return the in-memory route map (the caller saves it).
 
@@ -579,6 +596,8 @@ def build_fmpr_map(
         lowres: the whole-frame descriptor (default ``DESCRIPTORS.create("lowres")``).
         on_frame: called after each frame of the decoding pass (progress bars).
         timings: if given, filled with seconds per stage (:data:`STAGES`).
+        tracking: other descriptors to store for the reference rows (the tracker over another
+            descriptor, ``fmpr.descriptor``); the key frames and motion types stay ``lowres``'s.
 
     Raises:
         DataError: no frames, or no frame of normal motion (all static or all dark).
@@ -588,7 +607,8 @@ def build_fmpr_map(
     config = config or FmprBuildConfig()
     if lowres is None:
         lowres = DESCRIPTORS.create("lowres")
-    learned = learn_route(source, config, lowres=lowres, on_frame=on_frame)
+    tracking = [d for d in tracking if d.key != lowres.key]
+    learned = learn_route(source, config, lowres=lowres, on_frame=on_frame, tracking=tracking)
     if timings is not None:
         timings.update(learned.timings)
     ref_index = learned.frames.frame_index[learned.reference_rows]
@@ -611,6 +631,13 @@ def build_fmpr_map(
             ref_index,
         )
     )
+    for desc, data in learned.tracking.values():
+        route.add_descriptors(
+            DescriptorSet(
+                desc.key, desc.name, config_to_dict(desc.config), desc.metric, data, ref_index
+            )
+        )
+        meta["build_config"][desc.name] = config_to_dict(desc.config)
     learned.model.save_into(route)
     # save_into stores the default shift grid; store the one the patches were cut at.
     route.arrays["fmpr/patch_shifts"] = patch_shifts(
@@ -636,13 +663,21 @@ class FmprMapBuilder:
         on_frame: Callable[[Frame], None] | None = None,
         timings: dict[str, list[float]] | None = None,
     ) -> dict[str, RouteMap]:
-        by_key: dict[str, RouteMap] = {}
-        out: dict[str, RouteMap] = {}
+        # one map per whole-frame lowres descriptor; it also stores every other descriptor the
+        # matchers sharing it track on (FMPR's tracker over any descriptor)
+        groups: dict[str, list[str]] = {}
+        lowres_of: dict[str, LowResDescriptor] = {}
         for n, m in matchers.items():
-            desc = m.descriptors[0]
-            if desc.key not in by_key:
-                by_key[desc.key] = build_fmpr_map(
-                    reference, self.config, lowres=desc, on_frame=on_frame
-                )
-            out[n] = by_key[desc.key]
+            lowres = getattr(m, "lowres", None) or m.descriptors[0]
+            groups.setdefault(lowres.key, []).append(n)
+            lowres_of[lowres.key] = lowres
+        out: dict[str, RouteMap] = {}
+        for key, names in groups.items():
+            tracking = [d for n in names for d in matchers[n].descriptors if d.key != key]
+            route = build_fmpr_map(
+                reference, self.config, lowres=lowres_of[key], on_frame=on_frame,
+                tracking=list({d.key: d for d in tracking}.values()),
+            )  # fmt: skip
+            out.update({n: route for n in names})
+            on_frame = None
         return out

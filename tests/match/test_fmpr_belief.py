@@ -1,0 +1,149 @@
+"""The sequence belief of FMPR's tracker (match/fmpr/belief.py): known answers on tiny cases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
+
+SPEEDS = np.round(np.arange(0.1, 3.01, 0.1), 6)
+
+
+def belief(n_ref: int = 200, band: int = 20, **kw) -> SequenceBelief:
+    args = dict(drift=0.02, mixing=0.0, beta=1.0)
+    args.update(kw)
+    return SequenceBelief(n_ref, SPEEDS, band, **args)
+
+
+def distances_at(rows: np.ndarray, true_row: float, depth: float = 30.0) -> np.ndarray:
+    """APD-like distances: 50 everywhere, a dip of ``depth`` at ``true_row``."""
+    return 50.0 - depth * np.exp(-0.5 * ((rows - true_row) / 1.0) ** 2)
+
+
+def test_robust_scale_and_z() -> None:
+    assert robust_scale(np.array([1.0, 2.0, 3.0, 4.0, 100.0])) == pytest.approx((3.0, 1.4826))
+    flat = robust_scale(np.full(7, 5.0))
+    assert flat == (5.0, 1.0)  # MAD and std 0: spread 1
+    z = robust_z(np.array([1.0, 2.0, 3.0, 4.0, 100.0]))
+    assert z[2] == 0.0 and z[0] == pytest.approx(-2 / 1.4826)
+
+
+def test_null_evidence_is_the_log_mean_likelihood() -> None:
+    d = np.array([10.0, 20.0, 30.0])
+    got = null_evidence(d, (20.0, 10.0), 1.0)
+    assert got == pytest.approx(math.log(np.mean(np.exp([1.0, 0.0, -1.0]))))
+
+
+def test_seed_predict_moves_the_mass_by_the_speed() -> None:
+    b = belief(drift=1e-6, band=20)
+    b.seed(50.0, 2.0, 1e-3, row_sd=1e-3)
+    assert b.map_row() == 50 and b.velocity() == pytest.approx(2.0)
+    for k in range(1, 6):
+        b.predict()
+        assert b.map_row() == 50 + 2 * k  # the band follows
+        assert b.lo <= b.map_row() <= b.hi
+    b.seed(50.0, 1.5, 1e-3, row_sd=1e-3)
+    b.predict()  # 1.5 rows: half on 51, half on 52
+    m = b.marginal()
+    assert m[51 - b.lo] == pytest.approx(0.5) and m[52 - b.lo] == pytest.approx(0.5)
+
+
+def test_tracks_a_query_at_an_unknown_constant_speed() -> None:
+    b = belief(band=25)
+    b.seed(10.0, 1.0, 0.7, row_sd=2.0)
+    speed, errors = 1.7, []
+    for t in range(60):
+        if t:
+            b.predict()
+        truth = 10.0 + speed * t
+        b.update(distances_at(b.rows(), truth))
+        errors.append(abs(b.map_row() - truth))
+    assert max(errors[15:]) <= 1.0
+    assert b.velocity() == pytest.approx(speed, abs=0.15)
+
+
+def test_evidence_updates_and_predictive() -> None:
+    b = belief()
+    b.seed(100.0, 1.0, 0.2, row_sd=5.0)
+    rows = b.rows()
+    d = distances_at(rows, 104.0)
+    scale = robust_scale(d)
+    on = b.predictive(d, scale)
+    b.update(d, scale)
+    assert b.map_row() == 104  # the evidence moves the answer within the prior's reach
+    elsewhere = b.predictive(distances_at(rows, 150.0), scale)  # no dip inside the band
+    assert on > elsewhere
+
+
+def test_off_route_rises_without_evidence_and_past_the_end() -> None:
+    b = belief(off_enter=0.01, off_leave=0.1)
+    b.seed(100.0, 1.0, 0.1)
+    for _ in range(5):
+        b.observe_route(-2.0)  # frames explained worse than chance
+    assert b.p_off > 0.9
+    b.seed(100.0, 1.0, 0.1)
+    assert b.p_off == 0.0
+    assert b.confidence(b.map_row(), 2) == pytest.approx(b.mass_near(b.map_row(), 2))
+    end = belief(n_ref=60, band=10, drift=1e-6, end="off")
+    end.seed(57.0, 2.0, 1e-3, row_sd=0.5)
+    end.predict()
+    end.predict()  # 57 -> 61: past the last row (59)
+    assert end.p_off > 0.5
+    wall = belief(n_ref=60, band=10, drift=1e-6, end="wall")
+    wall.seed(57.0, 2.0, 1e-3, row_sd=0.5)
+    wall.predict()
+    wall.predict()
+    assert wall.p_off == 0.0 and wall.map_row() == 59  # the source's clipping
+
+
+def test_speed_reversion_keeps_the_journeys_speed_under_flat_evidence() -> None:
+    kw = dict(drift=0.1, band=30, typical_prior=5.0, typical_weight=0.05)
+    free = belief(reversion=0.0, **kw)
+    held = belief(reversion=0.2, **kw)
+    for b in (free, held):
+        b.seed(20.0, 1.0, 0.3, row_sd=1.0)
+        b.typical = 1.0
+        for t in range(25):  # a clear track at speed 1.0 first
+            if t:
+                b.predict()
+            b.update(distances_at(b.rows(), 20.0 + t))
+            b.observe_speed()
+        for _ in range(30):  # then no evidence at all
+            b.predict()
+            b.update(np.full(b.width, 50.0))
+            b.observe_speed()
+    assert held.typical == pytest.approx(1.0, abs=0.1)
+    spread = {
+        name: float(b.belief.sum(axis=1) @ (SPEEDS - b.velocity()) ** 2)
+        for name, b in (("free", free), ("held", held))
+    }
+    assert spread["held"] < spread["free"]
+
+
+def test_answer_hysteresis() -> None:
+    b = belief(band=30)
+    b.seed(100.0, 1.0, 0.05, row_sd=1.0)
+    rows = b.rows()
+    # two dips: the track's (at 101) and a slightly deeper one 20 rows ahead
+    d = np.minimum(distances_at(rows, 101.0, 25.0), distances_at(rows, 121.0, 30.0))
+    b.belief[:] = 1.0 / b.belief.size  # a flat prior: only the evidence speaks
+    b.update(d)
+    assert b.answer(None, 5, 3.0) == 121  # the plain MAP
+    assert b.answer(100, 5, 3.0) == 101  # near the previous answer unless 3x more mass
+    assert b.answer(100, 5, 1.0) == 121
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(ValueError, match="no reference rows"):
+        SequenceBelief(0, SPEEDS, 5, 0.1, 0.0, 1.0)
+    with pytest.raises(ValueError, match="ascending"):
+        SequenceBelief(10, np.array([1.0, 0.5]), 5, 0.1, 0.0, 1.0)
+    with pytest.raises(ValueError, match="end must be"):
+        SequenceBelief(10, SPEEDS, 5, 0.1, 0.0, 1.0, end="bounce")
+    b = belief()
+    b.seed(10.0, 1.0, 0.1)
+    with pytest.raises(ValueError, match="distances"):
+        b.update(np.zeros(3))
