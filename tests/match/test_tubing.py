@@ -124,7 +124,7 @@ def test_registry_defaults_and_bad_config() -> None:
         10.0, 5, 10, 3, 0.8, 0.75,
     )  # fmt: skip
     assert (c.ratio, c.fade) == ("ours", "ours")
-    assert TubingConfig().descriptor == "calc"  # the learned descriptor, as in the source
+    assert TubingConfig().descriptor == "lowres"  # chosen by measurement (the source: calc)
     for bad in ({"top_percent": 0}, {"alpha": -1}, {"th_init": 0}, {"nope": 1}):
         with pytest.raises(ConfigError):
             create_matcher("tubing", {"tubing": bad})

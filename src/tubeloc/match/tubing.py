@@ -109,8 +109,8 @@ STATE_REINITIALIZING = "reinitializing"
 class TubingConfig:
     """Settings of the ``tubing`` matcher (``deep.md`` §3–§4; our additions marked)."""
 
-    # Descriptor it runs on (registered name); source: the learned CALC-style one (deep.md §1).
-    descriptor: str = "calc"
+    # Descriptor it runs on (registered name); measured: lowres (the source: calc); results §9.
+    descriptor: str = "lowres"
     # T%: percent of the database kept as candidates after an unsure first query; source: 10 (§3).
     top_percent: float = 10.0
     # alpha: rows searched behind a candidate (the vehicle may be slower); source: 5 (§3, §4).
