@@ -255,8 +255,6 @@ def _config_classes() -> list[type]:
 #: Config classes whose comments are not this module's to fix yet, each with why. Strict xfails:
 #: when the reason goes away, the test passes and the mark must go too.
 _NOT_YET = {
-    "tubeloc.match.fmpr.config.FmprConfig": "FmprConfig is being rewritten for issue 11 (lead)",
-    "tubeloc.match.fmpr.config.FmprNoKfConfig": "inherits FmprConfig's fields (issue 11)",
     "tubeloc.describe.calc.CalcConfig": "comments changed on branch deep; fixed after its merge",
     "tubeloc.nn.train.TrainConfig": "comments changed on branch deep; fixed after its merge",
     "tubeloc.nn.pairs.PairConfig": "comments changed on branch deep; fixed after its merge",

@@ -168,6 +168,20 @@ class SequenceBelief:
             trans = (1.0 - self._tail_weight) * trans + self._tail_weight * wide
         return ((1.0 - self._mixing) * trans + self._mixing / v.size).T.copy()
 
+    def observe_moving(self, floor: float, factor: float) -> None:
+        """A matched frame is a moving frame (the motion types hold stops): speeds below
+        ``floor`` times the journey's typical speed are ``factor`` as likely. Without it a
+        belief can 'stop' on places that look alike (a stretch of weak evidence, the map's
+        end) while the vehicle drives on."""
+        if floor <= 0 or factor >= 1:
+            return
+        slow = self.velocities < floor * self.typical
+        if slow.any():
+            self.belief[slow] *= factor
+            total = self.belief.sum()
+            if total > 0:
+                self.belief /= total
+
     def observe_speed(self) -> None:
         """Move the typical speed (the reversion target) towards the belief's mean speed: the
         mean over the journey's matched frames, the starting value weighing ``typical_prior``
@@ -176,7 +190,7 @@ class SequenceBelief:
         if self.reversion_full <= 0:
             return
         v = self.velocity()
-        if math.isfinite(v):
+        if math.isfinite(v) and self.p_off < 0.5:  # an off-route belief says nothing of it
             self._typical_n += 1
             if self.reversion_ramp > 0:  # learn the journey's speed first, then hold it
                 ramp = min(1.0, self._typical_n / self.reversion_ramp)

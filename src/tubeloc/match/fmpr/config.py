@@ -17,224 +17,164 @@ __all__ = ["FmprConfig", "FmprNoKfConfig"]
 class FmprConfig:
     """Settings of the ``fmpr`` matcher (``fmpr.md`` §7–§8, §9; our additions marked).
 
-    "Measured" below = the variant table of ``benchmarks/fmpr_timing.py --quality`` and its
-    19-pairing extension in the module docstring (mean precision at recall 1, tolerance 2 / 5,
-    and PR AUC (B)); a change is called noise when it moves the means by less than ~0.03
-    (single pairings swing far more: a tracker that loses or keeps its track is bistable).
+    Fields prefixed ``belief_`` drive the default tracker (:mod:`.belief`, issue 11; their
+    defaults: docs/results.md §9); the source's tube (``tracker = "tube"``) uses ``tube_size``,
+    the slopes and ζ. Where every other default comes from: docs/results.md §8.9.
     """
 
-    # Descriptor it runs on: FMPR's whole-frame low-resolution descriptor (§1). Its settings
-    # must be those the map was built with (the map records the descriptor key).
+    # what the tracker runs on: FMPR's lowres (§1) or any registered descriptor (issue 11)
     descriptor: str = "lowres"
-    # Query shifts of the search window used (eq. 3.2-3.3): "all" of the descriptor's grid
-    # (9 at ±5 px), "horizontal" (its row-shift-0 line: 3 shifts) or "zero" (no search).
-    # step() describes only those (the same bytes as the rows picked from describe_query's
-    # output, which step_described receives). Our speed option. "horizontal" measured within
-    # noise of "all" (0.563 / 0.675 / 0.667 vs 0.572 / 0.696 / 0.673; with the other defaults
-    # 0.600 / 0.698 / 0.710 vs 0.570 / 0.694 / 0.694) at 2/3 of the time per frame; "zero"
-    # 0.548 / 0.672 / 0.650.
+    # lowres query shifts of the search window (eq. 3.2-3.3); measured: results §8.9
     search_shifts: Literal["all", "horizontal", "zero"] = "horizontal"
-    # Original reference frame index where the journey starts (FMPR's known start, §7); a stop
-    # frame maps to the next reference frame. None = unknown start: found by the sequence search
-    # of the re-localization (our addition).
+    # reference frame where the journey starts (§7, known start); None = unknown (ours)
     start_index: int | None = 0
-    # How the position is tracked (our addition, issue 11): "belief" = the tube as a Bayes filter
-    # over (speed, row) on a band of rows (tubeloc.match.fmpr.belief: the evidence of every
-    # matched frame carried forward); "tube" = the source's line fit + search window (§8.2-8.4).
+    # position tracking: "belief" (a Bayes filter, ours, results §9) or "tube" (§8.2-8.4)
     tracker: Literal["tube", "belief"] = "belief"
-    # belief: rows kept either side of the band's centre (the band follows the mass).
+    # belief: rows kept either side of the band centre; chosen: results §9
     belief_band: int = 40
-    # belief: the speed grid, reference rows per matched query frame (v_min .. v_max by v_step).
+    # belief: slowest speed of the grid, rows per matched frame; ours
     belief_v_min: float = 0.1
+    # belief: fastest speed of the grid (the synthetic Nordland log reaches 3.3); ours
     belief_v_max: float = 5.0
+    # belief: speed grid step; ours
     belief_v_step: float = 0.1
-    # belief: speed change per matched frame (Gaussian sd, rows/frame) and the share of the
-    # speed mass spread over the whole grid each frame (sudden speed changes).
+    # belief: sd of the speed change per matched frame; chosen: results §9
     belief_drift: float = 0.1
+    # belief: share of speed mass spread over the grid per frame; ours
     belief_mixing: float = 0.001
-    # belief: a heavy tail of the speed change: this share of the mass changes speed with sd
-    # belief_tail_drift (occasional accelerations and braking).
+    # belief: share of the speed mass changing with the wider belief_tail_drift; results §9
     belief_tail: float = 0.05
+    # belief: sd of that heavy-tail speed change; ours
     belief_tail_drift: float = 0.3
-    # belief: share of the way each speed reverts per matched frame towards the journey's
-    # typical speed (an exponential average of the mean speed with weight belief_typical per
-    # frame, starting at slope_prior): under weak evidence the speed stays the journey's own
-    # instead of wandering (0 = a plain random walk).
+    # belief: pull of each speed towards the journey's typical one per frame; results §9
     belief_reversion: float = 0.05
+    # belief: weight per frame of the typical speed's running average; ours
     belief_typical: float = 0.02
-    # belief: frames the starting typical speed (slope_prior) weighs in the running mean of
-    # the speed (a few: the journey's own speed is learned in its first seconds).
+    # belief: frames slope_prior weighs in that average at the start; ours
     belief_typical_prior: float = 5.0
-    # belief: the reversion grows from 0 to belief_reversion over this many matched frames
-    # (the speed is learned freely at the start of a journey, then held).
+    # belief: speeds below this x the typical one are unlikely on a moving frame; §9
+    belief_moving_floor: float = 0.3
+    # belief: how unlikely (likelihood factor) those slow speeds are; results §9
+    belief_moving_factor: float = 0.1
+    # belief: frames over which the reversion grows from 0 (0 = at once); results §9
     belief_reversion_ramp: int = 0
-    # belief: mass that moves past the route's last row leaves the map ("off": it becomes
-    # off-route probability, so a drive that goes on beyond the map is told "unknown") or stays
-    # on the last row ("wall", as the source's tube clips rows).
+    # belief: mass past the last row goes off-route ("off", ours) or stays ("wall")
     belief_end: Literal["off", "wall"] = "off"
-    # belief: answer hysteresis — keep to the best row within belief_reach rows of the
-    # previous answer moved at the mean speed unless the best row anywhere holds
-    # belief_switch times more mass (<= 1: the plain most likely row).
+    # belief: answer hysteresis reach, rows (with belief_switch); results §9
     belief_reach: int = 8
+    # belief: mass ratio a far mode needs to take the answer (<= 1: off); results §9
     belief_switch: float = 1.0
-    # belief: map rows (a fixed random sample) whose APDs give each frame's z-score scale and
-    # the chance level of the evidence.
+    # belief: fixed random map rows giving the chance level of the evidence; ours
     belief_sample: int = 64
-    # belief: the z-scores of a frame's APDs against the median and MAD of the band rows
-    # ("band") or of the sample rows ("sample").
+    # belief: z-scores against the band's rows or the sample's; chosen: results §9
     belief_scale: Literal["band", "sample"] = "band"
-    # belief: matched frames a challenger (seeded by the sequence search of a lost track) runs
-    # beside the track before the better one stays.
+    # belief: matched frames a challenger runs beside the track; ours
     belief_challenge: int = 10
-    # belief: the off-route state (beyond the map's ends, or lost): per matched frame the
-    # probability to leave the route and to come back; its likelihood is the chance level.
+    # belief: mean evidence over chance a challenger needs to win; results §9
+    belief_challenge_evidence: float = 0.5
+    # belief: per-frame probability of leaving the route; ours
     belief_off_enter: float = 0.01
+    # belief: per-frame probability of coming back; ours
     belief_off_leave: float = 0.1
-    # belief: the track counts as lost (-> the sequence search seeds a challenger) when the
-    # off-route probability exceeds this.
+    # belief: off-route probability that starts the sequence search; ours
     belief_lost_p: float = 0.5
-    # belief: also run the whole-map sequence search every this many matched frames (0 = only
-    # when lost), so a confidently wrong track meets a challenger.
+    # belief: also search every this many matched frames (0 = when lost); §9
     belief_search_every: int = 0
-    # belief: weight of one frame's evidence (temperature of exp(-beta z); < 1 because
-    # consecutive frames are not independent).
+    # belief: weight of one frame's evidence, exp(-beta z); chosen: results §9
     belief_beta: float = 0.7
-    # belief: spread of the seeds (rows) and of the initial speed around slope_prior.
+    # belief: spread of a seed in rows; ours
     belief_row_sd: float = 2.0
+    # belief: spread of the starting speed around slope_prior; chosen: results §9
     belief_speed_sd: float = 0.5
-    # Factor on the map's T_stop and T_dead-slow for this query (§8.1 uses the offline values;
-    # a query with another noise level, e.g. at night, may need others). Our option; 1.0 kept:
-    # 1.3 (night noise raises d) measured 0.523 / 0.652 / 0.628, 0.8 0.582 / 0.668 / 0.683
-    # (noise), against 0.563 / 0.675 / 0.667.
+    # factor on the map's T_stop / T_dead-slow for this query (§8.1); results §8.9
     motion_scale: float = 1.0
-    # "both": hold a frame only when the tube-smoothed d AND its own d are below the threshold
-    # (our rule, see the module docstring; needed for exact tracking of repeated frames);
-    # "tube": the smoothed d alone (the spec's §8.1; measured 0.557 / 0.648 / 0.650).
+    # hold on the smoothed d and the own d ("both", ours) or the smoothed ("tube", §8.1)
     motion_rule: Literal["both", "tube"] = "both"
-    # Dead-slow frames report the previous answer (§8.1: True; False measured the same).
+    # dead-slow frames repeat the previous answer (§8.1); results §8.9
     hold_dead_slow: bool = True
-    # Tube width N: results the line is fitted through. Source: 6 (table 3.2, best average);
-    # 4 and 10 measured within noise.
+    # tube: width N, results the line is fitted through (source 6, table 3.2)
     tube_size: int = 6
-    # Slope set of the line fit, reference rows per matched query frame (§8.2: phi_range and
-    # phi_step, not published): 0.3 .. 3 in steps of 0.05. Matched frames are moving frames
-    # (stops are held and do not advance the tube's clock), so a slope near 0 only ever fits a
-    # track stuck on one place: slope_min 0.3 measured +0.04 over 0 (0.601 / 0.698 / 0.707),
-    # 0.5 the same as 0.3; 3 covers queries up to three times the reference's speed; the fit
-    # picks the grid slope nearest the least-squares one, so the step only bounds resolution.
+    # tube: slowest slope of the line fit (§8.2, not published); results §8.9
     slope_min: float = 0.3
+    # tube: fastest slope of the line fit; results §8.9
     slope_max: float = 3.0
+    # tube: slope grid step; results §8.9
     slope_step: float = 0.05
-    # Slope used while the tube has one point, before any fit (our choice: the same speed as
-    # the reference). After a key-frame reset the last fitted slope is used instead.
+    # the speed before any fit (tube) and of the belief's seed: the reference's (ours)
     slope_prior: float = 1.0
-    # Search range zeta: rows either side of I_est searched for I_calc (§8.3, not published).
-    # 5 measured: 3 the same, 8 worse (0.509: more distractors in the window).
+    # tube: search range ζ, rows either side of I_est (§8.3, not published); results §8.9
     zeta: int = 5
-    # Our addition: widen zeta by zeta_kappa times the prediction standard deviation of the
-    # tube fit (adaptive_zeta), at most zeta_max; also zeta_max while the tube has < 3 points.
-    # Off (fixed zeta 5) measured 0.517 / 0.614 / 0.617; zeta_max 10 / 12 / 15 / 25: 0.604 /
-    # 0.600 / 0.563 / 0.587 (12 kept, with the other defaults); kappa 1 / 2 / 3 within noise.
+    # tube: widen ζ by the fit's prediction interval (ours); results §8.9
     adaptive_zeta: bool = True
+    # tube: widest ζ; results §8.9
     zeta_max: int = 12
+    # tube: prediction sds added to ζ; results §8.9
     zeta_kappa: float = 2.0
-    # Key-frame recognition (§7) on/off (fmpr_nokf: off).
+    # key-frame recognition (§7) on/off (fmpr_nokf: off)
     keyframes: bool = True
-    # SS bounds on the APD, eq. 3.21 (source: 70 / 120 for 8-bit images). On data whose APDs
-    # lie lower (the synthetic streets: 45-60 for the same place) SS saturates at 1 on many
-    # frames around a key frame; per-key-frame bounds from quantiles of its APD to the rest of
-    # the route were tried and measured no better (0.529 against 0.520 on the 9 pairings of
-    # benchmarks/fmpr_timing.py --quality), so the source's values stay (see ss_bounds).
+    # SS bounds on the APD, eq. 3.21 (source 70 / 120); results §8.9
     ss_lower: float = 70.0
+    # upper SS bound (source 120)
     ss_upper: float = 120.0
-    # Where the SS bounds come from: "fixed" = ss_lower / ss_upper for every key frame (the
-    # source); "keyframe" = each key frame's own APD scale learned offline (lower = its
-    # apd_near, upper = its apd_far, KeyFrameModel; maps without them fall back to fixed).
-    # Measured (benchmarks/fmpr_params.py --study keyframes, 13 pairings, P@R=1 tol 5):
-    # 0.764 against 0.762 fixed (GP day_left->day_right 0.870 against 0.835), but in the
-    # drift setting 0.385 against 0.392 (fewer recognitions): "fixed" stays the default.
+    # SS bounds fixed (source) or per key frame (ours); results §8.9
     ss_bounds: Literal["fixed", "keyframe"] = "fixed"
-    # Decision thresholds of eq. 3.22 (not published): SS > t_matched = recognized by stage 1
-    # alone (MCL = SS); SS < t_unmatched = not this key frame (MCL = 0); else stage 2.
-    # t_matched 0.95 / 1.0 (stage 2 always) measured within noise of 0.9, t_unmatched 0.3 /
-    # 0.7 the same as 0.5 (on our data recognitions come from stage 1: SS saturates, see above).
+    # eq. 3.22: SS above = recognized by stage 1 (not published); results §8.9
     t_matched: float = 0.9
+    # eq. 3.22: SS below = not this key frame (not published); results §8.9
     t_unmatched: float = 0.5
-    # Peak detection (§7, not published): MCL above peak_threshold, confirmed when
-    # peak_lookahead further tested frames stay below the peak (look-ahead 1 / 3 / 6 and
-    # thresholds 0.45 / 0.55 / 0.7 within noise).
+    # MCL peak threshold (§7, not published); results §8.9
     peak_threshold: float = 0.55
+    # tested frames a peak must stay the highest (§7, not published); results §8.9
     peak_lookahead: int = 3
-    # Test a key frame only while |tracked row - key-frame row| <= keyframe_radius (our
-    # gate; None = always, as the source: measured 0.475 / 0.580 / 0.618 against 0.563 /
-    # 0.675 / 0.667 with 30, as false recognitions far away teleport the track; 5..15 within
-    # noise); a key frame counts as missed once the track is keyframe_skip rows past it.
+    # test a key frame only this near the track (ours; None = always); §8.9
     keyframe_radius: int | None = 30
+    # a key frame counts as missed this far behind the track (ours)
     keyframe_skip: int = 30
-    # Our addition: verify a confirmed MCL peak before it moves the track. The query frame of
-    # the peak is compared (APD with search window) with every reference row from
-    # min(key-frame row, tracked row at the peak) - verify_radius to max(..) + verify_radius;
-    # the recognition stands only when the best row lies within verify_tolerance rows of the
-    # key frame and beats every row more than verify_tolerance rows from it by verify_margin
-    # (APD units). A rejected peak is forgotten and the key frame stays expected. One
-    # apd_rows call over ~2 * verify_radius + |drift| rows per confirmed peak. Measured
-    # (fmpr_params.py --study keyframes, P@R=1 tol 5, mean of 13 pairings): the source's
-    # recognition without it 0.751 (synthetic day_varying 0.902: false recognitions), with it
-    # 0.762 (day_varying 1.000), tracking only 0.761; drift setting 0.312 / 0.392 / 0.383.
+    # verify a confirmed peak before it moves the track (ours); results §8.9
     keyframe_verify: bool = True
+    # rows around the key frame and the track the verification compares (ours)
     verify_radius: int = 10
+    # rows from the key frame that count as its place (ours)
     verify_tolerance: int = 2
+    # APD by which the key frame's place must win (ours)
     verify_margin: float = 0.0
-    # Query frames the verification compares (our addition): 1 = the peak's frame alone; k > 1
-    # = up to k matched frames around the peak (the look-ahead frames after it included), each
-    # against the row the tube's slope puts it at relative to the candidate row, APDs averaged
-    # (a short sequence match: one frame that happens to resemble another place does not
-    # decide).
+    # query frames the verification compares (ours; 1 = the peak's)
     verify_frames: int = 1
-    # Row the track is reset to on a recognition: "keyframe" = the key frame's row (§7);
-    # "refined" = the best row of the verification (within verify_tolerance of the key frame;
-    # needs keyframe_verify).
+    # reset to the key frame's row (§7) or the verification's best row (ours)
     keyframe_reset: Literal["keyframe", "refined"] = "refined"
-    # What happens to the tube on a recognition: "restart" = one point (peak clock, reset
-    # row), slope = the last fitted one (§7-§8.5); "shift" = every tube point moved by the
-    # correction (reset row - tracked row at the peak), so the speed estimate is kept.
+    # tube: restart on a recognition (§7) or shift every point (ours)
     keyframe_tube: Literal["restart", "shift"] = "restart"
-    # Our addition: lost-track detection + global sequence re-localization (off measured
-    # 0.513 / 0.607 / 0.632 against 0.563 / 0.675 / 0.667; with the other defaults 0.499 /
-    # 0.585 / 0.628 against 0.585 / 0.684 / 0.700).
+    # lost-track detection + whole-map sequence search (ours); results §8.9
     relocalize: bool = True
-    # Lost-track test: over the last lost_window matched frames, the best APD near the rows
-    # I_est +- lost_offset (displaced copies of the tracked line) exceeds the best APD near
-    # I_est by less than lost_margin on average (APD units): the track explains the query no
-    # better than a line lost_offset rows away (FmprMatcher._lost_evidence). Margins 1 / 2 / 3,
-    # offsets 20 / 40 / 80, windows 5 / 10 and cooldowns 5 / 10 / 20 within noise or worse.
+    # tube: matched frames of the lost-track test (ours); results §8.9
     lost_window: int = 10
+    # tube: rows to the displaced lines of that test (ours)
     lost_offset: int = 40
+    # tube: APD the track must beat them by (ours)
     lost_margin: float = 2.0
-    # Sequence search: last reloc_length matched query frames, descriptors pooled
-    # reloc_pool x reloc_pool (64x48 -> 16x12), velocities linspace(v_min, v_max, n).
-    # Lengths 5 / 20, pool 2 and 3 velocities in [0.8, 1.25] measured worse or the same.
+    # sequence search: query frames of a line (ours); results §8.9
     reloc_length: int = 10
+    # sequence search: pooling of the lowres images (ours)
     reloc_pool: int = 4
+    # sequence search: slowest line velocity (ours)
     reloc_v_min: float = 0.5
+    # sequence search: fastest line velocity (ours)
     reloc_v_max: float = 2.0
+    # sequence search: velocities between them (ours)
     reloc_velocities: int = 7
-    # Jump when the best line beats the line through the current position by this much
-    # (mean enhanced difference, z-score units; 0.25 / 1.0 within noise).
+    # tube: z-score gain a far line needs to make the track jump (ours)
     reloc_margin: float = 0.5
-    # Matched frames between two searches.
+    # matched frames between two searches (ours)
     reloc_cooldown: int = 10
-    # Confidence reported in Match.score: "similarity" (1 - apd/255) or "ss" (eq. 3.21; the
-    # same ranking clipped at its bounds: PR AUC (B) 0.653 against 0.667).
+    # Match.score: "belief" (a probability, ours), "similarity" or "ss" (eq. 3.21)
     score: Literal["similarity", "ss", "belief"] = "belief"
-    # belief score: rows either side of the answer whose posterior mass is the confidence.
+    # rows either side of the answer whose posterior mass is the belief score
     score_tolerance: int = 2
-    # Answers below this confidence are reported "unknown" (tubeloc localize's default
-    # --min-confidence; only with score = "belief", a probability).
-    min_confidence: float = 0.5
-    # Candidates returned for Recall@K (rows of the search window by APD).
+    # answers below it are "unknown" (localize default; belief score only); §9
+    min_confidence: float = 0.7
+    # candidates returned for Recall@K
     top_k: int = 10
-    # Keep per-frame records in FmprMatcher.trace (for tubeloc map show and plots).
+    # keep per-frame records in FmprMatcher.trace (tubeloc map show, plots)
     trace: bool = False
 
     def __post_init__(self) -> None:
@@ -269,6 +209,8 @@ class FmprConfig:
             belief_challenge=1,
             belief_search_every=0,
             belief_reversion_ramp=0,
+            belief_moving_floor=0,
+            belief_moving_factor=0,
             belief_v_min=0,
             belief_v_step=1e-3,
             belief_drift=1e-6,

@@ -562,6 +562,7 @@ class FmprMatcher(MatcherBase):
         lo = belief.lo
         evidence = belief.predictive(window, common) - null
         belief.update(window, own)
+        belief.observe_moving(cfg.belief_moving_floor, cfg.belief_moving_factor)
         belief.observe_route(evidence)
         belief.observe_speed()
         journey.evidence.append(evidence)
@@ -569,12 +570,16 @@ class FmprMatcher(MatcherBase):
         if challenger is not None and c_window is not None:
             c_evidence = challenger.predictive(c_window, common) - null
             challenger.update(c_window, own)
+            challenger.observe_moving(cfg.belief_moving_floor, cfg.belief_moving_factor)
             challenger.observe_route(c_evidence)
             challenger.observe_speed()
             journey.challenge.append((evidence, c_evidence))
             if len(journey.challenge) >= cfg.belief_challenge:
                 own, other = (sum(v) for v in zip(*journey.challenge, strict=True))
-                if other > own:  # the challenger explained the frames better: it takes over
+                n = len(journey.challenge)
+                if other > own and other / n > cfg.belief_challenge_evidence:
+                    # the challenger explained the frames better, and clearly better than
+                    # chance (a query beyond the map explains nothing): it takes over
                     journey.belief = belief = challenger
                     window, lo = c_window, challenger.lo
                     journey.evidence.clear()
@@ -641,6 +646,7 @@ class FmprMatcher(MatcherBase):
                 )  # fmt: skip
                 challenger.typical = belief.typical
                 challenger.seed(best, speed, cfg.belief_speed_sd, cfg.belief_row_sd)
+                challenger.p_off = belief.p_off  # it has to earn its confidence
                 journey.challenger = challenger
                 journey.challenge.clear()
             self.timing["relocalize"] = (time.perf_counter() - t2) * 1e3
