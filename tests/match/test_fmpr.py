@@ -8,6 +8,7 @@ builder is in ``test_fmpr_integration.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 import math
@@ -329,7 +330,40 @@ def test_exact_repeats_are_held_as_stops(refs: np.ndarray, route: RouteMap) -> N
     assert states[0] == "start" and states[-1] == "tracking"
     held = out[25]
     last = next(a for a in reversed(out[:25]) if a.state not in ("stopped", "dead_slow"))
-    assert (held.ref_index, held.score) == (last.ref_index, last.score)  # repeated
+    assert held.ref_index == last.ref_index  # the place where it stands
+    # without the stop evidence the held answer is the last one, score and all
+    plain = run(matcher(belief_stop_weight=0.0), route, refs[truth])
+    last = next(a for a in reversed(plain[:25]) if a.state not in ("stopped", "dead_slow"))
+    assert (plain[25].ref_index, plain[25].score) == (last.ref_index, last.score)
+
+
+def test_stop_evidence_places_a_vehicle_where_it_stands(refs: np.ndarray, route: RouteMap) -> None:
+    """A belief that runs a few rows ahead when the vehicle stops (as after hard braking
+    under weak evidence; simulated by moving the belief 4 rows ahead on the last moving
+    frame): held as is, the answer stays ahead for the whole stop; with the stop's evidence
+    (the default) it is the place where the vehicle stands, after the stop's first frames."""
+    truth = np.r_[np.arange(0, 30), np.full(20, 29)]
+
+    def journey(**settings: object) -> list:
+        m = matcher(keyframes=False, **settings)
+        m.reset(route)
+        out, moved = [], False
+        for f in refs[truth]:
+            out.append(m.step(f))
+            if out[-1].state == "stopped" and not moved:  # the stop has begun
+                moved = True
+                m._journey.belief.reseed_row(33.0, 1.0)  # 4 rows ahead of the truth
+                m._journey.last = dataclasses.replace(m._journey.last, ref_index=33)
+        first = next(i for i, a in enumerate(out) if a.state == "stopped")
+        assert all(a.state == "stopped" for a in out[first:])
+        return out[first + 1 :]
+
+    held, refined = journey(belief_stop_weight=0.0), journey()
+    stop = slice(2, None)
+    assert all(a.ref_index == 33 for a in held[stop])  # the previous answer, repeated
+    assert all(a.ref_index == 29 for a in refined[stop])
+    with pytest.raises(ValueError, match="belief_stop_decay"):
+        matcher(belief_stop_decay=1.5)
 
 
 def test_spec_motion_rule_stalls_on_repeats_that_ours_holds(refs: np.ndarray) -> None:

@@ -301,7 +301,9 @@ class SequenceBelief:
         total = float((self.belief * np.exp(ll - top)[None, :]).sum())
         return math.log(total) + top if total > 0 else -math.inf
 
-    def update(self, distances: np.ndarray, scale: tuple[float, float] | None = None) -> None:
+    def update(
+        self, distances: np.ndarray, scale: tuple[float, float] | None = None, weight: float = 1.0
+    ) -> None:
         """Multiply by the likelihood of the query's ``(width,)`` distances to the band rows.
 
         Args:
@@ -309,12 +311,14 @@ class SequenceBelief:
             scale: ``(median, spread)`` the z-scores are taken against (e.g. of the query's
                 distances to a fixed sample of map rows); ``None``: the band's own median and
                 MAD (:func:`robust_z`).
+            weight: factor on ``beta`` (a held frame's evidence counts less: it repeats the
+                frame before).
         """
         d = np.asarray(distances, np.float64)
         if d.shape != (self.width,):
             raise ValueError(f"expected {self.width} distances (the band), got {d.shape}")
         z = robust_z(d) if scale is None else (d - scale[0]) / scale[1]
-        loglik = -self.beta * z
+        loglik = -(self.beta * weight) * z
         post = self.belief * np.exp(loglik - loglik.max())[None, :]
         total = float(post.sum())
         if total > 0 and math.isfinite(total):

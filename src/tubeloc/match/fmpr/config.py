@@ -82,6 +82,10 @@ class FmprConfig:
     belief_search_every: int = 0
     # belief: weight of one frame's evidence, exp(-beta z); chosen: results §9
     belief_beta: float = 0.7
+    # belief: a stopped frame's evidence at speed 0, times beta (0 = hold the answer); §9
+    belief_stop_weight: float = 1.0
+    # belief: the k-th held frame in a row weighs belief_stop_weight * this ** k; results §9
+    belief_stop_decay: float = 0.5
     # belief: spread of a seed in rows; ours
     belief_row_sd: float = 2.0
     # belief: spread of the starting speed around slope_prior; chosen: results §9
@@ -216,10 +220,14 @@ class FmprConfig:
             belief_drift=1e-6,
             belief_mixing=0,
             belief_beta=0,
+            belief_stop_weight=0,
+            belief_stop_decay=0,
             belief_row_sd=1e-3,
             belief_speed_sd=1e-3,
             score_tolerance=0,
         )
+        if self.belief_stop_decay > 1:
+            raise ValueError(f"belief_stop_decay must be <= 1, got {self.belief_stop_decay}")
         if not 0.0 <= self.min_confidence <= 1.0:
             raise ValueError(f"min_confidence must be in [0, 1], got {self.min_confidence}")
         if not self.belief_v_min < self.belief_v_max or self.belief_mixing > 1:

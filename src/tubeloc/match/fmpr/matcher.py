@@ -120,6 +120,7 @@ class JourneyState:
         belief: the sequence belief (``tracker = "belief"``; ``None`` for the source's tube);
         fresh: the belief was just seeded (the next matched frame updates it without a
             prediction step).
+        held: held frames in a row (stops, dead slow, tunnel) so far.
     """
 
     tube: deque[tuple[int, int]]
@@ -140,6 +141,7 @@ class JourneyState:
     fresh: bool = True
     challenger: SequenceBelief | None = None
     challenge: list[tuple[float, float]] = field(default_factory=list)
+    held: int = 0
 
 
 @MATCHERS.register("fmpr", config=FmprConfig)
@@ -361,13 +363,13 @@ class FmprMatcher(MatcherBase):
         last = self._journey.last
         hold = motion != MOTION_NORMAL and (motion != MOTION_DEAD_SLOW or cfg.hold_dead_slow)
         if hold and last is not None:
-            m = Match(last.ref_index, last.score, _HOLD_STATES[motion], query_index,
-                      last.candidates, last.distance)  # fmt: skip
+            m = self._held(query, query_index, last, _HOLD_STATES[motion])
             if rec is not None:
                 rec.update(state=m.state, ref_index=m.ref_index, final=self._journey.tube[-1][1]
                            if self._journey.tube else None, score=m.score)  # fmt: skip
                 self.trace.append(rec)
             return m
+        self._journey.held = 0
         query = np.ascontiguousarray(query, None if self.generic else np.uint8)
         zero = len(query) // 2 if self._zero_shift < 0 else self._zero_shift
         self._journey.history.append(query[zero].copy())
@@ -384,6 +386,50 @@ class FmprMatcher(MatcherBase):
         if rec is not None:
             rec.update(state=m.state, ref_index=m.ref_index, score=m.score)
             self.trace.append(rec)
+        return m
+
+    def _held(self, query: np.ndarray, query_index: int, last: Match, state: str) -> Match:
+        """A held frame (stopped, dead slow, tunnel): the previous answer, or, with the belief
+        tracker and ``belief_stop_weight > 0``, on a *stopped* frame the belief refined by the
+        frame's evidence at speed 0 (the k-th held frame in a row weighs ``belief_stop_weight *
+        belief_stop_decay ** k`` of a matched frame: a stop repeats one view, so its evidence
+        counts about once): a vehicle that brakes while the track runs on at its speed, then
+        stops, is placed where it stands for the whole stop instead of a few rows ahead.
+        Dead-slow frames (the vehicle still moves) and tunnel frames (nothing to see) are held
+        as they are: refining them too measured 0.868 against 0.873 on the choosing subset."""
+        cfg: FmprConfig = self.config
+        journey = self._journey
+        belief = journey.belief
+        k = journey.held
+        journey.held += 1
+        weight = cfg.belief_stop_weight * cfg.belief_stop_decay**k
+        if state != _HOLD_STATES[MOTION_STOP]:
+            weight = 0.0  # a dead-slow frame moves, a tunnel frame shows nothing: held as is
+        if belief is None or journey.lost or journey.challenger is not None or weight < 1e-3:
+            return Match(last.ref_index, last.score, state, query_index, last.candidates,
+                         last.distance)  # fmt: skip
+        route = self._route
+        query = np.ascontiguousarray(query, None if self.generic else np.uint8)
+        apd = self._dist(query, route.data[np.concatenate([belief.rows(), route.sample_rows])])
+        window, sample = apd[: belief.width], apd[belief.width :]
+        common = robust_scale(sample)
+        belief.update(window, None if cfg.belief_scale == "band" else common, weight)
+        previous = journey.finals[-1][1] if journey.finals else None
+        final = belief.answer(previous, cfg.belief_reach, cfg.belief_switch, cfg.score_tolerance)
+        lo = belief.lo
+        apd_final = float(window[final - lo])
+        score = (
+            belief.confidence(final, cfg.score_tolerance)
+            if cfg.score == "belief"
+            else self._score(apd_final)
+        )
+        if journey.finals:
+            journey.finals[-1] = (journey.finals[-1][0], final)
+        if journey.tube:
+            journey.tube[-1] = (journey.tube[-1][0], final)
+        cands = self._answer_first(final, lo + np.argsort(window, kind="stable"))
+        m = Match(int(route.frames[final]), score, state, query_index, cands, apd_final)
+        journey.last = m
         return m
 
     def _working(self, frame: np.ndarray | None) -> np.ndarray:
