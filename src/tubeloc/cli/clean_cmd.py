@@ -52,6 +52,12 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     src.add_argument(
         "--persons", action="store_true", help="person masks from mediapipe (optional extra)"
     )
+    src.add_argument(
+        "--mapdiff",
+        action="store_true",
+        help="map-difference masks: what differs from the matched reference frame (--route)",
+    )
+    _add_route_options(p)
     from tubeloc.inpaint.persons import PersonConfig
 
     threshold, model = (default_of(PersonConfig, k) for k in ("threshold", "model_selection"))
@@ -120,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     from tubeloc.inpaint.api import inpaint, make_inpainter
     from tubeloc.inpaint.mask_io import write_mask
 
-    check_model_options(args)
+    _check_route_options(args)
     ext = "." + args.ext.lstrip(".")
     encode_image(Path("x" + ext), np.zeros((1, 1, 3), np.uint8))  # unknown format fails now
     if ext.lower() in LOSSY_SUFFIXES:
@@ -143,24 +149,34 @@ def run(args: argparse.Namespace) -> int:
             )
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-    else:
+    elif args.masks is not None:
         if not args.masks.is_dir():
             raise DataError(f"mask folder {args.masks} not found")
         masks = masks_by_stem(args.masks)
         if not masks:
             raise DataError(f"mask folder {args.masks} holds no images")
-    model = make_inpainter(args.model, weights=args.weights, device=args.device)
+    cleaner = _scene_cleaner(args)
+    model = (
+        None if cleaner else make_inpainter(args.model, weights=args.weights, device=args.device)
+    )
     cleaned = unchanged = 0
     hole_total = 0.0
     with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
         for stem, rgb in progress(frames, count or None, "clean", want_progress(args)):
+            mask: Any = None
             if segmenter is not None:
                 mask = segmenter(rgb)
             elif stem in masks:
                 mask = load_user_mask(masks[stem], rgb.shape, args)
-            else:
+            elif not args.mapdiff:
                 mask = np.zeros(rgb.shape[:2], bool)
-            if mask.any():
+            if cleaner is not None:
+                done = cleaner.step(np.ascontiguousarray(rgb[:, :, ::-1]), mask=mask)
+                mask, result = done.mask, np.ascontiguousarray(done.image[:, :, ::-1])
+                cleaned += bool(mask.any())
+                unchanged += not mask.any()
+                hole_total += float(mask.mean())
+            elif mask.any():
                 result = inpaint(rgb, mask, model=model, strategy=args.strategy)
                 cleaned += 1
                 hole_total += float(mask.mean())
@@ -181,3 +197,58 @@ def run(args: argparse.Namespace) -> int:
         f"copied unchanged → {args.out}"
     )
     return 0
+
+
+# ---- the route map's frames: map-difference masks, reference-guided completion (issue 16) --
+
+
+def _add_route_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("route map (map-difference masks, --model reference)")
+    g.add_argument(
+        "--route",
+        type=Path,
+        default=None,
+        help="route map whose reference frames are compared with / filled from",
+    )
+    g.add_argument(
+        "--method", default="nn", help="matcher that localizes each frame in --route (default nn)"
+    )
+    g.add_argument(
+        "--reference-source", default=None, help="where the map's reference frames are now"
+    )
+
+
+def _check_route_options(args: argparse.Namespace) -> None:
+    from tubeloc.errors import ConfigError
+
+    if args.model == "reference" or args.mapdiff:
+        if args.route is None:
+            what = "--mapdiff" if args.mapdiff else "--model reference"
+            raise ConfigError(f"{what} needs --route ROUTE.tlmap")
+        from tubeloc.inpaint.api import check_strategy
+
+        check_strategy(args.strategy)
+        if args.model != "reference":
+            check_model_options(args)
+    else:
+        check_model_options(args)
+
+
+def _scene_cleaner(args: argparse.Namespace) -> Any:
+    """The streaming cleaner of ``--route`` (``None`` without one)."""
+    if args.route is None:
+        return None
+    from tubeloc.clean.frames import ReferenceFrames
+    from tubeloc.clean.mapdiff import MapDiffConfig
+    from tubeloc.clean.stream import SceneCleaner
+    from tubeloc.cli.common import checked_overrides
+    from tubeloc.match import create_matcher
+    from tubeloc.route.routemap import RouteMap
+
+    route = RouteMap.load(args.route)
+    frames = ReferenceFrames(route, source=args.reference_source)
+    matcher = create_matcher(args.method, checked_overrides(args))
+    matcher.reset(route)
+    return SceneCleaner(
+        frames, matcher, mapdiff=MapDiffConfig() if args.mapdiff else None, model=args.model
+    )

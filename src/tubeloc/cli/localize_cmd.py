@@ -40,6 +40,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--progress", action="store_true", help="progress bar even without a terminal")
     add_source_options(p)
+    _add_clean_options(p)
     p.set_defaults(func=run)
 
 
@@ -86,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
     route = RouteMap.load(args.route)
     source = open_source(args.query, source_options(args))
     row_of = route.frames.row_of()
+    cleaner = _clean_localizer(args, route, overrides) if args.clean else None
 
     def emit(stream: IO[str], m: Any, meta: tuple[int, str], ms: float) -> None:
         q_index, q_name = meta
@@ -117,6 +119,8 @@ def run(args: argparse.Namespace) -> int:
         if args.format == "csv":
             stream.write(",".join(_FIELDS) + "\n")
         matcher.reset(route)
+        if cleaner is not None:
+            cleaner.reset()
         seen: list[tuple[int, str]] = []
         times: list[float] = []
         states: dict[str, int] = {}
@@ -128,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
         for frame in source:
             seen.append((frame.index, frame.name))
             t0 = time.perf_counter()
-            m = matcher.step(frame.image)
+            m = matcher.step(frame.image) if cleaner is None else cleaner.step(frame.image)
             ms = (time.perf_counter() - t0) * 1e3
             times.append(ms)
             if m.state != "pending":
@@ -140,12 +144,15 @@ def run(args: argparse.Namespace) -> int:
             states[m.state] = states.get(m.state, 0) + 1
         bar.close()
         times.sort()
-        return {
+        summary = {
             "frames": len(seen),
             "median_ms": times[len(times) // 2] if times else None,
             "states": states,
             "skipped_frames": len(source.skipped),
         }
+        if cleaner is not None:
+            summary["clean_ms"] = cleaner.cost_summary()
+        return summary
 
     if args.out is None:
         summary = work(sys.stdout)
@@ -155,3 +162,44 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"tubeloc localize: {json.dumps(summary)}", file=sys.stderr)
     return 0
+
+
+# ---- cleaning before localization (issue 16) ------------------------------------------------
+
+
+def _add_clean_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("cleaning before localization")
+    g.add_argument(
+        "--clean",
+        choices=("mapdiff",),
+        default=None,
+        help="per frame: match, map-difference mask against the matched reference frame, "
+        "fill, re-describe and re-match (two matcher passes; cost split in the summary)",
+    )
+    g.add_argument(
+        "--clean-fill",
+        default="telea",
+        help="how --clean fills the mask: an inpainting model (default telea) or reference",
+    )
+    g.add_argument(
+        "--reference-source",
+        default=None,
+        help="where the map's reference frames are now (a moved folder or video)",
+    )
+
+
+def _clean_localizer(args: argparse.Namespace, route: Any, overrides: dict[str, Any]) -> Any:
+    from tubeloc.clean.frames import ReferenceFrames
+    from tubeloc.clean.stream import CleanLocalizer
+    from tubeloc.inpaint.api import check_model
+    from tubeloc.match import create_matcher
+
+    if args.clean_fill != "reference":
+        check_model(args.clean_fill, "--clean-fill model")
+    frames = ReferenceFrames(route, source=args.reference_source)
+    return CleanLocalizer(
+        route,
+        lambda: create_matcher(args.method, overrides),
+        reference_frames=frames,
+        model=args.clean_fill,
+    )

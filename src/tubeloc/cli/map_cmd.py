@@ -45,6 +45,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         "fmpr_build.KEY=VALUE)",
     )
     add_source_options(b)
+    _add_clean_options(b)
     b.set_defaults(func=run_build)
     i = msub.add_parser("info", parents=[common], help="print what a route map holds (JSON)")
     i.add_argument("route", type=Path, help="route map file")
@@ -97,6 +98,7 @@ def run_build(args: argparse.Namespace) -> int:
     overrides = checked_overrides(args)
     check_writable(args.out, args.overwrite)  # fail before the work, not after
     source = open_source(args.source, source_options(args))
+    source = _recording(source, args)
     bar = Progress(
         len(source), "learning" if args.method == "fmpr" else "describing", want_progress(args)
     )
@@ -133,6 +135,7 @@ def run_build(args: argparse.Namespace) -> int:
             },
         )
     bar.close()
+    extra = _store_and_clean(route, source, args)
     route.save(args.out, overwrite=args.overwrite)
     size = Path(args.out).stat().st_size
     print(
@@ -145,10 +148,70 @@ def run_build(args: argparse.Namespace) -> int:
                 "keyframes": len(route.keyframes),
                 "bytes": size,
                 "skipped_frames": len(source.skipped),
+                **extra,
             }
         )
     )
     return 0
+
+
+# ---- scene cleaning (issue 16): the map keeps its frames; --clean stores cleaned descriptors --
+
+
+def _add_clean_options(b: argparse.ArgumentParser) -> None:
+    from tubeloc.clean.frames import FrameStoreConfig
+
+    g = b.add_argument_group("reference frames and cleaning")
+    g.add_argument(
+        "--keep-frames",
+        choices=("source", "thumbs", "off"),
+        default=FrameStoreConfig.mode,
+        help="what the map keeps of its frames for scene cleaning: source (8-byte digests; "
+        "frames re-read from SOURCE, default), thumbs (JPEG copies in the map, ~15 kB/frame), off",
+    )
+    g.add_argument(
+        "--frame-width",
+        type=int,
+        default=FrameStoreConfig.width,
+        help=f"thumbnail width for --keep-frames thumbs (default {FrameStoreConfig.width})",
+    )
+    g.add_argument(
+        "--clean",
+        default=None,
+        metavar="masks:DIR|persons",
+        help="also store descriptors of the cleaned reference (objects inpainted) beside the raw",
+    )
+    g.add_argument("--clean-model", default="telea", help="inpainting model for --clean")
+    g.add_argument("--clean-dilate", type=int, default=0, metavar="PX", help="grow --clean masks")
+
+
+def _recording(source: Any, args: argparse.Namespace) -> Any:
+    from tubeloc.clean.frames import FrameStoreConfig, record_frames
+
+    if args.clean:  # bad --clean / --clean-model fail before the work
+        from tubeloc.clean.build import parse_clean_spec
+        from tubeloc.inpaint.api import check_model
+
+        parse_clean_spec(args.clean)
+        check_model(args.clean_model, "--clean-model")
+    if args.keep_frames == "off" and not args.clean:
+        return source
+    return record_frames(source, FrameStoreConfig(args.keep_frames, args.frame_width))
+
+
+def _store_and_clean(route: Any, source: Any, args: argparse.Namespace) -> dict[str, Any]:
+    from tubeloc.clean.frames import RecordingSource
+
+    extra: dict[str, Any] = {}
+    if isinstance(source, RecordingSource):
+        extra["frame_store"] = source.store(route)
+    if args.clean:
+        from tubeloc.clean.build import add_clean_descriptors
+
+        extra["clean"] = add_clean_descriptors(
+            route, source, args.clean, model=args.clean_model, dilate=args.clean_dilate
+        )
+    return extra
 
 
 def _build_with(

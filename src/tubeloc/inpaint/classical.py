@@ -13,6 +13,14 @@ with the valid pixels copied back exactly.
 * ``biharmonic`` — Damelin & Hoang 2018, biharmonic-equation inpainting
   (``skimage.restoration.inpaint_biharmonic``, one channel axis, independent hole regions solved
   separately).
+* ``shiftmap`` — He & Sun 2012, "Statistics of patch offsets for image completion": exemplar-based
+  completion by a graph-cut over the dominant patch offsets (OpenCV contrib
+  ``xphoto.inpaint(..., INPAINT_SHIFTMAP)``, on CIE Lab as its documentation asks).
+* ``fsr`` — Genser, Seiler, Kaup 2018, "Frequency selective reconstruction" (OpenCV contrib
+  ``xphoto.inpaint(..., INPAINT_FSR_FAST)``; ``quality = "best"`` is about 30x slower).
+
+The two exemplar methods need OpenCV's contrib modules (``opencv-contrib-python-headless``, the
+core dependency); with a plain OpenCV build they raise a :class:`~tubeloc.errors.DataError`.
 
 OpenCV's ``inpaint`` works on 8-bit images, so Telea / NS fill the hole from the image rounded to
 8 bits; the valid pixels of the returned image are the caller's exact float values. An image with
@@ -34,8 +42,12 @@ __all__ = [
     "CLASSICAL",
     "BiharmonicConfig",
     "BiharmonicInpainter",
+    "FsrConfig",
+    "FsrInpainter",
     "OpenCVConfig",
     "OpenCVInpainter",
+    "ShiftMapConfig",
+    "ShiftMapInpainter",
     "check_batch",
 ]
 
@@ -132,6 +144,83 @@ class BiharmonicInpainter:
             return np.clip(filled, 0.0, 1.0).astype(np.float32)
 
         return _each_image(images, masks, fill)
+
+
+@dataclass(frozen=True)
+class ShiftMapConfig:
+    """OpenCV xphoto shift-map inpainting (no settings of its own)."""
+
+
+@dataclass(frozen=True)
+class FsrConfig:
+    """OpenCV xphoto frequency-selective reconstruction."""
+
+    quality: str = "fast"  # "fast" (INPAINT_FSR_FAST) or "best" (INPAINT_FSR_BEST, ~30x slower)
+
+    def __post_init__(self) -> None:
+        if self.quality not in ("fast", "best"):
+            raise ValueError(f"quality must be 'fast' or 'best', got {self.quality!r}")
+
+
+def _xphoto() -> Any:
+    xphoto = getattr(cv2, "xphoto", None)
+    if xphoto is None or not hasattr(xphoto, "inpaint"):
+        from tubeloc.errors import DataError
+
+        raise DataError(
+            "this OpenCV has no contrib modules (cv2.xphoto): install "
+            "'opencv-contrib-python-headless<5' in place of 'opencv-python-headless'"
+        )
+    return xphoto
+
+
+class _XPhotoInpainter:
+    """OpenCV contrib ``xphoto.inpaint`` on 8-bit images; subclasses fix the algorithm."""
+
+    native_size: int | None = None
+    multiple = 1
+    lab = False
+
+    def __init__(self, config: Any) -> None:
+        self.config = config
+
+    def _flag(self, xphoto: Any) -> int:
+        raise NotImplementedError
+
+    def __call__(self, images: np.ndarray, masks: np.ndarray) -> np.ndarray:
+        xphoto = _xphoto()
+        flag = self._flag(xphoto)
+
+        def fill(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+            u8 = np.clip(np.rint(image * 255.0), 0, 255).astype(np.uint8)
+            src = cv2.cvtColor(u8, cv2.COLOR_RGB2LAB) if self.lab else u8
+            valid = np.where(mask, 0, 255).astype(np.uint8)  # xphoto: non-zero = known
+            dst = src.copy()
+            xphoto.inpaint(src, valid, dst, flag)
+            if self.lab:
+                dst = cv2.cvtColor(dst, cv2.COLOR_LAB2RGB)
+            return dst.astype(np.float32) / 255.0
+
+        return _each_image(images, masks, fill)
+
+
+@CLASSICAL.register("shiftmap", ShiftMapConfig)
+class ShiftMapInpainter(_XPhotoInpainter):
+    """Exemplar-based shift-map completion (He & Sun 2012), OpenCV contrib xphoto."""
+
+    lab = True
+
+    def _flag(self, xphoto: Any) -> int:
+        return int(xphoto.INPAINT_SHIFTMAP)
+
+
+@CLASSICAL.register("fsr", FsrConfig)
+class FsrInpainter(_XPhotoInpainter):
+    """Frequency-selective reconstruction (Genser et al. 2018), OpenCV contrib xphoto."""
+
+    def _flag(self, xphoto: Any) -> int:
+        best = self.config.quality == "best"
+        return int(xphoto.INPAINT_FSR_BEST if best else xphoto.INPAINT_FSR_FAST)
 
 
 def _each_image(

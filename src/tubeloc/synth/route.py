@@ -12,6 +12,16 @@ traversal and writes a dataset folder::
       reference/frame_000000.jpg ... metadata.csv pose.csv
       night_stops/...
       gt/night_stops.csv       # query,reference: one row per query frame
+      truth/night_stops/background/frame_000000.png   # with truth = true: the same frame
+      truth/night_stops/masks/frame_000000.png        #   without occluders, its occluder mask,
+      truth/night_stops/masks_reference/frame_000000.png  # and the reference's occluders
+
+With ``truth`` every traversal is rendered twice, with its occluders and without (the exact
+background, same lighting and sensor noise), and each frame's *occluder mask* (white = a vehicle
+or pedestrian is the nearest surface) is written. Query frames also get ``masks_reference``: the
+reference traversal's occluders (at the time of the ground-truth reference frame) rendered from
+the query's camera, i.e. the part of the query's view that the matched reference frame hides
+behind its own objects. Truth images are lossless PNG whatever ``image_format`` says.
 
 Ground truth is exact: query frame ``q`` matches the reference frame whose along-route position is
 nearest; a query frame more than half a reference frame spacing beyond the reference's first or
@@ -106,6 +116,7 @@ class SynthConfig:
     jpeg_quality: int = 92  # JPEG quality when image_format = jpg
     video: bool = False  # write one MP4 per traversal instead of an image folder
     geotags: bool = True  # add fake lat,lon columns to metadata.csv
+    truth: bool = False  # also render each traversal without occluders + exact occluder masks
     origin: tuple[float, float] = (45.0, 7.0)  # lat, lon of route position (0, 0)
     seed: int = 0  # dataset seed (world and traversals)
     world: WorldConfig = field(default_factory=WorldConfig)  # the street (buildings, trees)
@@ -122,8 +133,8 @@ class SynthConfig:
         if not self.traversals:
             raise ValueError("at least one traversal (the reference) is needed")
         names = [t.name for t in self.traversals]
-        if len(set(names)) != len(names) or "gt" in names:
-            raise ValueError(f"traversal names must be unique and not 'gt', got {names}")
+        if len(set(names)) != len(names) or {"gt", "truth"} & set(names):
+            raise ValueError(f"traversal names must be unique and not 'gt' or 'truth', got {names}")
         if not 1 <= self.jpeg_quality <= 100:
             raise ValueError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
 
@@ -285,12 +296,55 @@ def _seasons() -> SynthConfig:
     )
 
 
+_BUSY = OccluderConfig(
+    parked_per_100m=14.0, oncoming_per_minute=10.0, pedestrians_per_100m=12.0, ahead=False
+)
+
+
+def _occluded(length: float = 250.0, size: tuple[int, int] = (640, 480)) -> SynthConfig:
+    """A busy street for scene cleaning: many parked cars, oncoming traffic and pedestrians that
+    differ per traversal (the reference has its own), rendered with ground truth (``truth``:
+    backgrounds without occluders and exact occluder masks), lossless PNG frames."""
+    return SynthConfig(
+        name="synthetic busy street (occluders, cleaning truth)",
+        length=length,
+        size=size,
+        image_format="png",
+        truth=True,
+        traversals=(
+            TraversalConfig(
+                "reference", ConditionConfig(time="day"), ProfileConfig("constant"), _BUSY
+            ),
+            TraversalConfig(
+                "day",
+                ConditionConfig(
+                    time="day", sun_azimuth_deg=-50.0, sun_elevation_deg=30.0, cloud_cover=0.5
+                ),
+                ProfileConfig("varying", speed=8.5, variation=0.3),
+                _BUSY,
+                lateral_offset=0.25,
+                seed=21,
+            ),
+            TraversalConfig(
+                "dusk",
+                ConditionConfig(time="dusk"),
+                ProfileConfig("stops", speed=7.5, n_stops=1, n_dead_slow=1),
+                _BUSY,
+                lateral_offset=-0.2,
+                seed=22,
+            ),
+        ),
+    )
+
+
 PRESETS: dict[str, Callable[[], SynthConfig]] = {
     "demo": _demo,  # 400 m at 640 x 480: reference + 4 queries (day, dusk, night, winter)
     "small": lambda: _demo(300.0, (320, 240)),  # the demo at 320 x 240 over 300 m (quick look)
     "tiny": _tiny,  # 60 m at 96 x 72, ~80-110 frames per traversal: test fixtures
     "nordland": _nordland,  # speed from the real Nordland GPS logs (needs ../shared/data)
     "seasons": _seasons,  # 2.5 km summer -> winter at constant speed, 256 x 128 (read at 64 x 32)
+    "occluded": _occluded,  # 250 m busy street, day map + day/dusk queries, cleaning truth
+    "occluded_small": lambda: _occluded(120.0, (320, 240)),  # the same, 120 m at 320 x 240
 }
 
 
@@ -462,27 +516,94 @@ class Route:
 
     def frames(self, name: str, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
         """Render frames ``start..stop`` of traversal ``name`` as ``(h, w, 3) uint8`` BGR."""
+        for truth in self._render(name, start, stop, truth=False):
+            yield truth.frame
+
+    def frames_with_truth(
+        self, name: str, start: int = 0, stop: int | None = None
+    ) -> Iterator[TruthFrame]:
+        """Frames of ``name`` with their cleaning truth (see :class:`TruthFrame`): each frame is
+        rendered again without occluders (and, for a query, with the reference's occluders)."""
+        yield from self._render(name, start, stop, truth=True)
+
+    def occluders(self, name: str) -> Occluders:
+        """The vehicles and pedestrians of traversal ``name`` (drawn from its seed)."""
         plan = self.plan(name)
-        cfg = plan.config
-        w, h = self.config.size
-        lighting = make_lighting(cfg.condition, plan.seed)
-        sensor = Sensor(w, h, cfg.condition, lighting, plan.seed)
-        occluders = Occluders(
-            cfg.occluders,
+        return Occluders(
+            plan.config.occluders,
             (float(plan.z.min()), float(plan.z.max())),
             float(plan.timestamps[-1]) if plan.n_frames else 0.0,
             self.world.config.road_half_width,
             self.world.crossings,
             plan.seed,
         )
+
+    def _render(
+        self, name: str, start: int, stop: int | None, *, truth: bool
+    ) -> Iterator[TruthFrame]:
+        plan = self.plan(name)
+        cfg = plan.config
+        w, h = self.config.size
+        lighting = make_lighting(cfg.condition, plan.seed)
+        sensor = Sensor(w, h, cfg.condition, lighting, plan.seed)
+        occluders = self.occluders(name)
+        reference: tuple[Occluders, np.ndarray, np.ndarray] | None = None
+        if truth and plan is not self.reference:
+            reference = (
+                self.occluders(self.reference.name),
+                self.reference.timestamps,
+                self.ground_truth(name),
+            )
         renderer = self.renderer
         for j in range(start, plan.n_frames if stop is None else min(stop, plan.n_frames)):
             cam = Camera(
                 float(plan.x[j]), float(plan.z[j]), float(plan.height[j]), float(plan.yaw[j])
             )
             boxes = occluders.at(float(plan.timestamps[j]), cam.z, cam.x)
-            rgb, _ = renderer.render(cam, lighting, boxes)
-            yield sensor.develop(rgb, j)
+            rgb, depth = renderer.render(cam, lighting, boxes)
+            frame = sensor.develop(rgb, j)
+            if not truth:
+                yield TruthFrame(frame)
+                continue
+            rgb_bg, depth_bg = renderer.render(cam, lighting, None)
+            # The sensor's noise is seeded per frame, so the background differs from the frame
+            # only where an occluder is the nearest surface.
+            background = sensor.develop(rgb_bg, j)
+            mask = _nearer(depth, depth_bg)
+            mask_reference = None
+            if reference is not None:
+                ref_occ, ref_times, gt = reference
+                if gt[j] >= 0:
+                    ref_boxes = ref_occ.at(float(ref_times[gt[j]]), cam.z, cam.x)
+                    _, depth_ref = renderer.render(cam, lighting, ref_boxes)
+                    mask_reference = _nearer(depth_ref, depth_bg)
+                else:
+                    mask_reference = np.zeros_like(mask)
+            yield TruthFrame(frame, background, mask, mask_reference)
+
+
+@dataclass
+class TruthFrame:
+    """One rendered frame and, when asked for, its cleaning truth.
+
+    Attributes:
+        frame: ``(h, w, 3) uint8`` BGR, with the traversal's occluders.
+        background: the same view without any occluder (same lighting and sensor noise).
+        mask: ``(h, w) bool``, True where an occluder of this traversal is the nearest surface.
+        mask_reference: queries only: ``(h, w) bool``, True where the reference traversal's
+            occluders (at the time of the ground-truth reference frame) would be the nearest
+            surface in this view (all False without a true match).
+    """
+
+    frame: np.ndarray
+    background: np.ndarray | None = None
+    mask: np.ndarray | None = None
+    mask_reference: np.ndarray | None = None
+
+
+def _nearer(depth: np.ndarray, background_depth: np.ndarray) -> np.ndarray:
+    """Pixels whose surface is nearer than the background's (sky has infinite depth)."""
+    return np.asarray(depth < background_depth - 1e-3, bool)
 
 
 def generate_route(config: SynthConfig, seed: int | None = None) -> Route:
@@ -570,12 +691,28 @@ def _write_traversal(
         rel = plan.name
     ext = ".jpg" if cfg.image_format == "jpg" else ".png"
     params = [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality] if ext == ".jpg" else []
+    truth_dirs: list[Path] = []
+    if cfg.truth:
+        root = folder.parent / "truth" / plan.name
+        truth_dirs = [root / "background", root / "masks"]
+        if plan is not route.reference:
+            truth_dirs.append(root / "masks_reference")
+        for d in truth_dirs:
+            d.mkdir(parents=True)
+    frames = route._render(plan.name, 0, None, truth=cfg.truth)
     try:
-        for j, frame in enumerate(route.frames(plan.name)):
+        for j, item in enumerate(frames):
+            frame = item.frame
             if writer is not None:
                 writer.write(frame)
             elif not cv2.imwrite(str(folder / f"frame_{j:06d}{ext}"), frame, params):
                 raise DataError(f"{folder}: cannot write frame {j}")
+            if truth_dirs:
+                stem = f"frame_{j:06d}.png"
+                parts = [item.background, _mask_image(item.mask), _mask_image(item.mask_reference)]
+                for d, image in zip(truth_dirs, parts, strict=False):
+                    if image is not None and not cv2.imwrite(str(d / stem), image):
+                        raise DataError(f"{d}: cannot write frame {j}")
             if progress is not None:
                 progress(plan.name, j + 1, plan.n_frames)
     finally:
@@ -611,6 +748,10 @@ def _write_traversal(
         ],
     )
     return rel
+
+
+def _mask_image(mask: np.ndarray | None) -> np.ndarray | None:
+    return None if mask is None else mask.astype(np.uint8) * 255
 
 
 def write_ground_truth_csv(
