@@ -1,0 +1,482 @@
+"""Scene cleaning in the loop (issue 16): mask quality, fill quality, localization, cost.
+
+One run measures, on the synthetic ``occluded`` preset (a busy street: many parked cars,
+oncoming traffic and pedestrians that differ per traversal; day map, day and dusk queries;
+exact truth — backgrounds without occluders and occluder masks) and on GardensPoint:
+
+1. **masks**: pixel IoU / precision / recall of map-difference masks against the exact occluder
+   masks (the query's objects ∪ the reference's objects seen from the query), with the
+   ground-truth reference frame and with the frame ``nn`` localized; beside the person
+   detector (mediapipe, when the ``persons`` extra is installed);
+2. **fill**: PSNR / SSIM inside the true query masks (hole) and on the whole image, for
+   reference-guided completion (with the reference's own object masks stored in the map, as
+   ``map build --clean`` stores them, and without) against Telea, shift-map, FSR, MDFB and
+   DeepGIN; a grid of examples;
+3. **localization**: precision at full recall, tolerance 2, of ``nn`` and ``fmpr`` with and
+   without ``--clean mapdiff`` (two matcher passes per frame), on the busy street and on
+   GardensPoint day_left → day_right (people walking);
+4. **cost**: per-frame time of mask + fill at 640 × 480 on one core, with the split.
+
+Usage::
+
+    python benchmarks/clean_quality.py --out out/clean_quality [--data out/occluded]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import git_hash, machine, single_thread, table
+
+GP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "vpr" / "gardens_point"
+
+
+def _read(folder: Path, flags: int = cv2.IMREAD_COLOR) -> list[np.ndarray]:
+    files = sorted(folder.glob("frame_*.png"))
+    return [cv2.imread(str(f), flags) for f in files]
+
+
+def _gt(path: Path) -> np.ndarray:
+    rows: dict[int, int] = {}
+    for line in path.read_text().splitlines()[1:]:
+        q, r = line.split(",")
+        rows.setdefault(int(q), int(r) if r else -1)
+    return np.array([rows[q] for q in range(len(rows))], np.int64)
+
+
+def render(data: Path, length: float) -> Path:
+    from tubeloc.synth.route import apply_overrides, preset, write_dataset
+
+    if (data / "manifest.toml").is_file():
+        return data
+    t0 = time.perf_counter()
+    write_dataset(apply_overrides(preset("occluded"), {"length": length}), data)
+    print(f"rendered {data} in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return data
+
+
+def build(reference: Path, method: str, masks: Path | None, out: Path) -> Any:
+    """A route map of ``reference`` for ``method``, keeping its frames (source digests), with
+    the reference's object masks stored when ``masks`` is given."""
+    from tubeloc.clean.frames import FrameStoreConfig, record_frames, store_masks
+    from tubeloc.io.frames import open_source
+    from tubeloc.match import create_matcher
+    from tubeloc.route.builders import build_maps
+    from tubeloc.route.routemap import RouteMap
+
+    path = out / f"{reference.name}_{method}.tlmap"
+    if path.is_file():
+        return RouteMap.load(path)
+    source = record_frames(open_source(reference), FrameStoreConfig("source"))
+    route = build_maps(source, {method: create_matcher(method, {})})[method]
+    source.store(route)
+    if masks is not None:
+        store_masks(
+            route,
+            {
+                i: cv2.imread(str(masks / f"frame_{i:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127
+                for i in route.frames.frame_index.tolist()
+            },
+        )
+    route.save(path, overwrite=True)
+    return RouteMap.load(path)
+
+
+def localized(route: Any, method: str, frames: list[np.ndarray]) -> np.ndarray:
+    from tubeloc.match import create_matcher
+
+    m = create_matcher(method, {})
+    m.reset(route)
+    return np.array([m.step(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)).ref_index for f in frames])
+
+
+# ---- 1. masks ---------------------------------------------------------------------------------
+
+
+def mask_quality(data: Path, route: Any, queries: list[str]) -> dict[str, Any]:
+    from tubeloc.clean.frames import ReferenceFrames
+    from tubeloc.clean.mapdiff import MapDiffMasker
+    from tubeloc.inpaint.persons import PersonConfig, PersonSegmenter, mediapipe_available
+
+    frames = ReferenceFrames(route)
+    out: dict[str, Any] = {}
+    for q in queries:
+        images = _read(data / q)
+        own = [m > 127 for m in _read(data / "truth" / q / "masks", cv2.IMREAD_GRAYSCALE)]
+        other = [
+            m > 127 for m in _read(data / "truth" / q / "masks_reference", cv2.IMREAD_GRAYSCALE)
+        ]
+        gt = _gt(data / "gt" / f"{q}.csv")
+        by_nn = localized(route, "nn", images)
+        rows: dict[str, Any] = {}
+        for label, refs, ref_masks in (
+            ("mapdiff, true reference frame", gt, False),
+            ("mapdiff, nn-localized frame", by_nn, False),
+            ("mapdiff, true frame, map stores reference masks", gt, True),
+        ):
+            masker = MapDiffMasker()
+            counts = np.zeros(3)  # tp, fp, fn
+            ms: list[dict[str, float]] = []
+            for j, image in enumerate(images):
+                r = int(refs[j])
+                truth = own[j] if ref_masks else own[j] | other[j]
+                if r < 0:
+                    masker.reset()
+                    pred = np.zeros(truth.shape, bool)
+                else:
+                    ref = frames[r]
+                    rm = frames.mask(r, ref.shape[:2]) if ref_masks else None
+                    res = masker(image, ref, rm)
+                    assert res is not None
+                    pred = res.mask
+                    ms.append(res.ms)
+                counts += [(pred & truth).sum(), (pred & ~truth).sum(), (~pred & truth).sum()]
+            tp, fp, fn = counts
+            rows[label] = {
+                "iou": tp / max(tp + fp + fn, 1),
+                "precision": tp / max(tp + fp, 1),
+                "recall": tp / max(tp + fn, 1),
+                "truth": "query objects" if ref_masks else "query ∪ reference objects",
+            }
+        if mediapipe_available():
+            seg = PersonSegmenter(PersonConfig())
+            counts = np.zeros(3)
+            for j, image in enumerate(images):
+                pred = seg(np.ascontiguousarray(image[:, :, ::-1]))
+                truth = own[j]
+                counts += [(pred & truth).sum(), (pred & ~truth).sum(), (~pred & truth).sum()]
+            seg.close()
+            tp, fp, fn = counts
+            rows["person detector (mediapipe)"] = {
+                "iou": tp / max(tp + fp + fn, 1),
+                "precision": tp / max(tp + fp, 1),
+                "recall": tp / max(tp + fn, 1),
+                "truth": "query objects",
+            }
+        else:
+            rows["person detector (mediapipe)"] = {"note": "persons extra not installed"}
+        out[q] = rows
+    return out
+
+
+# ---- 2. fill ----------------------------------------------------------------------------------
+
+FILL_METHODS = (
+    "reference",
+    "reference, no reference masks",
+    "telea",
+    "shiftmap",
+    "fsr",
+    "mdfb",
+    "deepgin",
+)
+
+
+def fill_quality(
+    data: Path, route: Any, queries: list[str], per_query: int, grid: Path
+) -> dict[str, Any]:
+    from tubeloc.clean.fill import ReferenceFill
+    from tubeloc.clean.frames import ReferenceFrames
+    from tubeloc.inpaint.api import inpaint
+    from tubeloc.inpaint.metrics import psnr, ssim
+
+    frames = ReferenceFrames(route)
+    filler = ReferenceFill()
+    scores: dict[str, dict[str, list[float]]] = {
+        m: {"psnr_hole": [], "psnr": [], "ssim_hole": [], "ssim": []} for m in FILL_METHODS
+    }
+    seconds: dict[str, list[float]] = {m: [] for m in FILL_METHODS}
+    examples: list[list[np.ndarray]] = []
+    for q in queries:
+        images = _read(data / q)
+        own = [m > 127 for m in _read(data / "truth" / q / "masks", cv2.IMREAD_GRAYSCALE)]
+        background = _read(data / "truth" / q / "background")
+        gt = _gt(data / "gt" / f"{q}.csv")
+        ratio = np.array([m.mean() for m in own])
+        eligible = np.flatnonzero((ratio > 0.01) & (ratio < 0.35) & (gt >= 0))
+        picks = eligible[np.linspace(0, len(eligible) - 1, per_query).round().astype(int)]
+        for j in picks:
+            hole = cv2.dilate(own[j].astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+            image, truth = images[j], background[j]
+            r = int(gt[j])
+            ref, rmask = frames[r], frames.mask(r)
+            row = [image]
+            for m in FILL_METHODS:
+                t0 = time.perf_counter()
+                if m == "reference":
+                    out = filler(image, hole, ref, rmask).image
+                elif m.startswith("reference"):
+                    out = filler(image, hole, ref, None).image
+                else:
+                    out = inpaint(image[:, :, ::-1].copy(), hole, model=m)[:, :, ::-1]
+                seconds[m].append(time.perf_counter() - t0)
+                a, b = out[:, :, ::-1].astype(np.float32) / 255, truth[:, :, ::-1] / 255.0
+                ys, xs = np.nonzero(hole)
+                box = (
+                    slice(max(ys.min() - 8, 0), ys.max() + 9),
+                    slice(max(xs.min() - 8, 0), xs.max() + 9),
+                )
+                scores[m]["psnr_hole"].append(psnr(a, b.astype(np.float32), hole))
+                scores[m]["psnr"].append(psnr(a, b.astype(np.float32)))
+                scores[m]["ssim"].append(ssim(a, b.astype(np.float32)))
+                scores[m]["ssim_hole"].append(
+                    ssim(np.ascontiguousarray(a[box]), np.ascontiguousarray(b[box], np.float32))
+                )
+                if m in ("reference", "telea", "shiftmap", "mdfb", "deepgin"):
+                    row.append(out)
+            row.append(truth)
+            if (len(examples) < 6 and j == picks[len(picks) // 2]) or len(examples) < 2:
+                overlay = image.copy()
+                overlay[hole] = (0.5 * overlay[hole] + [0, 0, 127]).astype(np.uint8)
+                row[0] = overlay
+                examples.append(
+                    [cv2.resize(x, (320, 240), interpolation=cv2.INTER_AREA) for x in row]
+                )
+    if examples:
+        cv2.imwrite(str(grid), np.concatenate([np.concatenate(r, 1) for r in examples], 0))
+    summary = {
+        m: {
+            **{k: float(np.mean(v)) for k, v in s.items()},
+            "s_per_frame": statistics.median(seconds[m]),
+            "n": len(s["psnr"]),
+        }
+        for m, s in scores.items()
+    }
+    return summary
+
+
+# ---- 3. localization --------------------------------------------------------------------------
+
+
+def precision(reported: np.ndarray, scores: np.ndarray, gt: Any, tol: int = 2) -> float:
+    from tubeloc.eval.metrics import sweep
+
+    return sweep(reported, scores, gt, tol).precision_at_full_recall
+
+
+def localization(route: Any, method: str, query: Path, gt: Any) -> dict[str, Any]:
+    from tubeloc.clean.frames import ReferenceFrames
+    from tubeloc.clean.stream import CleanLocalizer
+    from tubeloc.io.frames import open_source
+    from tubeloc.match import create_matcher
+
+    frames = list(open_source(query))
+    plain = create_matcher(method, {})
+    plain.reset(route)
+    t0 = time.perf_counter()
+    raw = [plain.step(f.image) for f in frames]
+    raw_ms = (time.perf_counter() - t0) * 1e3 / len(frames)
+    loc = CleanLocalizer(
+        route, lambda: create_matcher(method, {}), reference_frames=ReferenceFrames(route)
+    )
+    loc.reset()
+    clean = [loc.step(f.image) for f in frames]
+    out = {}
+    for name, ms in (("without", raw), ("with --clean mapdiff", clean)):
+        rep = np.array([m.ref_index for m in ms])
+        sc = np.array([m.score for m in ms], np.float64)
+        out[name] = precision(rep, sc, gt)
+    out["ms_per_frame_without"] = raw_ms
+    out["clean_ms"] = loc.cost_summary()
+    return out
+
+
+# ---- 4. cost ----------------------------------------------------------------------------------
+
+
+def cost(data: Path, route: Any, query: str, n: int) -> dict[str, Any]:
+    from tubeloc.clean.fill import ReferenceFill
+    from tubeloc.clean.frames import ReferenceFrames
+    from tubeloc.clean.mapdiff import MapDiffMasker
+    from tubeloc.inpaint.api import inpaint
+
+    single_thread()
+    frames = ReferenceFrames(route)
+    images = _read(data / query)
+    gt = _gt(data / "gt" / f"{query}.csv")
+    masker, filler = MapDiffMasker(), ReferenceFill()
+    split: dict[str, list[float]] = {}
+    picks = np.flatnonzero(gt >= 0)[:n]
+    for j in picks:
+        ref = frames[int(gt[j])]
+        t0 = time.perf_counter()
+        res = masker(images[j], ref)
+        t1 = time.perf_counter()
+        assert res is not None
+        hole = (
+            res.mask
+            if res.mask.any()
+            else np.pad(np.ones((60, 80), bool), ((200, 220), (280, 280)))
+        )
+        filled = filler(images[j], hole, ref)
+        t2 = time.perf_counter()
+        inpaint(images[j][:, :, ::-1].copy(), hole, model="telea")
+        t3 = time.perf_counter()
+        for k, v in {
+            **{f"mask.{a}": b for a, b in res.ms.items()},
+            **{f"fill.{a}": b for a, b in filled.ms.items()},
+            "mask": (t1 - t0) * 1e3,
+            "fill (reference)": (t2 - t1) * 1e3,
+            "fill (telea)": (t3 - t2) * 1e3,
+            "mask + reference fill": (t2 - t0) * 1e3,
+        }.items():
+            split.setdefault(k, []).append(v)
+    h, w = images[0].shape[:2]
+    return {
+        "size": f"{w}x{h}",
+        "frames": len(picks),
+        **{k: statistics.median(v) for k, v in split.items()},
+    }
+
+
+# ---- report -----------------------------------------------------------------------------------
+
+
+def report(results: dict[str, Any]) -> str:
+    lines = [
+        "#### Scene cleaning in the loop (`benchmarks/clean_quality.py`)",
+        "",
+        f"Machine: {results['machine']}. Commit: {results['commit']}. "
+        f"Date: {results['date']}. Data: {results['data']}. Wall time {results['seconds']:.0f} s.",
+        "",
+        "Mask quality (pixel IoU / precision / recall over every query frame):",
+        "",
+    ]
+    rows = []
+    for q, r in results["masks"].items():
+        for label, v in r.items():
+            if "iou" in v:
+                rows.append([q, label, v["truth"], v["iou"], v["precision"], v["recall"]])
+            else:
+                rows.append([q, label, "", v["note"], "", ""])
+    lines += [table(["query", "masks", "truth", "IoU", "precision", "recall"], rows), ""]
+    lines += ["Fill quality inside the true query masks (dilated 2 px) and on the whole image:", ""]
+    rows = [
+        [m, v["psnr_hole"], v["psnr"], v["ssim_hole"], v["ssim"], v["s_per_frame"], v["n"]]
+        for m, v in results["fill"].items()
+    ]
+    lines += [
+        table(
+            [
+                "method",
+                "PSNR hole",
+                "PSNR image",
+                "SSIM hole box",
+                "SSIM image",
+                "s/frame",
+                "frames",
+            ],
+            rows,
+        ),
+        "",
+    ]
+    lines += ["Localization, precision at full recall, tolerance 2:", ""]
+    rows = []
+    for data_name, per in results["localization"].items():
+        for method, v in per.items():
+            rows.append(
+                [
+                    data_name,
+                    method,
+                    v["without"],
+                    v["with --clean mapdiff"],
+                    v["ms_per_frame_without"],
+                    v["clean_ms"].get("total", float("nan")),
+                ]
+            )
+    lines += [
+        table(
+            [
+                "data",
+                "method",
+                "without",
+                "with --clean mapdiff",
+                "ms/frame without",
+                "ms/frame with",
+            ],
+            rows,
+        ),
+        "",
+    ]
+    c = results["cost"]
+    lines += [
+        f"Cost per frame at {c['size']} on one core (medians over {c['frames']} frames, ms):",
+        "",
+    ]
+    lines += [
+        table(["step", "ms"], [[k, v] for k, v in c.items() if k not in ("size", "frames")]),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--data", type=Path, default=None, help="occluded dataset (rendered if missing)")
+    p.add_argument("--length", type=float, default=150.0, help="street length when rendering")
+    p.add_argument("--fill-frames", type=int, default=5, help="fill examples per query")
+    p.add_argument("--cost-frames", type=int, default=10)
+    p.add_argument("--skip", default="", help="comma list of parts to skip (gardens)")
+    args = p.parse_args(argv)
+    t_start = time.perf_counter()
+    args.out.mkdir(parents=True, exist_ok=True)
+    data = render(args.data or args.out / "occluded", args.length)
+    from tubeloc.io.groundtruth import read_ground_truth, synchronized
+
+    queries = ["day", "dusk"]
+    masks = data / "truth" / "reference" / "masks"
+    route_nn = build(data / "reference", "nn", masks, args.out)
+    results: dict[str, Any] = {
+        "machine": machine(),
+        "commit": git_hash(),
+        "date": time.strftime("%Y-%m-%d"),
+        "data": f"synth preset occluded, {args.length:g} m, 640x480",
+    }
+    results["masks"] = mask_quality(data, route_nn, queries)
+    print(json.dumps(results["masks"], indent=1), file=sys.stderr)
+    results["fill"] = fill_quality(
+        data, route_nn, queries, args.fill_frames, args.out / "fill_grid.png"
+    )
+    print(json.dumps(results["fill"], indent=1), file=sys.stderr)
+    loc: dict[str, Any] = {}
+    for q in queries:
+        n_ref = len(list((data / "reference").glob("frame_*.png")))
+        n_q = len(list((data / q).glob("frame_*.png")))
+        gt = read_ground_truth(data / "gt" / f"{q}.csv", n_q, n_ref)
+        per = {}
+        for method in ("nn", "fmpr"):
+            route = (
+                route_nn if method == "nn" else build(data / "reference", "fmpr", masks, args.out)
+            )
+            per[method] = localization(route, method, data / q, gt)
+        loc[f"busy street, {q} query"] = per
+    if "gardens" not in args.skip and GP.is_dir():
+        per = {}
+        for method in ("nn", "fmpr"):
+            route = build(GP / "day_left", method, None, args.out)
+            per[method] = localization(route, method, GP / "day_right", synchronized(200, 200))
+        loc["GardensPoint day_left → day_right"] = per
+    results["localization"] = loc
+    print(json.dumps(loc, indent=1), file=sys.stderr)
+    results["cost"] = cost(data, route_nn, "day", args.cost_frames)
+    results["seconds"] = time.perf_counter() - t_start
+    (args.out / "results.json").write_text(json.dumps(results, indent=1, default=float))
+    text = report(results)
+    (args.out / "results.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

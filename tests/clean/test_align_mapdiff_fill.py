@@ -1,0 +1,122 @@
+"""Alignment, map-difference masks and reference-guided completion on analytic scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tubeloc.clean.align import AlignConfig, align, fill_field, local_normalize
+from tubeloc.clean.fill import ReferenceFill, ReferenceFillConfig
+from tubeloc.clean.mapdiff import MapDiffConfig, MapDiffMasker, map_difference
+from tubeloc.inpaint.api import inpaint
+from tubeloc.inpaint.metrics import psnr
+
+
+def test_fill_field_keeps_known_and_fills_unknown(rng):
+    field = rng.random((30, 40)).astype(np.float32)
+    known = np.ones((30, 40), bool)
+    known[10:20, 10:20] = False
+    out = fill_field(field, known)
+    assert np.array_equal(out[known], field[known])
+    assert np.isfinite(out).all() and out[~known].min() >= field.min()
+    flat = fill_field(np.full((30, 40, 2), 3.0, np.float32), known)
+    assert np.allclose(flat, 3.0)
+
+
+def test_local_normalize_ignores_gain_and_offset(pair):
+    gray = pair["reference"][:, :, 1]
+    a = local_normalize(gray, 4.0)
+    b = local_normalize(np.clip(gray * 0.6 + 20, 0, 255).astype(np.uint8), 4.0)
+    assert np.abs(a - b).mean() < 0.15
+
+
+def test_align_recovers_a_shift(pair):
+    reference = pair["reference"]
+    query = np.roll(reference, 3, axis=1)
+    a = align(query, reference, AlignConfig(width=160))
+    # query column c shows reference column c - 3
+    cols = a.map_x[20:100, 20:140] - np.arange(20, 140)[None, :]
+    assert abs(float(np.median(cols)) + 3.0) < 0.6
+    warped, covered = a.warp(reference)
+    assert covered[20:100, 20:140].all()
+    assert np.abs(warped[20:100, 20:140].astype(int) - query[20:100, 20:140]).mean() < 12
+
+
+def test_alignment_rejects_other_reference_sizes(pair):
+    a = align(pair["query"], pair["reference"])
+    with pytest.raises(ValueError, match="alignment was made for"):
+        a.warp(pair["reference"][:50])
+
+
+def test_map_difference_finds_the_object(pair):
+    result, _ = map_difference(pair["query"], pair["reference"], MapDiffConfig(dilate_px=0))
+    truth = pair["mask"]
+    iou = (result.mask & truth).sum() / (result.mask | truth).sum()
+    assert iou > 0.6, iou
+    assert set(result.ms) >= {"align", "difference", "morphology"}
+
+
+def test_map_difference_is_empty_without_an_object(pair):
+    query = np.clip(np.roll(pair["reference"], 2, axis=1) * 0.8 + 10, 0, 255).astype(np.uint8)
+    result, _ = map_difference(query, pair["reference"])
+    assert result.mask.mean() < 0.02
+
+
+def test_reference_objects_are_left_out(pair):
+    # the object is in the reference this time; the map knows it
+    reference, ref_mask = pair["query"], pair["mask"]
+    query = pair["truth"]
+    known, _ = map_difference(query, reference, reference_mask=ref_mask)
+    unknown, _ = map_difference(query, reference)
+    assert unknown.mask[ref_mask].mean() > 0.5
+    assert known.mask[ref_mask].mean() < 0.1
+
+
+def test_temporal_test_drops_one_frame_blobs(pair):
+    cfg = MapDiffConfig(strong=100.0, dilate_px=0)
+    masker = MapDiffMasker(cfg)
+    clean = np.clip(np.roll(pair["reference"], 2, axis=1) * 0.8 + 10, 0, 255).astype(np.uint8)
+    assert masker(clean, pair["reference"]).mask.mean() < 0.02
+    # an object appearing out of nothing has no support in the previous frame: dropped
+    assert masker(pair["query"], pair["reference"]).mask.sum() == 0
+    # ... and kept once it persists
+    assert masker(pair["query"], pair["reference"]).mask.sum() > 0
+    assert masker(pair["query"], None) is None
+
+
+def test_map_difference_bad_input(pair):
+    with pytest.raises(ValueError, match="uint8"):
+        map_difference(pair["query"].astype(np.float32), pair["reference"])
+    with pytest.raises(ValueError):
+        MapDiffConfig(min_area=0.9, max_area=0.5)
+
+
+def test_reference_fill_beats_telea_and_keeps_valid_pixels(pair):
+    query, hole, truth = pair["query"], pair["mask"], pair["truth"]
+    out = ReferenceFill()(query, hole, pair["reference"]).image
+    assert np.array_equal(out[~hole], query[~hole])
+    telea = inpaint(query[:, :, ::-1].copy(), hole, model="telea")[:, :, ::-1]
+    ours = psnr(out / 255.0, truth / 255.0, hole)
+    theirs = psnr(telea / 255.0, truth / 255.0, hole)
+    assert ours > theirs + 3.0, (ours, theirs)
+
+
+def test_reference_fill_falls_back_where_the_reference_is_masked(pair):
+    query, hole = pair["query"], pair["mask"]
+    everything = np.ones(pair["reference"].shape[:2], bool)
+    res = ReferenceFill()(query, hole, pair["reference"], everything)
+    assert res.covered == 0.0
+    assert np.array_equal(res.image[~hole], query[~hole])
+    assert not np.array_equal(res.image[hole], query[hole])
+
+
+def test_reference_fill_gray_and_config_errors(pair):
+    gray = pair["query"][:, :, 1]
+    out = ReferenceFill()(gray, pair["mask"], pair["reference"]).image
+    assert out.shape == gray.shape and out.dtype == np.uint8
+    with pytest.raises(ValueError):
+        ReferenceFillConfig(gain_sigma=0)
+    from tubeloc.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="fallback model"):
+        ReferenceFill(ReferenceFillConfig(fallback="nope"))
