@@ -46,9 +46,8 @@ def test_truth_folders(route_data):
     masks = sorted((truth / "night_stops" / "masks").glob("*.png"))
     assert len(frames) == len(masks)
     # outside the occluder mask the background is the frame itself
-    for f, m, b in zip(
-        frames[:20], masks[:20], sorted((truth / "night_stops" / "background").glob("*.png"))
-    ):
+    backgrounds = sorted((truth / "night_stops" / "background").glob("*.png"))
+    for f, m, b in zip(frames[:20], masks[:20], backgrounds[:20], strict=True):
         image, back = cv2.imread(str(f)), cv2.imread(str(b))
         mask = cv2.imread(str(m), cv2.IMREAD_GRAYSCALE) > 127
         grown = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0

@@ -59,4 +59,27 @@ def test_options_and_bad_input() -> None:
         check_batch(np.zeros((1, 4, 4, 3), np.uint8), np.zeros((1, 4, 4), bool))
     with pytest.raises(ValueError, match="masks must be"):
         check_batch(np.zeros((1, 4, 4, 3), np.float32), np.zeros((1, 4, 5), bool))
-    assert CLASSICAL.names() == sorted(METHODS)
+    assert CLASSICAL.names() == sorted(METHODS + EXEMPLAR)
+    with pytest.raises(ValueError, match="quality"):
+        CLASSICAL.create("fsr", quality="perfect")
+
+
+EXEMPLAR = ("shiftmap", "fsr")  # OpenCV contrib xphoto (the core OpenCV build)
+
+
+@pytest.mark.parametrize("name", EXEMPLAR)
+def test_exemplar_methods_contract(name: str) -> None:
+    inpainter = CLASSICAL.create(name)
+    assert inpainter.native_size is None and inpainter.multiple == 1
+    rng = np.random.default_rng(0)
+    # a repeating texture: what exemplar methods are for
+    tile = rng.random((8, 8, 3)).astype(np.float32)
+    truth = np.tile(tile, (6, 6, 1))[None]
+    masks = np.zeros((1, 48, 48), bool)
+    masks[0, 18:28, 18:30] = True
+    given = np.where(masks[..., None], 0.0, truth).astype(np.float32)
+    out = inpainter(given, masks)
+    assert out.shape == truth.shape and out.dtype == np.float32
+    assert np.array_equal(out[~masks], given[~masks])
+    assert np.abs(out - truth)[masks].mean() < np.abs(given - truth)[masks].mean()
+    assert np.array_equal(inpainter(truth, np.zeros_like(masks)), truth)
