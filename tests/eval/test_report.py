@@ -120,6 +120,10 @@ def _parse(text: str) -> _Collector:
     return c
 
 
+# method + 7 metrics x 2 tolerances + R@1/5/10 + 3 timings
+N_COLS = 1 + 14 + 3 + 3
+
+
 def test_report_structure(tmp_path, metrics, images):
     path = _write(tmp_path, metrics, images)
     text = path.read_text(encoding="utf-8")
@@ -127,8 +131,7 @@ def test_report_structure(tmp_path, metrics, images):
     doc = _parse(text)
     assert [r[0] for r in doc.rows] == list(metrics["methods"])
     n_cols = {len(r) for r in doc.rows}
-    # method + 7 metrics x 2 tolerances + R@1/5/10 + 3 timings
-    assert n_cols == {1 + 14 + 3 + 3}
+    assert n_cols == {N_COLS}
     fmpr = doc.rows[0]
     assert fmpr[1] == f"{metrics['methods']['fmpr']['precision_at_full_recall']['5']:.3f}"
     assert fmpr[15:18] == ["–", "–", "–"]  # no candidates -> no Recall@K
@@ -245,7 +248,7 @@ def test_report_renders_in_headless_chromium(tmp_path, metrics, images):
     ).stdout
     doc = _parse(dom)
     assert [r[0] for r in doc.rows] == list(metrics["methods"])
-    assert all(len(r) == 19 for r in doc.rows)
+    assert all(len(r) == N_COLS for r in doc.rows)
     assert "&lt;script&gt;" in dom and "<script>" not in dom
     shot = tmp_path / "shot.png"
     subprocess.run(
