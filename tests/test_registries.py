@@ -254,17 +254,9 @@ def _config_classes() -> list[type]:
 
 #: Config classes whose comments are not this module's to fix yet, each with why. Strict xfails:
 #: when the reason goes away, the test passes and the mark must go too.
-_NOT_YET = {
-    "tubeloc.describe.calc.CalcConfig": "comments changed on branch deep; fixed after its merge",
-    "tubeloc.nn.train.TrainConfig": "comments changed on branch deep; fixed after its merge",
-    "tubeloc.nn.pairs.PairConfig": "comments changed on branch deep; fixed after its merge",
-}
-
-
 def _config_param(cls: type) -> Any:
     key = f"{cls.__module__}.{cls.__qualname__}"
-    marks = [pytest.mark.xfail(reason=_NOT_YET[key], strict=True)] if key in _NOT_YET else []
-    return pytest.param(cls, id=key.removeprefix("tubeloc."), marks=marks)
+    return pytest.param(cls, id=key.removeprefix("tubeloc."))
 
 
 CONFIGS = [_config_param(c) for c in _config_classes()]

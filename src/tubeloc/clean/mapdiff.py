@@ -188,7 +188,8 @@ def _keep(
     config: MapDiffConfig,
 ) -> np.ndarray:
     """Blobs large enough and (temporally supported or strong), as ``bool``."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(blobs, connectivity=8)
+    n, found, stats, _ = cv2.connectedComponentsWithStats(blobs, connectivity=8)
+    labels = np.asarray(found, np.int32)  # CV_32S already: no copy
     if n <= 1:
         return np.zeros(blobs.shape, bool)
     area = stats[:, cv2.CC_STAT_AREA].astype(np.float64)

@@ -43,28 +43,17 @@ DIM = 1064  # 4 x 14 x 19 (deep.md §1)
 class CalcConfig:
     """The learned descriptor (``deep.md`` §1)."""
 
-    # shipped model name ("ours": full deep.md §2 pairs; "warp": CALC-style warps only) or a
-    # path to a .pt encoder / training checkpoint or an .onnx export.
+    # shipped model ("ours": deep.md §2 pairs, "warp": CALC's warps) or a .pt / .onnx path.
     weights: str = "ours"
-    # inference engine: "onnxruntime" or "torch"; default chosen by measurement (one thread,
-    # 120x160 frame: see benchmarks/calc_timing.py and docs/results.md §7.1).
+    # inference engine; default the faster one measured (benchmarks/calc_timing.py, results §7.1).
     backend: Literal["onnxruntime", "torch"] = "onnxruntime"
     # CPU threads of the engine (1 = the real-time budget of one core, the project's target).
     threads: int = 1
     # frames per engine call in describe_batch (not published; any value gives the same result).
     batch: int = 32
-    # histogram-equalize the 160x120 luma before scaling to [0, 1]. Not in the source (its input
-    # is the plain image, deep.md §1), so off by default; an option because it helps across
-    # illumination: on training-side places (GardensPoint 60-99, day_right -> night_right,
-    # recall@1 within 2 frames) it raised an early calc_ours from 0.12 to 0.23 and an untrained
-    # encoder from 0.15 to 0.40 (docs/results.md §7.1).
+    # histogram-equalize the input luma; off as in the source (deep.md §1); see results §7.1.
     equalize: bool = False
-    # "fp32", or "int8": the shipped model's static int8 export (tubeloc.nn.export.quantize_int8;
-    # ONNX Runtime only). Not in the source; an option because it takes 0.72x the fp32 time on
-    # a CPU with VNNI (2.66 vs. 3.70 ms per frame, one core) at descriptors within cosine 0.9997
-    # of fp32 (benchmarks/calc_timing.py), but fp32 by default: the accuracy tables use it.
-    # Your own model: quantize it with
-    # ``tubeloc train export W.pt --int8 --calibration DATA -o M.onnx`` and pass the .onnx.
+    # "fp32" (the accuracy tables' precision) or the shipped "int8" export (ONNX Runtime; §7.1).
     precision: Literal["fp32", "int8"] = "fp32"
 
     def __post_init__(self) -> None:

@@ -3,7 +3,7 @@
 ``cv2.HOGDescriptor((16, 32), (16, 16), (16, 16), (8, 8), 2).compute`` on the 160 × 120 image
 (window stride = the cell, ``compute()``'s default): 19 × 12 windows × 2 blocks × 2 cells ×
 2 bins, laid out as OpenCV does, 3 648 values in [0, 1]. The computation itself lives in
-:func:`tubeloc.describe.hog.calc_hog` (OpenCV, or a numpy reimplementation tested equal to it);
+:func:`tubeloc.hogmath.calc_hog` (OpenCV, or a numpy reimplementation tested equal to it);
 this module batches it for training. Measured on one core here: OpenCV 0.37 ms per image against
 0.64 ms for the numpy path (``docs/results.md`` §7.1), so OpenCV is the default.
 """
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from tubeloc.describe.hog import Backend, calc_hog
+from tubeloc.hogmath import Backend, calc_hog
 
 __all__ = ["HOG_DIM", "hog_targets"]
 
@@ -24,7 +24,7 @@ def hog_targets(images: np.ndarray, backend: Backend = "opencv") -> np.ndarray:
 
     Args:
         images: ``(n, 120, 160) uint8`` (other sizes are resized to 160 × 120 first).
-        backend: ``"opencv"`` or ``"numpy"`` (same values, see :mod:`tubeloc.describe.hog`).
+        backend: ``"opencv"`` or ``"numpy"`` (same values, see :mod:`tubeloc.hogmath`).
 
     Returns:
         ``(n, 3648) float32``.

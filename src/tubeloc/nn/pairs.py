@@ -45,8 +45,7 @@ OUTPUT_SIZE = (160, 120)  # (width, height) of both images of a pair: the networ
 class PairConfig:
     """How training pairs are made (``deep.md`` §2)."""
 
-    # "full" = the source's pairs (cross-condition partner, warp and/or gamma on one image, §2);
-    # "warp" = CALC's pairs (the image and a perspective warp of it).
+    # "full": the source's pairs (partner, warp and/or gamma, §2); "warp": CALC's image + warp.
     mode: AugmentMode = "full"
     # largest inward corner move as a fraction of the side; source (CALC): the outer quarter.
     max_shift: float = 0.25

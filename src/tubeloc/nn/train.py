@@ -46,14 +46,11 @@ __all__ = ["TrainConfig", "TrainResult", "encode", "train", "validation_recall"]
 class TrainConfig:
     """Settings of ``tubeloc train descriptor``."""
 
-    # passes over the training images; source (CALC): ~42 epochs of Places365. Ours: small data,
-    # many augmented passes; not published for the source's fine-tuning.
+    # passes over the training images (CALC: ~42 of Places365; ours: small data, more passes).
     epochs: int = 30
     # images per step; source (CALC): 256. Ours: 64 (a CPU step of 256 takes ~8 s here).
     batch: int = 64
-    # "sgd" (CALC: lr 0.0009, momentum 0.9, weight decay 0.0005) or "adam". Default adam: at
-    # our scale (a few thousand steps on a CPU) SGD at CALC's rate barely leaves the start
-    # (not published for the source's fine-tuning; our choice).
+    # "sgd" (CALC's) or "adam" (our choice: CALC's SGD barely moves in a CPU run's steps).
     optimizer: Literal["adam", "sgd"] = "adam"
     # learning rate; CALC's SGD: 0.0009. Adam: 3e-4 (our choice).
     lr: float = 3e-4
@@ -69,8 +66,7 @@ class TrainConfig:
     gamma_range: tuple[float, float] = (0.1, 2.5)
     # share of the places of each source held out for validation (not published; our choice).
     val_fraction: float = 0.1
-    # validation: a match is right within this many positions along its source (our choice,
-    # the tolerance VPR-Bench uses on GardensPoint: +-2).
+    # validation: a match is right within this many positions (VPR-Bench's GardensPoint +-2).
     val_tolerance: int = 2
     # steps between checkpoints (and an epoch end always writes one).
     checkpoint_every: int = 50
@@ -82,8 +78,7 @@ class TrainConfig:
     threads: int = 1
     # "auto" = CUDA when present, else CPU; or "cpu" / "cuda".
     device: str = "auto"
-    # network input: "none" = the plain image in [0, 1] (deep.md §1) or "lcn" = local contrast
-    # normalization first (tubeloc.nn.calc.InputLCN; our addition, for night).
+    # input: "none" = the plain image (deep.md §1), "lcn" = local contrast normalized (ours).
     input_norm: Literal["none", "lcn"] = "none"
     # HOG target backend: "opencv" (measured faster) or "numpy".
     hog_backend: Literal["opencv", "numpy"] = "opencv"

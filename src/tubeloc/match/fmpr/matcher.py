@@ -621,9 +621,9 @@ class FmprMatcher(MatcherBase):
             challenger.observe_speed()
             journey.challenge.append((evidence, c_evidence))
             if len(journey.challenge) >= cfg.belief_challenge:
-                own, other = (sum(v) for v in zip(*journey.challenge, strict=True))
+                mine, other = (sum(v) for v in zip(*journey.challenge, strict=True))
                 n = len(journey.challenge)
-                if other > own and other / n > cfg.belief_challenge_evidence:
+                if other > mine and other / n > cfg.belief_challenge_evidence:
                     # the challenger explained the frames better, and clearly better than
                     # chance (a query beyond the map explains nothing): it takes over
                     journey.belief = belief = challenger

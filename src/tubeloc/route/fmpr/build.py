@@ -46,9 +46,9 @@ from tubeloc import __version__
 from tubeloc.config import config_to_dict
 from tubeloc.describe import DESCRIPTORS
 from tubeloc.describe.base import DescriptorBase
-from tubeloc.describe.hog import fmpr_hog
 from tubeloc.describe.lowres import LowResDescriptor
 from tubeloc.errors import DataError
+from tubeloc.hogmath import fmpr_hog
 from tubeloc.imageops import resize_to, to_luma
 from tubeloc.io.frames import Frame, FrameSource
 from tubeloc.route.builders import BUILDERS
@@ -392,7 +392,7 @@ def _learn(
         queries = np.zeros((0, len(lowres.shifts), lowres.dim), np.uint8)
         if candidates.size:
             read = reader.luma if _same_size(lowres, config) else reader.decoded
-            queries = np.stack([lowres.describe_query(read(ref_rows[c])) for c in candidates])
+            queries = np.stack([lowres.describe_query(read(int(ref_rows[c]))) for c in candidates])
         dist = candidate_distances(queries, refs)
         mask = neighbourhood_mask(candidates, len(refs), config.neighbourhood_radius)
         thetas = theta(dist, mask)
