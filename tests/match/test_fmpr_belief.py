@@ -147,3 +147,44 @@ def test_bad_arguments() -> None:
     b.seed(10.0, 1.0, 0.1)
     with pytest.raises(ValueError, match="distances"):
         b.update(np.zeros(3))
+
+
+def _windows(truth: np.ndarray, lo: int = 0, width: int = 60, noise: float = 0.0, seed: int = 0):
+    """Band windows (lo, z-scores) of frames whose true rows are ``truth`` (oldest first)."""
+    from collections import deque
+
+    rng = np.random.default_rng(seed)
+    rows = np.arange(lo, lo + width, dtype=np.float64)
+    seq: deque = deque()
+    for t in truth:
+        z = (distances_at(rows, t, depth=3.0) - 50.0) + rng.normal(0.0, noise, width)
+        seq.append((lo, z))
+    return seq
+
+
+def test_refine_answer_moves_a_lagging_answer_onto_the_constant_pace_line() -> None:
+    from tubeloc.match.fmpr.matcher import refine_answer
+
+    truth = 10.0 + 1.0 * np.arange(12)  # now at row 21, one row per frame
+    # each frame alone is ambiguous (noise), the sequence is not
+    seq = _windows(truth, noise=1.0, seed=3)
+    assert refine_answer(18, seq, typical=1.0, reach=4, n_ref=200) == 21
+    assert refine_answer(24, seq, typical=1.0, reach=4, n_ref=200) == 21
+    # the reach bounds the move; reach 0 and too short a history keep the answer
+    assert abs(refine_answer(15, seq, typical=1.0, reach=3, n_ref=200) - 15) <= 3
+    assert refine_answer(18, seq, typical=1.0, reach=0, n_ref=200) == 18
+    short = _windows(truth[-2:])
+    assert refine_answer(18, short, typical=1.0, reach=4, n_ref=200) == 18
+    # a pace that is not the typical one but within the searched speeds
+    fast = 10.0 + 1.2 * np.arange(12)
+    assert abs(refine_answer(20, _windows(fast), typical=1.0, reach=4, n_ref=200) - fast[-1]) <= 1
+    # answers stay on the map
+    end = _windows(188.0 + np.arange(12), lo=140)
+    assert refine_answer(197, end, typical=1.0, reach=4, n_ref=200) == 199
+
+
+def test_fmpr_refine_is_off_by_default_and_reaches_the_matcher() -> None:
+    from tubeloc.match import create_matcher
+
+    assert create_matcher("fmpr", {}).config.belief_refine == 0
+    assert create_matcher("fmpr", {"fmpr": {"belief_refine": 15}}).config.belief_refine == 15

@@ -60,6 +60,10 @@ class FmprConfig:
     belief_reversion_ramp: int = 0
     # belief: mass past the last row goes off-route ("off", ours) or stays ("wall")
     belief_end: Literal["off", "wall"] = "off"
+    # belief: answer refined by a local constant-pace sequence of this many frames (0 = off)
+    belief_refine: int = 0
+    # belief: rows either side of the belief's answer that the refinement may move it
+    belief_refine_reach: int = 4
     # belief: answer hysteresis reach, rows (with belief_switch); results §9
     belief_reach: int = 8
     # belief: mass ratio a far mode needs to take the answer (<= 1: off); results §9

@@ -142,6 +142,7 @@ class JourneyState:
     challenger: SequenceBelief | None = None
     challenge: list[tuple[float, float]] = field(default_factory=list)
     held: int = 0
+    seq: deque[tuple[int, np.ndarray]] = field(default_factory=deque)
 
 
 @MATCHERS.register("fmpr", config=FmprConfig)
@@ -636,6 +637,14 @@ class FmprMatcher(MatcherBase):
                 journey.challenge.clear()
         previous = journey.finals[-1][1] if journey.finals else None
         final = belief.answer(previous, cfg.belief_reach, cfg.belief_switch, cfg.score_tolerance)
+        if cfg.belief_refine > 0:
+            if state == STATE_RELOCALIZED:
+                journey.seq.clear()
+            journey.seq.append((lo, (window - common[0]) / common[1]))
+            while len(journey.seq) > cfg.belief_refine:
+                journey.seq.popleft()
+            final = refine_answer(final, journey.seq, belief.typical, cfg.belief_refine_reach,
+                                  n_ref)  # fmt: skip
         if state == STATE_RELOCALIZED:
             journey.expected = int(np.searchsorted(route.kf_rows, final))
         i_calc = lo + int(np.argmin(window))
@@ -985,3 +994,36 @@ class FmprNoKfMatcher(FmprMatcher):
     @staticmethod
     def _default_config() -> FmprConfig:
         return FmprNoKfConfig()
+
+
+_REFINE_SPEEDS = np.array([0.8, 0.9, 1.0, 1.1, 1.25])
+
+
+def refine_answer(
+    final: int, seq: deque[tuple[int, np.ndarray]], typical: float, reach: int, n_ref: int
+) -> int:
+    """The row within ``reach`` of ``final`` whose constant-pace sequence over the recent
+    frames explains them best: mean z-score along ``row − k · v`` (``k`` frames ago) for
+    ``v`` around the journey's typical speed, the recorded band windows of ``seq``."""
+    n = len(seq)
+    if n < 3:
+        return final
+    ds = np.arange(-reach, reach + 1)
+    ks = np.arange(n)
+    speeds = typical * _REFINE_SPEEDS
+    rows = np.rint(final + ds[:, None, None] - ks[None, None, :] * speeds[None, :, None])
+    rows = rows.astype(np.int64)
+    total = np.zeros(rows.shape[:2])
+    count = np.zeros(rows.shape[:2])
+    for k in range(n):
+        lo, z = seq[n - 1 - k]
+        idx = rows[:, :, k] - lo
+        ok = (idx >= 0) & (idx < len(z))
+        total += np.where(ok, z[np.clip(idx, 0, len(z) - 1)], 0.0)
+        count += ok
+    score = np.where(count >= n // 2 + 1, total / np.maximum(count, 1), np.inf)
+    if not np.isfinite(score).any():
+        return final
+    d = int(np.unravel_index(int(np.argmin(score)), score.shape)[0])
+    return int(min(max(final + ds[d], 0), n_ref - 1))
+
