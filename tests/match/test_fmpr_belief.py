@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from tubeloc.errors import ConfigError
 from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
 
 SPEEDS = np.round(np.arange(0.1, 3.01, 0.1), 6)
@@ -188,3 +189,27 @@ def test_fmpr_refine_is_off_by_default_and_reaches_the_matcher() -> None:
 
     assert create_matcher("fmpr", {}).config.belief_refine == 0
     assert create_matcher("fmpr", {"fmpr": {"belief_refine": 15}}).config.belief_refine == 15
+    for bad in ({"belief_refine": -1}, {"belief_refine_reach": -1}, {"belief_refine_speed": "x"}):
+        with pytest.raises((ValueError, ConfigError)):
+            create_matcher("fmpr", {"fmpr": bad})
+
+
+def test_fmpr_refinement_runs_end_to_end(tmp_path) -> None:
+    """The option end to end on a tiny rendered route: valid answers, and some of them move."""
+    from tubeloc.eval.run import evaluate
+    from tubeloc.io.dataset import open_pair
+    from tubeloc.synth.route import write_dataset
+
+    write_dataset("tiny", tmp_path / "route", overwrite=True)
+    reference, query, gt, _ = open_pair(manifest=tmp_path / "route" / "manifest.toml",
+                                        pair="reference:night_stops")  # fmt: skip
+    reported = {}
+    for refine in (0, 10):
+        run = evaluate(reference, query, gt, ["fmpr"], tolerances=(2, 5), init_starts=0,
+                       overrides={"fmpr": {"belief_refine": refine}})  # fmt: skip
+        reported[refine] = run.results["fmpr"].reported
+    n_ref = len(reference)
+    for answers in reported.values():
+        assert len(answers) == len(query) and ((answers >= 0) & (answers < n_ref)).all()
+    moved = reported[10] != reported[0]
+    assert moved.any()  # the option reaches the answers

@@ -64,6 +64,8 @@ class FmprConfig:
     belief_refine: int = 0
     # belief: rows either side of the belief's answer that the refinement may move it
     belief_refine_reach: int = 4
+    # belief: the refinement's pace: the journey's "typical" speed or the belief's mean "belief"
+    belief_refine_speed: Literal["typical", "belief"] = "typical"
     # belief: answer hysteresis reach, rows (with belief_switch); results §9
     belief_reach: int = 8
     # belief: mass ratio a far mode needs to take the answer (<= 1: off); results §9
@@ -213,6 +215,8 @@ class FmprConfig:
             top_k=1,
             belief_band=1,
             belief_reach=0,
+            belief_refine=0,
+            belief_refine_reach=0,
             belief_sample=1,
             belief_challenge=1,
             belief_search_every=0,
@@ -230,6 +234,11 @@ class FmprConfig:
             belief_speed_sd=1e-3,
             score_tolerance=0,
         )
+        if self.belief_refine_speed not in ("typical", "belief"):
+            raise ValueError(
+                "belief_refine_speed must be 'typical' or 'belief', "
+                f"got {self.belief_refine_speed!r}"
+            )
         if self.belief_stop_decay > 1:
             raise ValueError(f"belief_stop_decay must be <= 1, got {self.belief_stop_decay}")
         if not 0.0 <= self.min_confidence <= 1.0:

@@ -643,8 +643,8 @@ class FmprMatcher(MatcherBase):
             journey.seq.append((lo, (window - common[0]) / common[1]))
             while len(journey.seq) > cfg.belief_refine:
                 journey.seq.popleft()
-            final = refine_answer(final, journey.seq, belief.typical, cfg.belief_refine_reach,
-                                  n_ref)  # fmt: skip
+            pace = belief.typical if cfg.belief_refine_speed == "typical" else belief.velocity()
+            final = refine_answer(final, journey.seq, pace, cfg.belief_refine_reach, n_ref)
         if state == STATE_RELOCALIZED:
             journey.expected = int(np.searchsorted(route.kf_rows, final))
         i_calc = lo + int(np.argmin(window))
