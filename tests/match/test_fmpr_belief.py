@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from tubeloc.errors import ConfigError
 from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
 
 SPEEDS = np.round(np.arange(0.1, 3.01, 0.1), 6)
@@ -147,3 +148,68 @@ def test_bad_arguments() -> None:
     b.seed(10.0, 1.0, 0.1)
     with pytest.raises(ValueError, match="distances"):
         b.update(np.zeros(3))
+
+
+def _windows(truth: np.ndarray, lo: int = 0, width: int = 60, noise: float = 0.0, seed: int = 0):
+    """Band windows (lo, z-scores) of frames whose true rows are ``truth`` (oldest first)."""
+    from collections import deque
+
+    rng = np.random.default_rng(seed)
+    rows = np.arange(lo, lo + width, dtype=np.float64)
+    seq: deque = deque()
+    for t in truth:
+        z = (distances_at(rows, t, depth=3.0) - 50.0) + rng.normal(0.0, noise, width)
+        seq.append((lo, z))
+    return seq
+
+
+def test_refine_answer_moves_a_lagging_answer_onto_the_constant_pace_line() -> None:
+    from tubeloc.match.fmpr.matcher import refine_answer
+
+    truth = 10.0 + 1.0 * np.arange(12)  # now at row 21, one row per frame
+    # each frame alone is ambiguous (noise), the sequence is not
+    seq = _windows(truth, noise=1.0, seed=3)
+    assert refine_answer(18, seq, typical=1.0, reach=4, n_ref=200) == 21
+    assert refine_answer(24, seq, typical=1.0, reach=4, n_ref=200) == 21
+    # the reach bounds the move; reach 0 and too short a history keep the answer
+    assert abs(refine_answer(15, seq, typical=1.0, reach=3, n_ref=200) - 15) <= 3
+    assert refine_answer(18, seq, typical=1.0, reach=0, n_ref=200) == 18
+    short = _windows(truth[-2:])
+    assert refine_answer(18, short, typical=1.0, reach=4, n_ref=200) == 18
+    # a pace that is not the typical one but within the searched speeds
+    fast = 10.0 + 1.2 * np.arange(12)
+    assert abs(refine_answer(20, _windows(fast), typical=1.0, reach=4, n_ref=200) - fast[-1]) <= 1
+    # answers stay on the map
+    end = _windows(188.0 + np.arange(12), lo=140)
+    assert refine_answer(197, end, typical=1.0, reach=4, n_ref=200) == 199
+
+
+def test_fmpr_refine_is_off_by_default_and_reaches_the_matcher() -> None:
+    from tubeloc.match import create_matcher
+
+    assert create_matcher("fmpr", {}).config.belief_refine == 0
+    assert create_matcher("fmpr", {"fmpr": {"belief_refine": 15}}).config.belief_refine == 15
+    for bad in ({"belief_refine": -1}, {"belief_refine_reach": -1}, {"belief_refine_speed": "x"}):
+        with pytest.raises((ValueError, ConfigError)):
+            create_matcher("fmpr", {"fmpr": bad})
+
+
+def test_fmpr_refinement_runs_end_to_end(tmp_path) -> None:
+    """The option end to end on a tiny rendered route: valid answers, and some of them move."""
+    from tubeloc.eval.run import evaluate
+    from tubeloc.io.dataset import open_pair
+    from tubeloc.synth.route import write_dataset
+
+    write_dataset("tiny", tmp_path / "route", overwrite=True)
+    reference, query, gt, _ = open_pair(manifest=tmp_path / "route" / "manifest.toml",
+                                        pair="reference:night_stops")  # fmt: skip
+    reported = {}
+    for refine in (0, 10):
+        run = evaluate(reference, query, gt, ["fmpr"], tolerances=(2, 5), init_starts=0,
+                       overrides={"fmpr": {"belief_refine": refine}})  # fmt: skip
+        reported[refine] = run.results["fmpr"].reported
+    n_ref = len(reference)
+    for answers in reported.values():
+        assert len(answers) == len(query) and ((answers >= 0) & (answers < n_ref)).all()
+    moved = reported[10] != reported[0]
+    assert moved.any()  # the option reaches the answers
