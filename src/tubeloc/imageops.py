@@ -10,7 +10,8 @@ colour frames are reduced the same way everywhere: OpenCV's BGR(A) → gray conv
 * :func:`resize_to` — a frame at a size: unchanged when it is, ``INTER_AREA`` when shrinking,
   ``INTER_LINEAR`` (or another kernel) when enlarging, or one named kernel
   (:data:`INTERPOLATION`);
-* :func:`read_image` — an image file as OpenCV reads it, with one-line :class:`DataError` s.
+* :func:`read_image` — an image file as OpenCV reads it, checked first (truncation, corruption,
+  declared size: :mod:`tubeloc.imagefile`), with one-line :class:`DataError` s.
 """
 
 from __future__ import annotations
@@ -151,14 +152,18 @@ def read_image(
         what: the file's role in the error messages (``"image"``, ``"mask"`` ...).
 
     Raises:
-        DataError: ``"{what} {path} not found"`` or ``"{what} {path} is not a readable image"``.
+        DataError: ``"{what} {path} not found"`` or ``"{what} {path} is not a readable image:
+            REASON"`` (truncated, corrupt, a declared size beyond ``TUBELOC_MAX_IMAGE_PIXELS``).
     """
+    from tubeloc import imagefile
+
     p = Path(path)
     if not p.is_file():
         raise DataError(f"{what} {p} not found")
-    data = cv2.imread(str(p), _READ_FLAGS[mode])
-    if data is None:
-        raise DataError(f"{what} {p} is not a readable image")
+    try:
+        data = imagefile.read(p, _READ_FLAGS[mode])
+    except imagefile.ImageFault as exc:
+        raise DataError(f"{what} {p} is not a readable image: {exc}") from None
     if rgb and data.ndim == 3 and data.shape[2] in (3, 4):
         data = np.ascontiguousarray(data[:, :, [2, 1, 0, 3][: data.shape[2]]])
     return data

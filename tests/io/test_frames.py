@@ -43,8 +43,8 @@ def test_folder_order_selection_and_luma(tmp_path) -> None:
 def test_streaming_is_lazy(tmp_path, monkeypatch) -> None:
     d = _folder(tmp_path, n=50)
     calls = []
-    real = cv2.imread
-    monkeypatch.setattr(cv2, "imread", lambda *a, **k: (calls.append(a[0]), real(*a, **k))[1])
+    real = cv2.imdecode  # frames are read as bytes, checked, then decoded (tubeloc.imagefile)
+    monkeypatch.setattr(cv2, "imdecode", lambda *a, **k: (calls.append(1), real(*a, **k))[1])
     it = iter(open_source(d))
     next(it)
     assert len(calls) == 1  # one frame decoded, not all 50

@@ -256,13 +256,19 @@ class FolderSource(FrameSource):
     def _iter_raw(self, indices: range) -> Iterator[tuple[int, np.ndarray | None, str, str]]:
         import cv2
 
+        from tubeloc import imagefile
+
         flag = cv2.IMREAD_GRAYSCALE if self.opts.luma else cv2.IMREAD_COLOR
         for i in indices:
             if i >= len(self.files):
                 return
             f = self.files[i]
-            img = cv2.imread(str(f), flag)
-            yield i, img, f.name, "" if img is not None else "cannot decode image file"
+            img: np.ndarray | None = None
+            try:
+                img, error = imagefile.read(f, flag), ""
+            except imagefile.ImageFault as exc:  # truncated, corrupt, too large: see imagefile
+                error = str(exc)
+            yield i, img, f.name, error
 
     def name_to_index(self) -> dict[str, int]:
         return {f.name: i for i, f in enumerate(self.files)}
