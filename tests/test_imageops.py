@@ -104,5 +104,7 @@ def test_read_image_errors(tmp_path) -> None:
         read_image(tmp_path / "nope.png", what="mask")
     bad = tmp_path / "bad.png"
     bad.write_bytes(b"not an image")
-    with pytest.raises(DataError, match=r"^image .*bad\.png is not a readable image: cannot decode image file$"):
+    with pytest.raises(
+        DataError, match=r"^image .*bad\.png is not a readable image: cannot decode image file$"
+    ):
         read_image(bad)

@@ -180,7 +180,9 @@ def _pnm(data: bytes) -> Header:
         depth = 2 if maxval > 255 else 1
         body = (width + 7) // 8 * height if kind == b"4" else width * height * channels * depth
         if pos + 1 + body > len(data):
-            raise ImageFault(f"truncated PNM: {len(data)} bytes, the header promises {pos + 1 + body}")
+            raise ImageFault(
+                f"truncated PNM: {len(data)} bytes, the header promises {pos + 1 + body}"
+            )
     return Header("pnm", width, height)
 
 
