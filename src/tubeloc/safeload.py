@@ -24,8 +24,8 @@ from tubeloc.errors import DataError
 
 #: What a user runs, once, on an object-array ground-truth ``.npy`` they trust.
 NPY_TO_JSON = (
-    "python -c \"import json, sys, numpy as np; a = np.load(sys.argv[1], allow_pickle=True); "
-    "print(json.dumps([[int(q), np.atleast_1d(r).astype(int).tolist()] for q, r in a]))\" "
+    'python -c "import json, sys, numpy as np; a = np.load(sys.argv[1], allow_pickle=True); '
+    'print(json.dumps([[int(q), np.atleast_1d(r).astype(int).tolist()] for q, r in a]))" '
     "FILE.npy > FILE.json"
 )
 
@@ -49,9 +49,19 @@ def load_npy(path: str | Path, what: str = "array", mmap: bool = False) -> np.nd
     if not p.is_file():
         raise DataError(f"{what} file not found: {p}")
     try:
+        with p.open("rb") as fh:
+            magic = fh.read(6)
+    except OSError as exc:
+        raise DataError(f"{p}: not a readable .npy {what} ({exc.strerror})") from None
+    if magic != b"\x93NUMPY" and magic[:1] != b"\x80" and magic[:2] != b"PK":
+        # np.load takes anything else for a pickle; say what the file is not instead
+        detail = "an empty file" if not magic else "no .npy header"
+        raise DataError(f"{p}: not a .npy {what} ({detail})")
+    try:
         arr = np.load(p, allow_pickle=False, mmap_mode="r" if mmap else None)
     except ValueError as exc:
-        if "allow_pickle" in str(exc) or "Object arrays" in str(exc):
+        text = str(exc)
+        if "allow_pickle" in text or "Object arrays" in text or "Python objects" in text:
             raise DataError(
                 f"{p}: this {what} .npy holds pickled Python objects; tubeloc never unpickles "
                 f"data files (a pickle can run code). If you trust the file, convert it once: "

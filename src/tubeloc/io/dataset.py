@@ -27,6 +27,7 @@ environment variable > the manifest's ``root`` (default: the manifest's folder).
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +39,7 @@ from tubeloc.config import load_toml
 from tubeloc.errors import ConfigError, DataError
 from tubeloc.io.frames import FolderSource, FrameSource, SourceOptions, open_source
 from tubeloc.io.groundtruth import (
+    FORMATS,
     GroundTruth,
     from_positions,
     no_match,
@@ -45,6 +47,9 @@ from tubeloc.io.groundtruth import (
     synchronized,
 )
 from tubeloc.io.metadata import read_metadata
+
+#: The manifest format this tubeloc reads (``version = 1``; absent = 1).
+MANIFEST_VERSION = 1
 
 _TRAVERSAL_KEYS = {"path", "metadata", "condition", "description"}
 _PAIR_KEYS = {"reference", "query", "gt", "gt_kind", "radius", "orientation", "description"}
@@ -240,6 +245,13 @@ def load_manifest(path: str | Path, root: str | Path | None = None) -> Dataset:
         raise ConfigError(
             f"{p}: unknown key {unknown[0]!r} (valid: {', '.join(sorted(_TOP_KEYS))})"
         )
+    version = data.get("version", MANIFEST_VERSION)
+    if type(version) is not int or version != MANIFEST_VERSION:
+        raise ConfigError(
+            f"{p}: version = {version!r}: this tubeloc reads manifest version {MANIFEST_VERSION}"
+        )
+    for key in ("name", "root", "root_env", "description"):
+        _text(data, key, p, "")
     if root is not None:
         base = Path(root)
     elif data.get("root_env") and os.environ.get(str(data["root_env"])):
@@ -262,6 +274,11 @@ def load_manifest(path: str | Path, root: str | Path | None = None) -> Dataset:
                 f"{p}: traversal {name!r}: unknown key {bad[0]!r} "
                 f"(valid: {', '.join(sorted(_TRAVERSAL_KEYS))})"
             )
+        where = f"traversal {name!r}"
+        for key in _TRAVERSAL_KEYS:
+            _text(t, key, p, where)
+        if not t["path"].strip():
+            raise ConfigError(f"{p}: {where}: path is empty")
         tp = Path(t["path"])
         meta = Path(t["metadata"]) if t.get("metadata") else None
         traversals[name] = Traversal(
@@ -270,13 +287,22 @@ def load_manifest(path: str | Path, root: str | Path | None = None) -> Dataset:
             None if meta is None else (meta if meta.is_absolute() else base / meta),
             str(t.get("condition", t.get("description", ""))),
         )
+    pair_data = data.get("pairs", [])
+    if not isinstance(pair_data, list):
+        raise ConfigError(
+            f"{p}: pairs must be [[pairs]] tables, got {type(pair_data).__name__} {pair_data!r}"
+        )
     pairs: list[Pair] = []
-    for i, pr in enumerate(data.get("pairs", [])):
+    for i, pr in enumerate(pair_data):
+        if not isinstance(pr, dict):
+            raise ConfigError(f"{p}: pair {i} must be a [[pairs]] table, got {pr!r}")
         bad = sorted(set(pr) - _PAIR_KEYS)
         if bad:
             raise ConfigError(
                 f"{p}: pair {i}: unknown key {bad[0]!r} (valid: {', '.join(sorted(_PAIR_KEYS))})"
             )
+        for key in _PAIR_KEYS - {"radius"}:
+            _text(pr, key, p, f"pair {i}")
         for side in ("reference", "query"):
             if pr.get(side) not in traversals:
                 raise ConfigError(
@@ -288,15 +314,49 @@ def load_manifest(path: str | Path, root: str | Path | None = None) -> Dataset:
                 pr["reference"],
                 pr["query"],
                 str(pr.get("gt", "synchronized")),
-                str(pr.get("gt_kind", "auto")),
-                float(pr["radius"]) if pr.get("radius") is not None else None,
-                str(pr.get("orientation", "auto")),
+                _choice(pr, "gt_kind", ("auto", *FORMATS), p, i),
+                _radius(pr, p, i),
+                _choice(pr, "orientation", ("auto", "ref_query", "query_ref"), p, i),
                 str(pr.get("description", "")),
             )
         )
     return Dataset(
         str(data.get("name", p.stem)), base, p, traversals, pairs, str(data.get("description", ""))
     )
+
+
+def _text(table: dict[str, Any], key: str, p: Path, where: str) -> None:
+    """:class:`ConfigError` unless ``table[key]`` is absent or a string (TOML dates, numbers,
+    arrays and tables are refused where a name or path belongs)."""
+    if key in table and not isinstance(table[key], str):
+        value = table[key]
+        prefix = f"{where}: " if where else ""
+        raise ConfigError(
+            f"{p}: {prefix}{key} must be a string, got {type(value).__name__} {value!r}"[:300]
+        )
+
+
+def _choice(pr: dict[str, Any], key: str, valid: tuple[str, ...], p: Path, i: int) -> str:
+    value = pr.get(key, "auto")
+    if value not in valid:
+        raise ConfigError(f"{p}: pair {i}: {key} = {value!r} (valid: {', '.join(valid)})")
+    return str(value)
+
+
+def _radius(pr: dict[str, Any], p: Path, i: int) -> float | None:
+    value = pr.get("radius")
+    if value is None:
+        return None
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{p}: pair {i}: radius = {value!r} must be a number of metres")
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{p}: pair {i}: radius = {value!r} must be a finite number > 0 metres")
+    return float(value)
 
 
 class OpenedPair(NamedTuple):

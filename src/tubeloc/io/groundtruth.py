@@ -29,6 +29,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from tubeloc.errors import DataError
+from tubeloc.errors import ConfigError, DataError
 from tubeloc.safeload import load_npy
 
 log = logging.getLogger(__name__)
@@ -251,6 +252,16 @@ def _to_index(value: str, names: Mapping[str, int] | None, path: Path, line: int
     raise DataError(f"{path}:{line}: expected a frame index, got {text!r}")
 
 
+def _tolerance(text: str, path: Path, line: int) -> int:
+    try:
+        value = float(text)
+    except ValueError:
+        raise DataError(f"{path}:{line}: tolerance {text!r} is not a number") from None
+    if not math.isfinite(value) or value < 0:
+        raise DataError(f"{path}:{line}: tolerance {text!r} must be a finite number >= 0 frames")
+    return int(min(value, 2**62))
+
+
 def read_pairs_csv(
     path: str | Path,
     n_query: int,
@@ -258,74 +269,136 @@ def read_pairs_csv(
     query_names: Mapping[str, int] | None = None,
     reference_names: Mapping[str, int] | None = None,
 ) -> GroundTruth:
-    """Read ``query,reference[,tolerance]`` rows; see the module docstring for the rules."""
+    """Read ``query,reference[,tolerance]`` rows; see the module docstring for the rules.
+
+    UTF-8 text, with or without a byte-order mark (as spreadsheet programs write it).
+    """
     p = Path(path)
     if not p.is_file():
         raise _missing(p)
     accepted: list[list[int]] = [[] for _ in range(n_query)]
-    with p.open(newline="", encoding="utf-8") as fh:
-        reader = csv.reader(fh)
-        for line, row in enumerate(reader, start=1):
-            if not row or row[0].strip().startswith("#"):
-                continue
-            if line == 1 and row[0].strip().lower() in {"query", "query_file", "q", "query_index"}:
-                continue
-            if len(row) < 2:
-                raise DataError(f"{p}:{line}: expected query,reference[,tolerance]")
-            q = _to_index(row[0], query_names, p, line)
-            r = _to_index(row[1], reference_names, p, line)
-            tol = 0
-            if len(row) > 2 and row[2].strip():
-                try:
-                    tol = int(float(row[2]))
-                except ValueError:
-                    raise DataError(f"{p}:{line}: tolerance {row[2]!r} is not a number") from None
-            if not 0 <= q < n_query:
-                raise DataError(
-                    f"{p}:{line}: query {q} outside the query traversal (0..{n_query - 1})"
+    line = 0
+    try:
+        with p.open(newline="", encoding="utf-8-sig") as fh:
+            for line, row in enumerate(csv.reader(fh), start=1):
+                _pairs_row(
+                    row, line, p, accepted, n_query, n_reference, query_names, reference_names
                 )
-            if r < 0:
-                continue
-            if r >= n_reference:
-                raise DataError(
-                    f"{p}:{line}: reference {r} outside the reference traversal "
-                    f"(0..{n_reference - 1})"
-                )
-            lo, hi = max(0, r - tol), min(n_reference - 1, r + tol)
-            accepted[q].extend(range(lo, hi + 1))
+    except UnicodeDecodeError as exc:
+        raise DataError(
+            f"{p}: not UTF-8 text (byte {exc.start}, after line {line}: {exc.reason})"
+        ) from None
+    except csv.Error as exc:
+        raise DataError(f"{p}:{line + 1}: not a CSV row ({exc})") from None
     return GroundTruth.from_lists(accepted, n_reference, "csv", str(p))
 
 
-def _parse_vprbench(obj: Any, path: Path) -> dict[int, list[int]]:
-    out: dict[int, list[int]] = {}
-    try:
-        for item in obj:
-            if isinstance(item, Mapping):
-                q, refs = item["query"], item.get("refs", item.get("references", []))
-            else:
-                q, refs = item[0], item[1]
-            refs = np.atleast_1d(np.asarray(refs, dtype=np.int64)).tolist()
-            out[int(q)] = refs
-    except (KeyError, IndexError, TypeError, ValueError) as exc:
+def _pairs_row(
+    row: list[str],
+    line: int,
+    p: Path,
+    accepted: list[list[int]],
+    n_query: int,
+    n_reference: int,
+    query_names: Mapping[str, int] | None,
+    reference_names: Mapping[str, int] | None,
+) -> None:
+    if not row or row[0].strip().startswith("#"):
+        return
+    if line == 1 and row[0].strip().lower() in {"query", "query_file", "q", "query_index"}:
+        return
+    if len(row) < 2:
+        raise DataError(f"{p}:{line}: expected query,reference[,tolerance]")
+    q = _to_index(row[0], query_names, p, line)
+    r = _to_index(row[1], reference_names, p, line)
+    tol = _tolerance(row[2], p, line) if len(row) > 2 and row[2].strip() else 0
+    if not 0 <= q < n_query:
+        raise DataError(f"{p}:{line}: query {q} outside the query traversal (0..{n_query - 1})")
+    if r < 0:
+        return
+    if r >= n_reference:
         raise DataError(
-            f"{path}: not a VPR-Bench ground truth ([query, [refs]] pairs): {exc}"
-        ) from None
+            f"{p}:{line}: reference {r} outside the reference traversal (0..{n_reference - 1})"
+        )
+    lo, hi = max(0, r - tol), min(n_reference - 1, r + tol)
+    accepted[q].extend(range(lo, hi + 1))
+
+
+def _frame_number(value: Any, path: Path, where: str) -> int:
+    """An integer frame number of a JSON/.npy list (an integral finite float is accepted)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise DataError(f"{path}: {where}: expected a frame index, got {value!r}")
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)) and math.isfinite(value) and value == int(value):
+        return int(value)
+    raise DataError(f"{path}: {where}: expected a frame index, got {value!r}"[:300])
+
+
+def _parse_vprbench(obj: Any, path: Path) -> dict[int, list[int]]:
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind not in "iuf" or obj.ndim == 0:
+            raise DataError(
+                f"{path}: not a VPR-Bench ground truth ([query, [refs]] pairs): an array of "
+                f"dtype {obj.dtype} and shape {obj.shape}"
+            )
+    elif not isinstance(obj, (list, tuple)):
+        raise DataError(
+            f"{path}: not a VPR-Bench ground truth ([query, [refs]] pairs): a JSON "
+            f"{type(obj).__name__}"
+        )
+    out: dict[int, list[int]] = {}
+    for i, item in enumerate(obj):
+        where = f"item {i}"
+        if isinstance(item, Mapping):
+            if "query" not in item:
+                raise DataError(f"{path}: {where}: no 'query' key")
+            q, refs = item["query"], item.get("refs", item.get("references", []))
+        elif isinstance(item, (list, tuple, np.ndarray)) and len(item) >= 2:
+            q, refs = item[0], item[1]
+        else:
+            raise DataError(f'{path}: {where}: expected [query, [refs]] or {{"query": ...}}')
+        query = _frame_number(q, path, f"{where}: query")
+        if refs is None:
+            refs = []
+        if isinstance(refs, np.ndarray):
+            refs = refs.reshape(-1).tolist() if refs.ndim <= 1 else refs
+        if isinstance(refs, (list, tuple)):
+            values = [_frame_number(r, path, f"{where} (query {query}): reference") for r in refs]
+        else:
+            values = [_frame_number(refs, path, f"{where} (query {query}): reference")]
+        if query in out:
+            raise DataError(f"{path}: {where}: query {query} is listed twice")
+        out[query] = values
     return out
 
 
 def read_vprbench(path: str | Path, n_query: int, n_reference: int) -> GroundTruth:
-    """Read VPR-Bench ``ground_truth.json`` / ``.npy`` (query → list of accepted references)."""
+    """Read VPR-Bench ``ground_truth.json`` / ``.npy`` (query → list of accepted references).
+
+    Every query of the traversal appears once (``0..n_query - 1``); accepted references outside
+    the reference traversal are dropped with a warning (VPR-Bench's own lists run past the end).
+    """
     p = Path(path)
     if not p.is_file():
         raise _missing(p)
-    try:
-        if p.suffix.lower() == ".npy":
-            obj = load_npy(p, "ground truth")
-        else:
-            obj = json.loads(p.read_text(encoding="utf-8"))
-    except (ValueError, OSError) as exc:
-        raise DataError(f"{p}: cannot read ground truth ({exc})") from None
+    if p.suffix.lower() == ".npy":
+        obj: Any = load_npy(p, "ground truth")
+    else:
+        try:
+            obj = json.loads(p.read_text(encoding="utf-8-sig"))
+        except UnicodeDecodeError as exc:
+            raise DataError(f"{p}: not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+        except ValueError as exc:  # JSONDecodeError names line and column
+            raise DataError(f"{p}: not valid JSON ({exc})") from None
+        except RecursionError:
+            raise DataError(f"{p}: JSON nested too deeply") from None
+        except OSError as exc:
+            raise DataError(f"{p}: cannot read ground truth ({exc.strerror})") from None
     table = _parse_vprbench(obj, p)
+    outside = [q for q in table if not 0 <= q < n_query]
+    if outside:
+        raise DataError(f"{p}: query {outside[0]} outside the query traversal (0..{n_query - 1})")
     # VPR-Bench's own tolerance lists run past the last frame (GardensPoint lists reference 200
     # of 0..199): drop such entries with a warning instead of refusing the file.
     dropped = 0
@@ -335,7 +408,7 @@ def read_vprbench(path: str | Path, n_query: int, n_reference: int) -> GroundTru
         table[q] = keep
     if dropped:
         log.warning("%s: dropped %d accepted references outside 0..%d", p, dropped, n_reference - 1)
-    if len(table) != n_query or (table and max(table) != n_query - 1):
+    if len(table) != n_query:
         raise DataError(
             f"ground truth {p} has {len(table)} queries but the query traversal has "
             f"{n_query} frames"
@@ -358,19 +431,45 @@ def read_matrix(
     p = Path(path)
     if not p.is_file():
         raise _missing(p)
+    fits = {(n_reference, n_query), (n_query, n_reference)}
     if p.suffix.lower() == ".npy":
-        m = load_npy(p, "ground-truth matrix")
+        m = load_npy(p, "ground-truth matrix", mmap=True)  # the shape is checked before reading
         default = "ref_query"
+        if m.dtype.kind not in "biuf":
+            raise DataError(f"{p}: a ground-truth matrix must be boolean or numeric, not {m.dtype}")
+        if m.ndim == 2 and m.shape in fits:
+            m = np.array(m)
+            if m.dtype.kind == "f" and not np.isfinite(m).all():
+                raise DataError(
+                    f"{p}: ground-truth matrix holds {int(np.isnan(m).sum())} NaN and "
+                    f"{int(np.isinf(m).sum())} infinite values (expected 0/1 or booleans)"
+                )
     else:
         import cv2
 
-        image = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-        if image is None:
-            raise DataError(f"{p}: cannot read ground-truth image")
-        m = image
+        from tubeloc import imagefile
+
+        try:
+            data = p.read_bytes()
+            head = imagefile.header(data)
+            if head is not None and (head.height, head.width) not in fits:
+                raise DataError(
+                    f"ground truth {p} is {head.height} x {head.width} but the traversals have "
+                    f"{n_query} queries and {n_reference} references"
+                )
+            m = imagefile.decode(data, cv2.IMREAD_GRAYSCALE)
+        except imagefile.ImageFault as exc:
+            raise DataError(f"{p}: cannot read ground-truth image: {exc}") from None
+        except OSError as exc:
+            raise DataError(f"{p}: cannot read ground-truth image ({exc.strerror})") from None
         default = "query_ref"
     if m.ndim != 2:
         raise DataError(f"{p}: expected a 2-D matrix, got shape {m.shape}")
+    if m.shape not in fits:
+        raise DataError(
+            f"ground truth {p} is {m.shape[0]} x {m.shape[1]} but the traversals have "
+            f"{n_query} queries and {n_reference} references"
+        )
     mat = m > (m.max() / 2 if m.dtype != bool and m.size and m.max() > 1 else 0)
     want_rq, want_qr = (n_reference, n_query), (n_query, n_reference)
     if orientation == "auto":
@@ -379,7 +478,10 @@ def read_matrix(
             if mat.shape == (want_qr if default == "ref_query" else want_rq):
                 orientation = "query_ref" if default == "ref_query" else "ref_query"
     if orientation not in ("ref_query", "query_ref"):
-        raise ValueError(f"orientation must be ref_query, query_ref or auto, got {orientation!r}")
+        raise ConfigError(
+            f"ground truth {p}: orientation must be ref_query, query_ref or auto, "
+            f"got {orientation!r}"
+        )
     if orientation == "ref_query":
         mat = mat.T
     if mat.shape != want_qr:
@@ -485,8 +587,6 @@ def read_ground_truth(
     VPR-Bench list. ``options`` are passed to the reader that takes them (``query_names`` /
     ``reference_names`` to ``csv``, ``orientation`` to ``matrix``) and ignored by the others.
     """
-    from tubeloc.errors import ConfigError
-
     p = Path(path)
     if not p.is_file():
         raise _missing(p)
