@@ -9,8 +9,10 @@ other benchmarks, so every loader in tubeloc goes through this module:
   trusts to JSON, which tubeloc reads natively.
 * :func:`torch_load` reads ``.pt`` files with ``torch.load(..., weights_only=True)``: tensors,
   numbers, strings and containers only; anything else is refused.
+* :func:`check_onnx_external_data` refuses an ONNX model whose external-data tensors name files
+  outside the model's own folder (checked before ONNX Runtime opens anything).
 
-Both raise :class:`~tubeloc.errors.DataError` naming the file, never another exception.
+All raise :class:`~tubeloc.errors.DataError` naming the file, never another exception.
 """
 
 from __future__ import annotations
@@ -102,3 +104,65 @@ def torch_load(path: str | Path, what: str = "weights") -> Any:
             f"{p}: unreadable {what}: not a torch file, or it holds objects beyond tensors and "
             f"plain values (loaded with weights_only=True; {detail})"
         ) from None
+
+
+def check_onnx_external_data(path: str | Path) -> None:
+    """Refuse an ONNX model whose tensors read files outside the model's own folder.
+
+    An ONNX file may keep large tensors in "external data" files named by a ``location`` entry;
+    ONNX Runtime opens them relative to the model. A model from elsewhere could name
+    ``/etc/shadow`` or ``../../secret.bin`` and so read (and, through the network's outputs,
+    reveal) any file the user can read. This reads the model's structure only (no tensor data)
+    and checks every tensor's location: relative, and inside the model's folder once symbolic
+    links are resolved. Called before any ONNX Runtime session is created from a path.
+
+    Raises:
+        DataError: not an ONNX model, or a location outside the model's folder, naming the
+            file, the tensor and the location.
+    """
+    import onnx
+
+    p = Path(path)
+    try:
+        model = onnx.load(str(p), load_external_data=False)
+    except Exception as exc:  # protobuf raises its own types on a corrupt file
+        first = (str(exc).strip().splitlines() or [""])[0][:160]
+        raise DataError(
+            f"{p}: not a loadable ONNX model ({exc.__class__.__name__}: {first})"
+        ) from None
+    folder = p.resolve().parent
+    for tensor in _onnx_tensors(model):
+        if tensor.data_location != onnx.TensorProto.EXTERNAL:
+            continue
+        entries = {e.key: e.value for e in tensor.external_data}
+        location = entries.get("location", "")
+        target = (folder / location).resolve()
+        if not location or Path(location).is_absolute() or not target.is_relative_to(folder):
+            raise DataError(
+                f"{p}: tensor {tensor.name!r} reads external data from {location!r}, outside "
+                f"the model's folder {folder}; refused (copy the data next to the model)"
+            )
+
+
+def _onnx_tensors(model: Any) -> Any:
+    """Every tensor of an ONNX model: initializers, sparse initializers and attribute tensors,
+    in the main graph, every subgraph and every local function."""
+    graphs = [model.graph]
+    nodes = [n for f in model.functions for n in f.node]
+    while graphs or nodes:
+        if graphs:
+            g = graphs.pop()
+            yield from g.initializer
+            for sparse in g.sparse_initializer:
+                yield sparse.values
+                yield sparse.indices
+            nodes.extend(g.node)
+            continue
+        node = nodes.pop()
+        for attr in node.attribute:
+            if attr.HasField("t"):
+                yield attr.t
+            yield from attr.tensors
+            if attr.HasField("g"):
+                graphs.append(attr.g)
+            graphs.extend(attr.graphs)

@@ -215,7 +215,7 @@ def test_evaluate_method_schema(mixed):
         "f1_max",
         "auc",
         "recall_at_100_precision",
-            "recall_at_99_precision",
+        "recall_at_99_precision",
         "f1_max_retrieval",
         "auc_retrieval",
         "recall_A_at_full",

@@ -133,6 +133,7 @@ def test_no_overwrite_without_flag(tmp_path) -> None:
 
 def test_video_output(tmp_path) -> None:
     import cv2
+
     cfg = apply_overrides(
         preset("tiny"), {"max_frames": 5, "video": True, "traversals": [{"name": "reference"}]}
     )

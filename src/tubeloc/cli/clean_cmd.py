@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from tubeloc.cli.common import default_of
+from tubeloc.cli.common import default_of, number_in
 from tubeloc.cli.inpaint_cmd import (
     LOSSY_SUFFIXES,
     VIDEO_SUFFIXES,
@@ -62,7 +62,10 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
     threshold, model = (default_of(PersonConfig, k) for k in ("threshold", "model_selection"))
     p.add_argument(
-        "--person-threshold", type=float, default=threshold, help="person probability threshold"
+        "--person-threshold",
+        type=number_in(0.0, 1.0, open_low=True, open_high=True),
+        default=threshold,
+        help="person probability threshold, in (0, 1)",
     )
     p.add_argument(
         "--person-model", type=int, default=model, choices=(0, 1), help="0 general, 1 landscape"
@@ -80,7 +83,9 @@ def iter_frames(source: Path) -> tuple[int, Iterator[tuple[str, Any]]]:
     """``(count, iterator of (stem, uint8 RGB frame))`` for a folder or a video file.
 
     Raises:
-        DataError: missing source, empty folder, unreadable video.
+        DataError: missing source, empty folder, unreadable video; while iterating, an
+            unreadable (truncated, corrupt) image, or a video that ends before the frame count
+            its container declares.
     """
     import cv2
 
@@ -112,6 +117,11 @@ def iter_frames(source: Path) -> tuple[int, Iterator[tuple[str, Any]]]:
                 index += 1
         finally:
             capture.release()
+        if count > 0 and index < count:  # a cut or corrupt file: never a silent partial output
+            raise DataError(
+                f"video {source}: stream ended at frame {index} of {count} declared "
+                f"(truncated or corrupt file); nothing written"
+            )
 
     return count, frames()
 

@@ -16,6 +16,10 @@ from tubeloc.config import load_toml, merge_overrides, parse_overrides
 
 T = TypeVar("T")
 
+#: Largest ``--dilate`` / ``--clean-dilate`` radius in px (beyond any image side; large radii
+#: cost O(H W), see :func:`tubeloc.inpaint.mask_io.dilate`).
+MAX_DILATE = 100_000
+
 
 def common_parser() -> argparse.ArgumentParser:
     """Parent parser with the flags every command accepts."""
@@ -115,6 +119,39 @@ def want_progress(args: argparse.Namespace, stream_is_stdout: bool = False) -> b
     return sys.stderr.isatty() or getattr(args, "progress", False)
 
 
+def number_in(
+    low: float,
+    high: float,
+    *,
+    integer: bool = False,
+    open_low: bool = False,
+    open_high: bool = False,
+) -> Any:
+    """An argparse ``type=`` for a number in ``[low, high]`` (``(`` / ``)`` with ``open_*``).
+
+    NaN, infinities, non-numbers and values out of range are refused with a one-line
+    :class:`~tubeloc.errors.ConfigError` (exit 2) naming the option and the valid range.
+    """
+    left, right = "(" if open_low else "[", ")" if open_high else "]"
+    span = f"{left}{show_default(low)}, {show_default(high)}{right}"
+
+    def convert(text: str) -> float | int:
+        try:
+            value: float | int = int(text) if integer else float(text)
+        except ValueError:
+            kind = "an integer" if integer else "a number"
+            raise argparse.ArgumentTypeError(f"{text!r} is not {kind} in {span}") from None
+        inside = (value > low if open_low else value >= low) and (
+            value < high if open_high else value <= high
+        )
+        if not inside:  # NaN fails every comparison
+            raise argparse.ArgumentTypeError(f"{text!r} is outside {span}")
+        return value
+
+    convert.__name__ = "integer" if integer else "number"
+    return convert
+
+
 def parse_size(text: str, what: str = "size", positive: bool = True) -> tuple[int, int]:
     """``"640x480"`` (or ``"640,480"``) → ``(640, 480)`` (width, height).
 
@@ -135,6 +172,19 @@ def parse_size(text: str, what: str = "size", positive: bool = True) -> tuple[in
         raise ConfigError(f"{what} {text!r}: expected WIDTHxHEIGHT, e.g. 640x480") from None
     if positive and (w < 1 or h < 1):
         raise ConfigError(f"{what} {text!r} must be positive")
+    return w, h
+
+
+def parse_resize(text: str) -> tuple[int, int]:
+    """``--resize WxH``: :func:`parse_size`, within ``TUBELOC_MAX_WORK_PIXELS`` (limits)."""
+    from tubeloc.errors import ConfigError
+    from tubeloc.limits import check_work_size
+
+    try:
+        w, h = parse_size(text, "--resize")
+        check_work_size(w, h, "working size")
+    except ConfigError as exc:  # argparse would replace the message by "invalid value"
+        raise argparse.ArgumentTypeError(str(exc)) from None
     return w, h
 
 
@@ -202,7 +252,7 @@ def add_source_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
     )
     g.add_argument(
         f"{dash}resize",
-        type=parse_size,
+        type=parse_resize,
         default=None,
         metavar="WxH",
         help="resize frames to this working size",

@@ -85,6 +85,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--tolerance {args.tolerance!r}: expected integers like 2,5,15"
         ) from None
+    if not tolerances or min(tolerances) < 0:
+        raise ConfigError(
+            f"--tolerance {args.tolerance!r}: expected integers >= 0 frames, like 2,5,15"
+        )
     reference, query, gt, info = open_pair(
         manifest=args.manifest,
         pair=args.pair,

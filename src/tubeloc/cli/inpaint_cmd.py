@@ -23,9 +23,11 @@ from pathlib import Path
 from typing import Any
 
 from tubeloc.cli.common import (
+    MAX_DILATE,
     checked_overrides,
     default_of,
     library_default,
+    number_in,
     show_default,
     split_list,
 )
@@ -142,11 +144,17 @@ def add_mask_options(p: argparse.ArgumentParser, required: bool) -> None:
     g.add_argument("--invert", action="store_true", help="black = hole (MAT-style masks)")
     g.add_argument(
         "--threshold",
-        type=float,
+        type=number_in(0.0, 1.0),
         default=default_of(read_mask, "threshold"),
         help="gray level (0..1) above which = white",
     )
-    g.add_argument("--dilate", type=int, default=0, metavar="PX", help="grow holes by PX")
+    g.add_argument(
+        "--dilate",
+        type=number_in(0, MAX_DILATE, integer=True),
+        default=0,
+        metavar="PX",
+        help=f"grow holes by PX (0..{MAX_DILATE})",
+    )
     g.add_argument(
         "--resize-mask", action="store_true", help="resize masks to the image instead of failing"
     )
@@ -203,9 +211,11 @@ def run_masks(args: argparse.Namespace) -> int:
     from tubeloc.inpaint.mask_io import write_mask
     from tubeloc.inpaint.masks import MASKS, hole_ratio, mask_set
     from tubeloc.inpaint.objects import OBJECT_KINDS, object_mask_set
+    from tubeloc.limits import check_work_size
 
     if args.n < 1 or args.size < 8:
         raise ConfigError(f"need --n >= 1 and --size >= 8, got {args.n}, {args.size}")
+    check_work_size(args.size, args.size, "--size")
     overrides = checked_overrides(args, set(MASKS.names()))
     options = overrides.get(args.kind, {})
     if args.kind in OBJECT_KINDS:
@@ -284,8 +294,11 @@ def run_eval(args: argparse.Namespace) -> int:
         refuse_backbone_metric("lpips", args.lpips_weights)
     if args.fid_weights:
         refuse_backbone_metric("fid", args.fid_weights)
+    from tubeloc.limits import check_work_size
+
     if args.n < 1 or args.size < 16:
         raise ConfigError(f"need --n >= 1 and --size >= 16, got {args.n}, {args.size}")
+    check_work_size(args.size, args.size, "--size")
     methods = split_list(args.methods)
     if not methods:
         raise ConfigError("--methods is empty")

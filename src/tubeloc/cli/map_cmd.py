@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tubeloc.cli.common import add_source_options, split_list
+from tubeloc.cli.common import MAX_DILATE, add_source_options, number_in, split_list
 from tubeloc.match import RECOMMENDED
 
 DEFAULT_METHODS = RECOMMENDED
@@ -192,7 +192,13 @@ def _add_clean_options(b: argparse.ArgumentParser) -> None:
         help="also store descriptors of the cleaned reference (objects inpainted) beside the raw",
     )
     g.add_argument("--clean-model", default="telea", help="inpainting model for --clean")
-    g.add_argument("--clean-dilate", type=int, default=0, metavar="PX", help="grow --clean masks")
+    g.add_argument(
+        "--clean-dilate",
+        type=number_in(0, MAX_DILATE, integer=True),
+        default=0,
+        metavar="PX",
+        help="grow --clean masks",
+    )
 
 
 def _recording(source: Any, args: argparse.Namespace) -> Any:

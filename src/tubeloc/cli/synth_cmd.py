@@ -21,11 +21,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
-from tubeloc.cli.common import library_default
+from tubeloc.cli.common import library_default, number_in
 
 
 def register(subparsers: Any, common: argparse.ArgumentParser) -> None:
@@ -100,7 +101,9 @@ def register(subparsers: Any, common: argparse.ArgumentParser) -> None:
     )
     c.add_argument("manifest", type=Path)
     c.add_argument(
-        "--tolerance", type=int, **library_default(realism_report, "tolerance", "frame tolerance")
+        "--tolerance",
+        type=number_in(0, math.inf, integer=True),
+        **library_default(realism_report, "tolerance", "frame tolerance"),
     )
     c.add_argument(
         "--seq-len", type=int, **library_default(realism_report, "seq_len", "sequence length")

@@ -86,6 +86,10 @@ def ort_session(model: str | bytes, threads: int) -> Any:
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.log_severity_level = 3
+    if not isinstance(model, bytes):
+        from tubeloc.safeload import check_onnx_external_data
+
+        check_onnx_external_data(model)  # never read files outside the model's folder
     try:
         return ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
     except Exception as exc:  # ORT raises its own types on bad files

@@ -180,4 +180,3 @@ class SadPeerConfig(SadConfig):
 @DESCRIPTORS.register("sad_peer", config=SadPeerConfig)
 class SadPeerDescriptor(SadDescriptor):
     """SeqSLAM's thumbnail with the C++ ports' CLAHE (8 x 8 tiles on the 64 x 32 thumbnail)."""
-

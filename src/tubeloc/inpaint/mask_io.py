@@ -44,8 +44,10 @@ def as_mask(array: np.ndarray, invert: bool = False, threshold: float = 0.5) -> 
         threshold: share of the value range above which a pixel is "white".
 
     Raises:
-        ValueError: on an unsupported shape or dtype.
+        ValueError: on an unsupported shape or dtype, or a threshold outside ``[0, 1]``.
     """
+    if not 0.0 <= threshold <= 1.0:  # also refuses NaN
+        raise ValueError(f"threshold must be a share of the range in [0, 1], got {threshold}")
     a = np.asarray(array)
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[:, :, 0]
@@ -123,6 +125,10 @@ def match_size(
     return resize_mask(mask, height, width)
 
 
+#: Largest dilation radius done with a structuring element; larger ones by distance transform.
+_KERNEL_MAX = 64
+
+
 def dilate(mask: np.ndarray, pixels: int) -> np.ndarray:
     """Grow the hole by ``pixels`` (a disk of that radius); ``0`` returns a copy.
 
@@ -134,6 +140,16 @@ def dilate(mask: np.ndarray, pixels: int) -> np.ndarray:
         raise ValueError(f"dilation must be >= 0 pixels, got {pixels}")
     if pixels == 0:
         return mask.copy()
+    if pixels > _KERNEL_MAX:
+        # A (2r+1)^2 kernel costs memory and time in r^2 (r = 100000 asks for 40 GB): a
+        # Euclidean distance transform gives the disk of any radius in O(H W).
+        hard = np.asarray(mask, bool)
+        if not hard.any():
+            return hard.copy()
+        distance = cv2.distanceTransform(
+            (~hard).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+        )
+        return distance <= pixels
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * pixels + 1, 2 * pixels + 1))
     return cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
 

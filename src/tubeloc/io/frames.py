@@ -77,8 +77,12 @@ class SourceOptions:
             raise ValueError(f"stop ({self.stop}) is before start ({self.start})")
         if self.step < 1:
             raise ValueError(f"step must be >= 1, got {self.step}")
-        if self.resize is not None and (len(self.resize) != 2 or min(self.resize) < 1):
-            raise ValueError(f"resize must be (width, height) > 0, got {self.resize}")
+        if self.resize is not None:
+            if len(self.resize) != 2 or min(self.resize) < 1:
+                raise ValueError(f"resize must be (width, height) > 0, got {self.resize}")
+            from tubeloc.limits import check_work_size
+
+            check_work_size(*self.resize, "resize")  # TUBELOC_MAX_WORK_PIXELS
         if self.on_error not in ("raise", "skip"):
             raise ValueError(f"on_error must be 'raise' or 'skip', got {self.on_error!r}")
 
@@ -330,8 +334,12 @@ class VideoSource(FrameSource):
             while True:
                 ok = cap.grab()
                 if not ok:
-                    # End of stream, or a corrupt frame: try a few more before deciding.
-                    if self._count is not None and pos < self._count - 1 and failures < 5:
+                    # End of stream, or a corrupt frame: try a few more before deciding. The
+                    # container declares _count frames: one it does not deliver (the last one
+                    # included) is reported, never silently left out.
+                    if self._count is None or pos >= self._count:
+                        return
+                    if failures < 5:
                         failures += 1
                         if pos == target:
                             yield pos, None, self.frame_name(pos), "decoder error"
@@ -341,13 +349,16 @@ class VideoSource(FrameSource):
                                 return
                         pos += 1
                         continue
-                    if self._count is not None and pos < self._count - 1:
-                        log.warning(
-                            "%s: stream ended at frame %d of %d reported",
-                            self.path,
-                            pos,
-                            self._count,
-                        )
+                    log.warning(
+                        "%s: stream ended at frame %d of %d declared", self.path, pos, self._count
+                    )
+                    why = f"stream ended at frame {pos} of {self._count} declared (truncated?)"
+                    while target < self._count:
+                        yield target, None, self.frame_name(target), why
+                        try:
+                            target = next(wanted)
+                        except StopIteration:
+                            return
                     return
                 failures = 0
                 if pos == target:

@@ -288,4 +288,3 @@ class SeqSLAMPeerMatcher(SeqSLAMMatcher):
         self, config: SeqSLAMPeerConfig | None = None, descriptor: DescriptorBase | None = None
     ) -> None:
         super().__init__(config or SeqSLAMPeerConfig(), descriptor)
-

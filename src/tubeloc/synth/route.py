@@ -296,8 +296,13 @@ def _seasons() -> SynthConfig:
             TraversalConfig(
                 "winter",
                 ConditionConfig(
-                    time="day", season="winter", overcast=1.0, sun_azimuth_deg=-30.0,
-                    exposure=0.8, haze_distance=60.0, noise=0.05,
+                    time="day",
+                    season="winter",
+                    overcast=1.0,
+                    sun_azimuth_deg=-30.0,
+                    exposure=0.8,
+                    haze_distance=60.0,
+                    noise=0.05,
                 ),
                 ProfileConfig("constant", speed=12.0),
                 lateral_offset=0.5,
