@@ -67,28 +67,35 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p.set_defaults(func=run)
 
 
+def parse_tolerances(text: str) -> list[int]:
+    """``--tolerance 2,5,15`` → ``[2, 5, 15]``, checked before any data is read.
+
+    Raises:
+        ConfigError: not comma-separated integers, none, or one below 0.
+    """
+    from tubeloc.errors import ConfigError
+
+    try:
+        tolerances = [int(t) for t in split_list(text)]
+    except ValueError:
+        raise ConfigError(f"--tolerance {text!r}: expected integers like 2,5,15") from None
+    if not tolerances or min(tolerances) < 0:
+        raise ConfigError(f"--tolerance {text!r}: expected integers >= 0 frames, like 2,5,15")
+    return tolerances
+
+
 def run(args: argparse.Namespace) -> int:
     from tubeloc.cli.common import (
         checked_overrides,
         source_options,
         want_progress,
     )
-    from tubeloc.errors import ConfigError
     from tubeloc.eval.run import evaluate, print_table
     from tubeloc.io.dataset import open_pair
 
     overrides = checked_overrides(args)
     methods = split_list(args.methods)
-    try:
-        tolerances = [int(t) for t in split_list(args.tolerance)]
-    except ValueError:
-        raise ConfigError(
-            f"--tolerance {args.tolerance!r}: expected integers like 2,5,15"
-        ) from None
-    if not tolerances or min(tolerances) < 0:
-        raise ConfigError(
-            f"--tolerance {args.tolerance!r}: expected integers >= 0 frames, like 2,5,15"
-        )
+    tolerances = parse_tolerances(args.tolerance)
     reference, query, gt, info = open_pair(
         manifest=args.manifest,
         pair=args.pair,
