@@ -70,8 +70,11 @@ def load_npy(path: str | Path, what: str = "array", mmap: bool = False) -> np.nd
                 f"{NPY_TO_JSON}"
             ) from None
         raise DataError(f"{p}: not a readable .npy {what} ({exc})") from None
-    except (OSError, EOFError) as exc:
-        raise DataError(f"{p}: not a readable .npy {what} ({exc})") from None
+    except Exception as exc:  # a corrupt header: numpy raises EOF, OS, tokenizer, syntax errors
+        first = (str(exc).strip().splitlines() or [""])[0][:160]
+        raise DataError(
+            f"{p}: not a readable .npy {what} ({exc.__class__.__name__}: {first})"
+        ) from None
     if not isinstance(arr, np.ndarray):  # an .npz archive behind a .npy name
         raise DataError(f"{p}: not a single .npy array ({type(arr).__name__})")
     if arr.dtype.hasobject:

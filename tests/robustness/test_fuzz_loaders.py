@@ -1,0 +1,59 @@
+"""Every loader, on generated bad inputs: a valid object or tubeloc's own error, nothing else.
+
+The inputs come from ``fuzzcases.py`` (shared with ``benchmarks/fuzz.py``, which runs >= 10 000
+per loader): mutated files of every format tubeloc reads (bit flips, truncations, header fields
+declaring absurd sizes, inserted and deleted bytes), structured values with wrong types, extreme
+numbers, NaN, byte-order marks and invalid UTF-8, and command-line option values. CI runs the
+``robustness-ci`` hypothesis profile: derandomized (the same inputs every run), a few seconds per
+loader. The unpickler is replaced by a tripwire for every input.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+
+_spec = importlib.util.spec_from_file_location(
+    "fuzzcases", Path(__file__).with_name("fuzzcases.py")
+)
+assert _spec is not None and _spec.loader is not None
+fc = importlib.util.module_from_spec(_spec)
+sys.modules.setdefault("fuzzcases", fc)
+_spec.loader.exec_module(fc)
+
+LOADERS = fc.loaders()
+
+
+@pytest.mark.parametrize("loader", LOADERS, ids=[x.name for x in LOADERS])
+def test_loader_returns_or_raises_its_own_error(loader, tmp_path: Path) -> None:
+    seen: dict[str, int] = {}
+
+    @fc.CI
+    @given(loader.inputs)
+    def check(value) -> None:
+        kind, exc = fc.outcome(loader, tmp_path, value)
+        seen[kind] = seen.get(kind, 0) + 1
+        if kind in ("other", "unpickled"):
+            raise AssertionError(f"{loader.name}: {kind}: {exc!r}") from exc
+        if kind == "clean":
+            assert "\n" not in str(exc), f"a multi-line message: {exc}"
+
+    check()
+    assert seen.get("clean", 0) > 0, "no bad input was generated"  # the suite can fail
+
+
+def test_tripwire_catches_an_unpickling_loader(tmp_path: Path) -> None:
+    import numpy as np
+
+    def unsafe(work: Path, data: bytes):
+        p = work / "x.npy"
+        p.write_bytes(data)
+        return np.load(p, allow_pickle=True)
+
+    payload = fc.npy_seeds()[3]  # an object array holding a payload
+    kind, _ = fc.outcome(fc.Loader("unsafe", fc.npy_inputs, unsafe), tmp_path, payload)
+    assert kind == "unpickled"
