@@ -126,11 +126,16 @@ def _store(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 
 
 def _read_gray(path: Path) -> np.ndarray | None:
-    data = np.fromfile(str(path), np.uint8) if path.is_file() else np.zeros(0, np.uint8)
-    if data.size == 0:
+    """The gray image, or ``None`` when missing, truncated, corrupt or too large (imagefile)."""
+    from tubeloc import imagefile
+
+    if not path.is_file():
         return None
-    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE)
-    return image if image is not None and image.ndim == 2 else None
+    try:
+        image = imagefile.read(path, cv2.IMREAD_GRAYSCALE)
+    except imagefile.ImageFault:
+        return None
+    return image if image.ndim == 2 else None
 
 
 @dataclass
