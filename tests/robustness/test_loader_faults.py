@@ -439,3 +439,19 @@ def test_onnx_external_data_outside_the_model_folder_is_refused(tmp_path: Path, 
     onnx.save(model, str(bad))
     with pytest.raises(DataError, match=r"bad\.onnx: tensor 'W' reads external data from"):
         _ = OnnxDescriptor(OnnxConfig(path=str(bad), **cfg)).dim
+
+
+def test_eval_skip_bad_frames_reports_the_skipped_last_frame(tmp_path: Path, capsys) -> None:
+    rng = np.random.default_rng(0)
+    for name in ("r", "q"):
+        (tmp_path / name).mkdir()
+    for i in range(8):
+        img = cv2.imencode(".jpg", rng.integers(0, 255, (48, 64), dtype=np.uint8))[1].tobytes()
+        (tmp_path / "r" / f"{i:03d}.jpg").write_bytes(img)
+        (tmp_path / "q" / f"{i:03d}.jpg").write_bytes(img if i < 7 else img[: len(img) // 3])
+    argv = ["eval", "--reference", str(tmp_path / "r"), "--query", str(tmp_path / "q"),
+            "--gt", "synchronized", "--methods", "nn", "--no-plots"]  # fmt: skip
+    assert main([*argv, "--out", str(tmp_path / "e1")]) == 1
+    assert "frame 7 (007.jpg) unreadable: truncated JPEG" in capsys.readouterr().err
+    assert main([*argv, "--out", str(tmp_path / "e2"), "--query-skip-bad-frames"]) == 0
+    assert "1 unreadable query frame(s) skipped: 7" in capsys.readouterr().err

@@ -140,6 +140,13 @@ def run(args: argparse.Namespace) -> int:
         command=["tubeloc", *sys.argv[1:]],
     )
     print_table(run_.metrics)
+    skipped = sorted({i for i, _ in query.skipped})  # each method streams the query again
+    if skipped:
+        shown = ", ".join(map(str, skipped[:20])) + (" ..." if len(skipped) > 20 else "")
+        print(
+            f"tubeloc eval: {len(skipped)} unreadable query frame(s) skipped: {shown}",
+            file=sys.stderr,
+        )
     print(
         f"wrote {args.out}/metrics.json" + ("" if args.no_plots else f" and {args.out}/report.html")
     )
