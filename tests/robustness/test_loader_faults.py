@@ -41,6 +41,16 @@ def test_csv_tolerance_must_be_finite_and_non_negative(tmp_path_factory, tol: st
         read_pairs_csv(p, 3, 5)
 
 
+def test_csv_rows_with_wide_tolerances_are_merged(tmp_path: Path) -> None:
+    """Rows x tolerance no longer sets the memory: overlapping rows become one band."""
+    p = tmp_path / "gt.csv"
+    p.write_text("".join(f"{q % 3},{r},1e9\n" for q in range(3) for r in range(3000)), "utf-8")
+    gt = read_pairs_csv(p, 3, 5000)
+    assert [gt.accepted(q).size for q in range(3)] == [5000, 5000, 5000]
+    p.write_text("0,10,2\n0,13,1\n0,30\n", "utf-8")
+    assert read_pairs_csv(p, 1, 40).accepted(0).tolist() == [8, 9, 10, 11, 12, 13, 14, 30]
+
+
 def test_csv_and_metadata_with_a_bom_are_read(tmp_path: Path) -> None:
     gt = tmp_path / "gt.csv"
     gt.write_bytes(b"\xef\xbb\xbfquery,reference\n0,1\n1,2\n")

@@ -276,7 +276,7 @@ def read_pairs_csv(
     p = Path(path)
     if not p.is_file():
         raise _missing(p)
-    accepted: list[list[int]] = [[] for _ in range(n_query)]
+    accepted: list[list[tuple[int, int]]] = [[] for _ in range(n_query)]  # (lo, hi) per row
     line = 0
     try:
         with p.open(newline="", encoding="utf-8-sig") as fh:
@@ -290,14 +290,28 @@ def read_pairs_csv(
         ) from None
     except csv.Error as exc:
         raise DataError(f"{p}:{line + 1}: not a CSV row ({exc})") from None
-    return GroundTruth.from_lists(accepted, n_reference, "csv", str(p))
+    return GroundTruth.from_lists([_union(a) for a in accepted], n_reference, "csv", str(p))
+
+
+def _union(intervals: list[tuple[int, int]]) -> np.ndarray:
+    """The frames of a query's ``[lo, hi]`` rows: overlapping rows are merged first, so memory
+    follows the accepted frames, not rows x tolerance."""
+    merged: list[list[int]] = []
+    for lo, hi in sorted(intervals):
+        if merged and lo <= merged[-1][1] + 1:
+            merged[-1][1] = max(merged[-1][1], hi)
+        else:
+            merged.append([lo, hi])
+    if not merged:
+        return np.zeros(0, np.int64)
+    return np.concatenate([np.arange(lo, hi + 1, dtype=np.int64) for lo, hi in merged])
 
 
 def _pairs_row(
     row: list[str],
     line: int,
     p: Path,
-    accepted: list[list[int]],
+    accepted: list[list[tuple[int, int]]],
     n_query: int,
     n_reference: int,
     query_names: Mapping[str, int] | None,
@@ -320,8 +334,7 @@ def _pairs_row(
         raise DataError(
             f"{p}:{line}: reference {r} outside the reference traversal (0..{n_reference - 1})"
         )
-    lo, hi = max(0, r - tol), min(n_reference - 1, r + tol)
-    accepted[q].extend(range(lo, hi + 1))
+    accepted[q].append((max(0, r - tol), min(n_reference - 1, r + tol)))
 
 
 def _frame_number(value: Any, path: Path, where: str) -> int:
