@@ -26,7 +26,6 @@ Readers (all validate sizes against the traversals and fail with a one-line :cla
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
 import math
@@ -38,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from tubeloc.errors import ConfigError, DataError
+from tubeloc.io.csvfile import csv_rows
 from tubeloc.safeload import load_npy
 
 log = logging.getLogger(__name__)
@@ -277,19 +277,8 @@ def read_pairs_csv(
     if not p.is_file():
         raise _missing(p)
     accepted: list[list[tuple[int, int]]] = [[] for _ in range(n_query)]  # (lo, hi) per row
-    line = 0
-    try:
-        with p.open(newline="", encoding="utf-8-sig") as fh:
-            for line, row in enumerate(csv.reader(fh), start=1):
-                _pairs_row(
-                    row, line, p, accepted, n_query, n_reference, query_names, reference_names
-                )
-    except UnicodeDecodeError as exc:
-        raise DataError(
-            f"{p}: not UTF-8 text (byte {exc.start}, after line {line}: {exc.reason})"
-        ) from None
-    except csv.Error as exc:
-        raise DataError(f"{p}:{line + 1}: not a CSV row ({exc})") from None
+    for line, row in csv_rows(p):
+        _pairs_row(row, line, p, accepted, n_query, n_reference, query_names, reference_names)
     return GroundTruth.from_lists([_union(a) for a in accepted], n_reference, "csv", str(p))
 
 

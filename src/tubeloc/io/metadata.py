@@ -7,13 +7,12 @@ optional; empty cells are NaN. Extra numeric columns are kept (``Frame.extra``).
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 from tubeloc.errors import DataError
+from tubeloc.io.csvfile import csv_rows
 
 
 def read_metadata(
@@ -32,30 +31,24 @@ def read_metadata(
     if not p.is_file():
         raise DataError(f"metadata file not found: {p}")
     out: dict[int, dict[str, float]] = {}
-    line = 1
-    try:
-        with p.open(newline="", encoding="utf-8-sig") as fh:  # a BOM (spreadsheets) is fine
-            reader = csv.DictReader(fh)
-            if not reader.fieldnames or "frame" not in [f.strip() for f in reader.fieldnames]:
-                raise DataError(
-                    f"{p}: expected a header with a 'frame' column (frame,timestamp,lat,lon)"
-                )
-            for line, row in enumerate(reader, start=2):
-                index, values = _row(row, line, p, names)
-                out[index] = values
-    except UnicodeDecodeError as exc:
-        raise DataError(
-            f"{p}: not UTF-8 text (byte {exc.start}, after line {line}: {exc.reason})"
-        ) from None
-    except csv.Error as exc:
-        raise DataError(f"{p}:{line + 1}: not a CSV row ({exc})") from None
+    rows = csv_rows(p)
+    header = next((cells for _, cells in rows if cells), [])
+    columns = [c.strip() for c in header]
+    if "frame" not in columns:
+        raise DataError(f"{p}: expected a header with a 'frame' column (frame,timestamp,lat,lon)")
+    for line, cells in rows:
+        if not cells:
+            continue
+        padded = cells + [""] * (len(columns) - len(cells))  # missing cells are empty (NaN)
+        index, values = _row(dict(zip(columns, padded, strict=False)), line, p, names)
+        out[index] = values
     return out
 
 
 def _row(
-    row: dict[str | Any, str | Any], line: int, p: Path, names: Mapping[str, int] | None
+    row: dict[str, str], line: int, p: Path, names: Mapping[str, int] | None
 ) -> tuple[int, dict[str, float]]:
-    cells = {k.strip(): (v or "").strip() for k, v in row.items() if isinstance(k, str)}
+    cells = {k: v.strip() for k, v in row.items()}
     key = cells.pop("frame")
     try:
         index = int(key)
