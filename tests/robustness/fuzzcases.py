@@ -187,13 +187,21 @@ json_scalar = st.one_of(
     st.none(),
     st.text(max_size=4),
 )
-json_value = st.recursive(
-    json_scalar,
-    lambda inner: st.one_of(
-        st.lists(inner, max_size=5), st.dictionaries(st.text(max_size=6), inner, max_size=4)
-    ),
-    max_leaves=12,
-)
+
+
+def nested(scalars: st.SearchStrategy[Any], size: int) -> st.SearchStrategy[Any]:
+    """Scalars, and lists and string-keyed tables of them, nested (at most ``size`` wide)."""
+    return st.recursive(
+        scalars,
+        lambda inner: st.one_of(
+            st.lists(inner, max_size=size),
+            st.dictionaries(st.text(max_size=6), inner, max_size=size),
+        ),
+        max_leaves=2 * size + 2,
+    )
+
+
+json_value = nested(json_scalar, 5)
 
 
 @st.composite
@@ -450,13 +458,7 @@ _toml_scalar = st.one_of(
     st.dates(),
     st.datetimes(),
 )
-_toml_any = st.recursive(
-    _toml_scalar,
-    lambda inner: st.one_of(
-        st.lists(inner, max_size=3), st.dictionaries(st.text(max_size=6), inner, max_size=3)
-    ),
-    max_leaves=6,
-)
+_toml_any = nested(_toml_scalar, 3)
 
 
 @st.composite
