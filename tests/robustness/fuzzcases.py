@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import functools
 import io
 import json
 import pickle
@@ -311,19 +312,25 @@ def _run_gt_csv(work: Path, data: bytes) -> Any:
 # ground truth: VPR-Bench JSON ---------------------------------------------------------------------
 
 
+_INDEX = st.one_of(st.integers(-2, N_QUERY + 1), json_scalar, st.just(10**30))
+_REFS = st.one_of(st.lists(_INDEX, max_size=4), _INDEX, json_value)
+_ITEM = st.one_of(
+    st.tuples(_INDEX, _REFS).map(list),
+    st.builds(
+        lambda key, q, refs: {key: q, "refs": refs}, st.sampled_from(["query", "q"]), _INDEX, _REFS
+    ),
+)
+
+
 @st.composite
 def _vprbench_value(draw: st.DrawFn) -> Any:
-    def index() -> Any:
-        return draw(st.one_of(st.integers(-2, N_QUERY + 1), json_scalar, st.just(10**30)))
-
-    items = []
-    for _ in range(draw(st.integers(0, N_QUERY + 2))):
-        refs = draw(st.one_of(st.lists(st.builds(index), max_size=4), json_value))
-        if draw(st.booleans()):
-            items.append([index(), refs])
-        else:
-            items.append({draw(st.sampled_from(["query", "q"])): index(), "refs": refs})
-    return items if draw(st.integers(0, 9)) else draw(json_value)
+    if draw(st.integers(0, 9)) == 0:
+        return draw(json_value)
+    if draw(st.booleans()):  # every query once, one item changed: the near-valid files
+        items: list[Any] = [[q, [q]] for q in range(N_QUERY)]
+        items[draw(st.integers(0, N_QUERY - 1))] = draw(_ITEM)
+        return items
+    return draw(st.lists(_ITEM, max_size=N_QUERY + 2))
 
 
 _VALID_VPR = json.dumps([[q, [q, q + 1]] for q in range(N_QUERY)]).encode()
@@ -666,6 +673,7 @@ def _run_set(work: Path, value: tuple[int, str, str]) -> Any:
 # ONNX models --------------------------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=1)
 def onnx_seeds() -> tuple[bytes, bytes, bytes]:
     """(model with inline weights, model with external weights in ``w.bin``, ``w.bin``)."""
     import onnx
