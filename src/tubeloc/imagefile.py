@@ -277,7 +277,7 @@ def decode(data: bytes, flag: int = cv2.IMREAD_COLOR) -> np.ndarray:
         raise ImageFault(f"cannot decode ({str(exc).strip().splitlines()[-1][:120]})") from None
     if image is None:
         raise ImageFault("cannot decode image file")
-    if head is not None:
+    if head is not None and head.width and head.height:  # a JPEG may give its height later
         got = (image.shape[1], image.shape[0])
         if got not in ((head.width, head.height), (head.height, head.width)):  # EXIF rotation
             raise ImageFault(
