@@ -465,3 +465,20 @@ def test_eval_skip_bad_frames_reports_the_skipped_last_frame(tmp_path: Path, cap
     assert "frame 7 (007.jpg) unreadable: truncated JPEG" in capsys.readouterr().err
     assert main([*argv, "--out", str(tmp_path / "e2"), "--query-skip-bad-frames"]) == 0
     assert "1 unreadable query frame(s) skipped: 7" in capsys.readouterr().err
+
+
+@FEW
+@given(
+    st.sampled_from([".jpg", ".png", ".bmp", ".ppm", ".pgm", ".tif", ".webp"]),
+    st.sampled_from([cv2.IMREAD_COLOR, cv2.IMREAD_GRAYSCALE, cv2.IMREAD_UNCHANGED]),
+    st.integers(1, 40),
+    st.integers(1, 40),
+)
+def test_valid_images_decode_as_opencv_reads_them(tmp_path_factory, ext, flag, h, w) -> None:
+    """The checks change nothing for a valid file: the same pixels as ``cv2.imread``."""
+    from tubeloc import imagefile
+
+    img = np.random.default_rng(h * 41 + w).integers(0, 255, (h, w, 3), dtype=np.uint8)
+    p = tmp_path_factory.mktemp("ok") / f"a{ext}"
+    assert cv2.imwrite(str(p), img[:, :, 0] if ext == ".pgm" else img)
+    np.testing.assert_array_equal(imagefile.read(p, flag), cv2.imread(str(p), flag))
