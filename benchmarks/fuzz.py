@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import importlib.util
 import logging
 import sys
 import tempfile
@@ -26,13 +25,10 @@ from _common import REPO, command_line, emit, header, table
 
 
 def _fuzzcases():
-    path = REPO / "tests" / "robustness" / "fuzzcases.py"
-    spec = importlib.util.spec_from_file_location("fuzzcases", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["fuzzcases"] = module
-    spec.loader.exec_module(module)
-    return module
+    sys.path.insert(0, str(REPO / "tests" / "robustness"))  # shared with the CI suite
+    import fuzzcases
+
+    return fuzzcases
 
 
 def _fuzz(fc, loader, work, counts, faults, examples, seed_value, given, seed) -> None:

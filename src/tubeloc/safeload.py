@@ -139,7 +139,15 @@ def check_onnx_external_data(path: str | Path) -> None:
             continue
         entries = {e.key: e.value for e in tensor.external_data}
         location = entries.get("location", "")
-        target = (folder / location).resolve()
+        if not isinstance(location, str) or "\x00" in location:  # invalid UTF-8 or a NUL
+            raise DataError(
+                f"{p}: tensor {tensor.name!r} names an unusable external-data location "
+                f"{location!r}"[:300]
+            )
+        try:
+            target = (folder / location).resolve()
+        except (OSError, RuntimeError):  # a symbolic-link loop
+            target = Path("/")
         if not location or Path(location).is_absolute() or not target.is_relative_to(folder):
             raise DataError(
                 f"{p}: tensor {tensor.name!r} reads external data from {location!r}, outside "

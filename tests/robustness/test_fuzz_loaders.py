@@ -10,20 +10,14 @@ loader. The unpickler is replaced by a tripwire for every input.
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 from pathlib import Path
 
 import pytest
 from hypothesis import given
 
-_spec = importlib.util.spec_from_file_location(
-    "fuzzcases", Path(__file__).with_name("fuzzcases.py")
-)
-assert _spec is not None and _spec.loader is not None
-fc = importlib.util.module_from_spec(_spec)
-sys.modules.setdefault("fuzzcases", fc)
-_spec.loader.exec_module(fc)
+sys.path.insert(0, str(Path(__file__).parent))  # fuzzcases.py, shared with benchmarks/fuzz.py
+import fuzzcases as fc
 
 LOADERS = fc.loaders()
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import struct
+import sys
 import zlib
 from pathlib import Path
 
@@ -17,6 +18,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+sys.path.insert(0, str(Path(__file__).parent))  # fuzzcases.py, shared with benchmarks/fuzz.py
+import fuzzcases
 
 from tubeloc.cli import main
 from tubeloc.errors import ConfigError, DataError
@@ -482,3 +486,20 @@ def test_valid_images_decode_as_opencv_reads_them(tmp_path_factory, ext, flag, h
     p = tmp_path_factory.mktemp("ok") / f"a{ext}"
     assert cv2.imwrite(str(p), img[:, :, 0] if ext == ".pgm" else img)
     np.testing.assert_array_equal(imagefile.read(p, flag), cv2.imread(str(p), flag))
+
+
+@pytest.mark.parametrize("name", [b"ab\x00de.bin", b"ab\xebde.bin"])  # found by benchmarks/fuzz.py
+def test_onnx_location_with_a_nul_or_invalid_utf8_is_refused(tmp_path: Path, name: bytes) -> None:
+    import onnx
+
+    from tubeloc.describe.calc import ort_session
+
+    _, external, raw = fuzzcases.onnx_seeds()
+    proto = onnx.ModelProto()
+    proto.ParseFromString(external)
+    proto.graph.initializer[0].external_data[0].value = "abcde.bin"
+    data = proto.SerializeToString().replace(b"abcde.bin", name)  # same length: still valid
+    (tmp_path / "abcde.bin").write_bytes(raw)
+    (tmp_path / "m.onnx").write_bytes(data)
+    with pytest.raises(DataError, match=r"m\.onnx: tensor 'W' names an unusable external-data"):
+        ort_session(str(tmp_path / "m.onnx"), 1)
