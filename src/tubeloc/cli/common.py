@@ -255,7 +255,7 @@ def add_source_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
         type=parse_resize,
         default=None,
         metavar="WxH",
-        help="resize frames to this working size",
+        help="resize frames to this working size (at most TUBELOC_MAX_WORK_PIXELS pixels)",
     )
     g.add_argument(
         f"{dash}metadata",
