@@ -182,37 +182,28 @@ def test_manifest_string_fields_refuse_other_types(tmp_path_factory, key: str, v
         load_manifest(p)
 
 
+_REST = _GOOD.replace("version = 1\n", "")  # a manifest without its version line
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("version = 2\n", r"version = 2: this tubeloc reads manifest version 1"),
-        ('version = "one"\n', r"version = 'one'"),
-        ("version = true\n", r"version = True"),
-        ("pairs = 5\n", r"pairs must be \[\[pairs\]\] tables, got int 5"),
-        ("name = 1979-05-27\n", r"name must be a string, got date"),
+        ("version = 2\n" + _REST, r"version = 2: this tubeloc reads manifest version 1"),
+        ('version = "one"\n' + _REST, r"version = 'one'"),
+        ("version = true\n" + _REST, r"version = True"),
+        ("pairs = 5\n" + _REST, r"pairs must be \[\[pairs\]\] tables, got int 5"),
+        ("name = 1979-05-27\n" + _REST, r"name must be a string, got date"),
+        (_GOOD + _PAIR + 'radius = "abc"', r"pair 0: radius = 'abc' must be a number of metres"),
+        (_GOOD + _PAIR + "radius = -3.0", r"pair 0: radius = -3.0 must be a finite number > 0"),
+        (_GOOD + _PAIR + "radius = nan", r"pair 0: radius = nan must be a finite number > 0"),
+        (_GOOD + _PAIR + 'gt_kind = "bogus"', r"pair 0: gt_kind = 'bogus' \(valid: auto, csv"),
+        (_GOOD + _PAIR + 'orientation = "x"', r"pair 0: orientation = 'x'"),
+        (_GOOD + _PAIR + "gt = 5", r"pair 0: gt must be a string, got int 5"),
     ],
 )
-def test_manifest_top_level(tmp_path: Path, text: str, message: str) -> None:
+def test_manifest_fields(tmp_path: Path, text: str, message: str) -> None:
     p = tmp_path / "ds.toml"
-    p.write_text(text + _GOOD.replace("version = 1\n", ""), encoding="utf-8")
-    with pytest.raises(ConfigError, match=rf"ds\.toml: {message}"):
-        load_manifest(p)
-
-
-@pytest.mark.parametrize(
-    ("line", "message"),
-    [
-        ('radius = "abc"', r"pair 0: radius = 'abc' must be a number of metres"),
-        ("radius = -3.0", r"pair 0: radius = -3.0 must be a finite number > 0"),
-        ("radius = nan", r"pair 0: radius = nan must be a finite number > 0"),
-        ('gt_kind = "bogus"', r"pair 0: gt_kind = 'bogus' \(valid: auto, csv"),
-        ('orientation = "x"', r"pair 0: orientation = 'x'"),
-        ("gt = 5", r"pair 0: gt must be a string, got int 5"),
-    ],
-)
-def test_manifest_pair_fields(tmp_path: Path, line: str, message: str) -> None:
-    p = tmp_path / "ds.toml"
-    p.write_text(_GOOD + _PAIR + line + "\n", encoding="utf-8")
+    p.write_text(text + "\n", encoding="utf-8")
     with pytest.raises(ConfigError, match=rf"ds\.toml: {message}"):
         load_manifest(p)
 
