@@ -51,3 +51,51 @@ def test_tripwire_catches_an_unpickling_loader(tmp_path: Path) -> None:
     payload = fc.npy_seeds()[3]  # an object array holding a payload
     kind, _ = fc.outcome(fc.Loader("unsafe", fc.npy_inputs, unsafe), tmp_path, payload)
     assert kind == "unpickled"
+
+
+@pytest.fixture(scope="module")
+def traversals(tmp_path_factory) -> Path:
+    import cv2
+    import numpy as np
+
+    root = tmp_path_factory.mktemp("trav")
+    rng = np.random.default_rng(0)
+    for name, n in (("ref", fc.N_REF), ("query", fc.N_QUERY)):
+        (root / name).mkdir()
+        for i in range(n):
+            cv2.imwrite(str(root / name / f"{i:03d}.png"), rng.integers(0, 255, (24, 32), np.uint8))
+    return root
+
+
+@pytest.mark.parametrize("ext", [".csv", ".json", ".npy"])
+def test_eval_cli_on_generated_ground_truth(traversals: Path, tmp_path: Path, ext: str) -> None:
+    """End to end: ``tubeloc eval --gt FILE`` exits 0, or 1/2 with one line naming the file
+    (a leaked ValueError would print a message without it)."""
+    import contextlib
+    import io
+
+    from hypothesis import settings
+
+    from tubeloc.cli import main
+
+    inputs = {".csv": fc.gt_csv_inputs, ".json": fc.gt_vprbench_inputs, ".npy": fc.npy_inputs}
+    runs = [0]
+
+    @settings(fc.CI, max_examples=6)
+    @given(inputs[ext])
+    def check(data: bytes) -> None:
+        runs[0] += 1
+        gt = tmp_path / f"gt{ext}"
+        gt.write_bytes(data)
+        err = io.StringIO()
+        argv = ["eval", "--reference", str(traversals / "ref"), "--query",
+                str(traversals / "query"), "--gt", str(gt), "--methods", "nn", "--no-plots",
+                "--out", str(tmp_path / f"ev{runs[0]}"), "-q"]  # fmt: skip
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            code = main(argv)
+        lines = err.getvalue().strip().splitlines()
+        if code:
+            assert code in (1, 2) and len(lines) == 1, lines
+            assert lines[0].startswith("tubeloc: error:") and f"gt{ext}" in lines[0], lines
+
+    check()
