@@ -1,17 +1,18 @@
 """Per-frame metadata CSV: ``frame,timestamp,lat,lon`` (optionally ``x,y`` metric positions).
 
-``frame`` is the original frame index or the frame's file name. Every column but ``frame`` is
+UTF-8, with or without a byte-order mark. ``frame`` is the original frame index or the frame's file
+name. Every column but ``frame`` is
 optional; empty cells are NaN. Extra numeric columns are kept (``Frame.extra``).
 """
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Mapping
 from pathlib import Path
 
 from tubeloc.errors import DataError
+from tubeloc.io.csvfile import csv_rows
 
 
 def read_metadata(
@@ -30,31 +31,38 @@ def read_metadata(
     if not p.is_file():
         raise DataError(f"metadata file not found: {p}")
     out: dict[int, dict[str, float]] = {}
-    with p.open(newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
-        if not reader.fieldnames or "frame" not in [f.strip() for f in reader.fieldnames]:
-            raise DataError(
-                f"{p}: expected a header with a 'frame' column (frame,timestamp,lat,lon)"
-            )
-        for line, row in enumerate(reader, start=2):
-            row = {k.strip(): (v or "").strip() for k, v in row.items() if k is not None}
-            key = row.pop("frame")
-            try:
-                index = int(key)
-            except ValueError:
-                if names is None or Path(key).name not in names:
-                    raise DataError(f"{p}:{line}: frame {key!r} is not in the traversal") from None
-                index = names[Path(key).name]
-            values: dict[str, float] = {}
-            for col, text in row.items():
-                if text == "":
-                    values[col] = math.nan
-                    continue
-                try:
-                    values[col] = float(text)
-                except ValueError:
-                    raise DataError(
-                        f"{p}:{line}: column {col!r} value {text!r} is not a number"
-                    ) from None
-            out[index] = values
+    rows = csv_rows(p)
+    header = next((cells for _, cells in rows if cells), [])
+    columns = [c.strip() for c in header]
+    if "frame" not in columns:
+        raise DataError(f"{p}: expected a header with a 'frame' column (frame,timestamp,lat,lon)")
+    for line, cells in rows:
+        if not cells:
+            continue
+        padded = cells + [""] * (len(columns) - len(cells))  # missing cells are empty (NaN)
+        index, values = _row(dict(zip(columns, padded, strict=False)), line, p, names)
+        out[index] = values
     return out
+
+
+def _row(
+    row: dict[str, str], line: int, p: Path, names: Mapping[str, int] | None
+) -> tuple[int, dict[str, float]]:
+    cells = {k: v.strip() for k, v in row.items()}
+    key = cells.pop("frame")
+    try:
+        index = int(key)
+    except ValueError:
+        if names is None or Path(key).name not in names:
+            raise DataError(f"{p}:{line}: frame {key!r} is not in the traversal") from None
+        index = names[Path(key).name]
+    values: dict[str, float] = {}
+    for col, text in cells.items():
+        if text == "":
+            values[col] = math.nan
+            continue
+        try:
+            values[col] = float(text)
+        except ValueError:
+            raise DataError(f"{p}:{line}: column {col!r} value {text!r} is not a number") from None
+    return index, values
