@@ -3,7 +3,7 @@ from __future__ import annotations
 import pytest
 
 from tubeloc.errors import OutputExistsError
-from tubeloc.fsutil import atomic_dir, atomic_open, write_text
+from tubeloc.fsutil import OWNER_MARKER, atomic_dir, atomic_open, write_text
 
 
 def test_atomic_open_keeps_old_file_on_error(tmp_path) -> None:
@@ -37,8 +37,8 @@ def test_atomic_dir(tmp_path) -> None:
     with pytest.raises(RuntimeError), atomic_dir(out, overwrite=True) as tmp:
         (tmp / "b.txt").write_text("2")
         raise RuntimeError("crash")
-    assert sorted(p.name for p in out.iterdir()) == ["a.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [OWNER_MARKER, "a.txt"]
     with atomic_dir(out, overwrite=True) as tmp:
         (tmp / "b.txt").write_text("2")
-    assert sorted(p.name for p in out.iterdir()) == ["b.txt"]
+    assert sorted(p.name for p in out.iterdir()) == [OWNER_MARKER, "b.txt"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]

@@ -93,7 +93,8 @@ def test_clean_video(tmp_path: Path) -> None:
     _masks(tmp_path / "masks", ["frame_000001"], (48, 64))
     out = tmp_path / "clean"
     assert _clean(video, out, "--masks", str(tmp_path / "masks")) == 0
-    assert sorted(p.name for p in out.iterdir()) == [f"frame_{i:06d}.png" for i in range(3)]
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [".tubeloc-output.json", *(f"frame_{i:06d}.png" for i in range(3))]
 
 
 @pytest.mark.skipif(HAS_MEDIAPIPE, reason="mediapipe is installed")

@@ -131,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
     encode_image(Path("x" + ext), np.zeros((1, 1, 3), np.uint8))  # unknown format fails now
     if ext.lower() in LOSSY_SUFFIXES:
         log.warning("%s output is lossy: valid pixels will not stay exact on disk", ext)
-    _check_out_dir(args.out, args.overwrite)
+    inputs = [args.frames, args.masks, args.route, args.weights, args.reference_source]
+    _check_out_dir(args.out, args.overwrite, inputs)
     count, frames = iter_frames(args.frames)
     segmenter: Any = None
     masks: dict[str, Path] = {}
@@ -161,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     )
     cleaned = unchanged = 0
     hole_total = 0.0
-    with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
+    with atomic_dir(args.out, overwrite=args.overwrite, inputs=inputs) as tmp:
         for stem, rgb in progress(frames, count or None, "clean", want_progress(args)):
             mask: Any = None
             if segmenter is not None:

@@ -185,12 +185,11 @@ def _progress(args: argparse.Namespace, items: list[Any], label: str) -> Any:
     return progress(items, len(items), label, want_progress(args))
 
 
-def _check_out_dir(out: Path, overwrite: bool) -> None:
-    """Refuse an existing file or non-empty folder ``out`` unless ``overwrite`` (before work)."""
-    from tubeloc.errors import OutputExistsError
+def _check_out_dir(out: Path, overwrite: bool, inputs: list[Any] | tuple[Any, ...] = ()) -> None:
+    """The rules of :func:`tubeloc.fsutil.check_out_dir` for ``out``, before any work."""
+    from tubeloc.fsutil import check_out_dir
 
-    if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
-        raise OutputExistsError(f"{out} exists and is not empty (use --overwrite to replace it)")
+    check_out_dir(out, overwrite, inputs)
 
 
 # ---- masks -----------------------------------------------------------------------------------
@@ -208,6 +207,8 @@ def run_masks(args: argparse.Namespace) -> int:
         raise ConfigError(f"need --n >= 1 and --size >= 8, got {args.n}, {args.size}")
     overrides = checked_overrides(args, set(MASKS.names()))
     options = overrides.get(args.kind, {})
+    inputs = [args.data_root or default_data_root()] if args.kind in OBJECT_KINDS else []
+    _check_out_dir(args.out, args.overwrite, inputs)
     if args.kind in OBJECT_KINDS:
         root = args.data_root or default_data_root()
         masks = object_mask_set(args.kind, args.n, args.size, args.seed, root)
@@ -231,7 +232,7 @@ def run_masks(args: argparse.Namespace) -> int:
             {"file": f"{i:05d}.png", "hole_ratio": round(r, 5)} for i, r in enumerate(ratios)
         ],
     }
-    with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
+    with atomic_dir(args.out, overwrite=args.overwrite, inputs=inputs) as tmp:
         for i, mask in enumerate(masks):
             write_mask(tmp / f"{i:05d}.png", mask)
         (tmp / "index.json").write_text(json.dumps(index, indent=2), encoding="utf-8")
@@ -299,8 +300,11 @@ def run_eval(args: argparse.Namespace) -> int:
         if name not in methods:
             raise ConfigError(f"--weights {name}=...: {name} is not among --methods")
     overrides = checked_overrides(args, set(model_names()))
-    _check_out_dir(args.out, args.overwrite)
     data_root = args.data_root or default_data_root()
+    inputs: list[Any] = [p for p in split_list(args.masks) if Path(p).exists()]
+    inputs += [args.images if Path(args.images).exists() else data_root]
+    inputs += list(weights.values())
+    _check_out_dir(args.out, args.overwrite, inputs)
     images = resolve_images(args.images, data_root)
     kinds = resolve_mask_kinds(split_list(args.masks), data_root if data_root.is_dir() else None)
     inpainters: dict[str, Any] = {}
@@ -321,7 +325,7 @@ def run_eval(args: argparse.Namespace) -> int:
         data_root=str(data_root),
     )
     jobs = len(kinds) * args.n
-    with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
+    with atomic_dir(args.out, overwrite=args.overwrite, inputs=inputs) as tmp:
         from tubeloc.cli.common import progress, want_progress
 
         results = evaluate(
@@ -402,7 +406,7 @@ def run_run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from tubeloc.errors import ConfigError, DataError, OutputExistsError
-    from tubeloc.fsutil import write_bytes
+    from tubeloc.fsutil import check_not_input, write_bytes
     from tubeloc.inpaint.api import inpaint, make_inpainter, model_names
     from tubeloc.inpaint.data import IMAGE_SUFFIXES, list_images, read_image
     from tubeloc.inpaint.large import STRATEGIES
@@ -426,6 +430,12 @@ def run_run(args: argparse.Namespace) -> int:
     else:
         raise DataError(f"input {args.input} not found")
     masks = pair_masks(images, args.mask)
+    sources = {p.resolve() for p in [*images, *masks]}
+    clash = [o for o in outputs if o.resolve() in sources]
+    if clash:
+        raise ConfigError(f"output {clash[0]} would replace an input of this command: choose -o")
+    if args.input.is_dir():
+        check_not_input(args.out, [args.input, args.mask if args.mask.is_dir() else None])
     existing = [o for o in outputs if o.exists()]
     if existing and not args.overwrite:
         raise OutputExistsError(

@@ -27,7 +27,7 @@ import numpy as np
 
 from tubeloc.config import config_to_dict
 from tubeloc.errors import ConfigError, DataError
-from tubeloc.fsutil import atomic_dir
+from tubeloc.fsutil import atomic_dir, check_out_dir
 from tubeloc.io.frames import FrameSource
 from tubeloc.io.groundtruth import GroundTruth
 from tubeloc.match import MATCHERS, Match, create_matcher
@@ -154,7 +154,8 @@ def evaluate(
         DataError: ground truth that does not fit the traversals.
     """
     overrides = overrides or {}
-    tols = _check_arguments(methods, tolerances, out_dir, overwrite)
+    inputs = [getattr(s, "path", None) for s in (reference, query)] + [gt.source or None]
+    tols = _check_arguments(methods, tolerances, out_dir, overwrite, inputs)
     matchers = {name: create_matcher(name, overrides) for name in methods}
     tick_factory = _tick_factory(progress)
     maps, ref_timings = _build_reference(reference, matchers, overrides, tick_factory)
@@ -214,7 +215,7 @@ def evaluate(
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
     sim = np.stack(passed.sim_rows) if keep_matrix and passed.sim_rows else None
-    with atomic_dir(out_dir, overwrite=overwrite) as tmp:
+    with atomic_dir(out_dir, overwrite=overwrite, inputs=inputs) as tmp:
         files = _write_outputs(
             tmp,
             run,
@@ -239,7 +240,11 @@ def evaluate(
 
 
 def _check_arguments(
-    methods: Sequence[str], tolerances: Sequence[int], out_dir: str | Path | None, overwrite: bool
+    methods: Sequence[str],
+    tolerances: Sequence[int],
+    out_dir: str | Path | None,
+    overwrite: bool,
+    inputs: Sequence[Any] = (),
 ) -> list[int]:
     """Validate what :func:`evaluate` was given before any work; the sorted tolerances."""
     if not methods:
@@ -250,13 +255,7 @@ def _check_arguments(
     if not tols or tols[0] < 0:
         raise ConfigError(f"tolerances must be integers >= 0, got {list(tolerances)}")
     if out_dir is not None:
-        out = Path(out_dir)
-        if out.is_dir() and any(out.iterdir()) and not overwrite:
-            from tubeloc.errors import OutputExistsError
-
-            raise OutputExistsError(
-                f"{out} exists and is not empty (use --overwrite to replace it)"
-            )
+        check_out_dir(out_dir, overwrite, inputs)
     return tols
 
 

@@ -160,7 +160,9 @@ def resample_traversal(
     src = source_indices(n_source, profile, fps, seed)
     new_gt = gt.select_queries(src)
     ref_path = reference.resolve()
-    with atomic_dir(out, overwrite) as tmp:
+    gt_file = None if isinstance(ground_truth, GroundTruth) else Path(str(ground_truth))
+    inputs = [query, reference, gt_file if gt_file is not None and gt_file.exists() else None]
+    with atomic_dir(out, overwrite, inputs=inputs) as tmp:
         folder = tmp / name
         folder.mkdir()
         for j, s in enumerate(src.tolist()):
