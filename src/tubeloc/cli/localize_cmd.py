@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         source_options,
         want_progress,
     )
-    from tubeloc.fsutil import atomic_open, check_writable
+    from tubeloc.fsutil import atomic_open, check_not_input, check_writable
     from tubeloc.io.frames import open_source
     from tubeloc.match import create_matcher
     from tubeloc.route.routemap import RouteMap
@@ -102,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
             args.method: {**overrides.get(args.method, {}), "start_index": args.start_index},
         }
     if args.out is not None:
+        check_not_input(args.out, [args.route, args.query])
         check_writable(args.out, args.overwrite)
     matcher = create_matcher(args.method, overrides)
     floor = args.min_confidence
