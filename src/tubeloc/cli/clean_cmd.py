@@ -76,8 +76,11 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p.set_defaults(func=run)
 
 
-def iter_frames(source: Path) -> tuple[int, Iterator[tuple[str, Any]]]:
-    """``(count, iterator of (stem, uint8 RGB frame))`` for a folder or a video file.
+def iter_frames(source: Path) -> tuple[int, Iterator[tuple[str, Any, Any]]]:
+    """``(count, iterator of (stem, uint8 RGB frame, stored))`` for a folder or a video file.
+
+    ``stored`` is ``None`` for 8-bit RGB / gray frames; for a 16-bit or RGBA file it is the array
+    as stored (:mod:`tubeloc.inpaint.stored`), the frame being its 8-bit RGB view.
 
     Raises:
         DataError: missing source, empty folder, unreadable video.
@@ -85,13 +88,13 @@ def iter_frames(source: Path) -> tuple[int, Iterator[tuple[str, Any]]]:
     import cv2
 
     from tubeloc.errors import DataError
-    from tubeloc.inpaint.data import list_images, read_image
+    from tubeloc.inpaint.data import list_images
 
     if source.is_dir():
         files = list_images(source, recursive=False)
         if not files:
             raise DataError(f"frame folder {source} holds no images")
-        return len(files), ((p.stem, read_image(p)) for p in files)
+        return len(files), (_folder_frame(p) for p in files)
     if not source.is_file():
         raise DataError(f"frames {source} not found")
     if source.suffix.lower() not in VIDEO_SUFFIXES:
@@ -101,19 +104,29 @@ def iter_frames(source: Path) -> tuple[int, Iterator[tuple[str, Any]]]:
         raise DataError(f"video {source} cannot be opened")
     count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
 
-    def frames() -> Iterator[tuple[str, Any]]:
+    def frames() -> Iterator[tuple[str, Any, Any]]:
         index = 0
         try:
             while True:
                 ok, bgr = capture.read()
                 if not ok:
                     break
-                yield f"frame_{index:06d}", bgr[:, :, ::-1].copy()
+                yield f"frame_{index:06d}", bgr[:, :, ::-1].copy(), None
                 index += 1
         finally:
             capture.release()
 
     return count, frames()
+
+
+def _folder_frame(path: Path) -> tuple[str, Any, Any]:
+    from tubeloc.inpaint.data import read_image
+    from tubeloc.inpaint.stored import is_plain, read_stored, working_view
+
+    stored = read_stored(path)
+    if is_plain(stored):  # read as before (EXIF orientation applied)
+        return path.stem, read_image(path), None
+    return path.stem, working_view(stored), stored
 
 
 def run(args: argparse.Namespace) -> int:
@@ -125,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
     from tubeloc.fsutil import atomic_dir
     from tubeloc.inpaint.api import inpaint, make_inpainter
     from tubeloc.inpaint.mask_io import write_mask
+    from tubeloc.inpaint.stored import check_format, compose
 
     _check_route_options(args)
     ext = "." + args.ext.lstrip(".")
@@ -163,7 +177,9 @@ def run(args: argparse.Namespace) -> int:
     cleaned = unchanged = 0
     hole_total = 0.0
     with atomic_dir(args.out, overwrite=args.overwrite, inputs=inputs) as tmp:
-        for stem, rgb in progress(frames, count or None, "clean", want_progress(args)):
+        for stem, rgb, stored in progress(frames, count or None, "clean", want_progress(args)):
+            if stored is not None:
+                check_format(stored, ext, f"frame {stem} of {args.frames}")
             mask: Any = None
             if segmenter is not None:
                 mask = segmenter(rgb)
@@ -184,6 +200,8 @@ def run(args: argparse.Namespace) -> int:
             else:
                 result = rgb
                 unchanged += 1
+            if stored is not None:  # 16-bit or alpha kept: the fill goes into the stored array
+                result = compose(stored, result, mask)
             (tmp / (stem + ext)).write_bytes(encode_image(tmp / (stem + ext), result))
             if args.save_masks:
                 (tmp / "masks").mkdir(exist_ok=True)

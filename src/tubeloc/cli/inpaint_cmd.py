@@ -386,15 +386,18 @@ def pair_masks(images: list[Path], mask: Path) -> list[Path]:
 
 
 def encode_image(path: Path, rgb: Any) -> bytes:
-    """``uint8 (H, W, 3)`` RGB → encoded bytes in the format of ``path``'s suffix."""
+    """``(H, W, 3)`` RGB, ``(H, W, 4)`` RGBA or ``(H, W)`` gray, uint8 or uint16 → encoded bytes
+    in the format of ``path``'s suffix."""
     import cv2
 
     from tubeloc.errors import ConfigError
 
     suffix = path.suffix.lower() or ".png"
     params = [cv2.IMWRITE_JPEG_QUALITY, 95] if suffix in (".jpg", ".jpeg") else []
+    order = {3: [2, 1, 0], 4: [2, 1, 0, 3]}
+    bgr = rgb if rgb.ndim == 2 else rgb[:, :, order[rgb.shape[2]]]
     try:
-        ok, buf = cv2.imencode(suffix, rgb[:, :, ::-1], params)
+        ok, buf = cv2.imencode(suffix, bgr, params)
     except cv2.error:
         ok = False
     if not ok:
@@ -410,6 +413,7 @@ def run_run(args: argparse.Namespace) -> int:
     from tubeloc.inpaint.api import inpaint, make_inpainter, model_names
     from tubeloc.inpaint.data import IMAGE_SUFFIXES, list_images, read_image
     from tubeloc.inpaint.large import STRATEGIES
+    from tubeloc.inpaint.stored import check_format, compose, is_plain, read_stored, working_view
 
     check_model_options(args)
     overrides = checked_overrides(args, set(model_names()) | set(STRATEGIES.names()))
@@ -455,9 +459,18 @@ def run_run(args: argparse.Namespace) -> int:
     for image_path, mask_path, out_path in _progress(
         args, list(zip(images, masks, outputs, strict=True)), "inpaint"
     ):
-        rgb = read_image(image_path)
+        stored: Any = read_stored(image_path)
+        if is_plain(stored):  # 8-bit RGB or gray: read as before (EXIF orientation applied)
+            stored = None
+            rgb = read_image(image_path)
+        else:  # 16-bit or alpha: inpaint the 8-bit view, put the fill back into the stored array
+            check_format(stored, out_path.suffix, image_path)
+            rgb = working_view(stored)
         mask = load_user_mask(mask_path, rgb.shape, args)
         result = inpaint(rgb, mask, model=model, strategy=args.strategy, **options)
+        if stored is not None:
+            result = compose(stored, result, mask)
+            stored = None
         write_bytes(out_path, encode_image(out_path, result), overwrite=args.overwrite)
         log.info("%s: hole %.1f %% → %s", image_path.name, 100 * mask.mean(), out_path)
         done += 1
