@@ -19,6 +19,7 @@ import argparse
 import json
 import logging
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +130,18 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     r.add_argument("-o", "--out", type=Path, required=True, help="output file or folder")
     r.add_argument("--ext", default="png", help="output format for folders (default png)")
     r.add_argument("--progress", action="store_true", help="progress bar even without a terminal")
+    from tubeloc.inpaint.tiled import TiledConfig
+
+    t = r.add_argument_group("very large images (bounded memory, tubeloc.inpaint.tiled)")
+    t.add_argument(
+        "--tile-above",
+        type=int,
+        **library_default(TiledConfig, "above_px", "images with more pixels go tile by tile"),
+    )
+    t.add_argument("--tile-size", type=int, **library_default(TiledConfig, "tile", "tile px"))
+    t.add_argument(
+        "--tile-margin", type=int, **library_default(TiledConfig, "margin", "context px")
+    )
     r.set_defaults(func=run_run)
 
 
@@ -413,7 +426,9 @@ def run_run(args: argparse.Namespace) -> int:
     from tubeloc.inpaint.api import inpaint, make_inpainter, model_names
     from tubeloc.inpaint.data import IMAGE_SUFFIXES, list_images, read_image
     from tubeloc.inpaint.large import STRATEGIES
+    from tubeloc.cli.common import progress, want_progress
     from tubeloc.inpaint.stored import check_format, compose, is_plain, read_stored, working_view
+    from tubeloc.inpaint.tiled import TiledConfig, inpaint_tiled
 
     check_model_options(args)
     overrides = checked_overrides(args, set(model_names()) | set(STRATEGIES.names()))
@@ -455,7 +470,12 @@ def run_run(args: argparse.Namespace) -> int:
         args.model, weights=args.weights, device=args.device, **overrides.get(args.model, {})
     )
     options = overrides.get(args.strategy, {}) if args.strategy != "auto" else {}
-    done = 0
+    try:
+        tiled = TiledConfig(args.tile_above, args.tile_size, args.tile_margin)
+    except ValueError as exc:
+        raise ConfigError(f"--tile-above/--tile-size/--tile-margin: {exc}") from None
+    show = want_progress(args)
+    done, seconds = 0, 0.0
     for image_path, mask_path, out_path in _progress(
         args, list(zip(images, masks, outputs, strict=True)), "inpaint"
     ):
@@ -467,12 +487,23 @@ def run_run(args: argparse.Namespace) -> int:
             check_format(stored, out_path.suffix, image_path)
             rgb = working_view(stored)
         mask = load_user_mask(mask_path, rgb.shape, args)
-        result = inpaint(rgb, mask, model=model, strategy=args.strategy, **options)
+        t0 = time.perf_counter()
+        if rgb.shape[0] * rgb.shape[1] > tiled.above_px:  # bounded memory: tile by tile
+            result = inpaint_tiled(
+                rgb,
+                mask,
+                lambda im, m: inpaint(im, m, model=model, strategy=args.strategy, **options),
+                tiled,
+                progress=lambda items, n: progress(items, n, f"tiles of {image_path.name}", show),
+            )
+        else:
+            result = inpaint(rgb, mask, model=model, strategy=args.strategy, **options)
+        seconds += time.perf_counter() - t0
         if stored is not None:
             result = compose(stored, result, mask)
             stored = None
         write_bytes(out_path, encode_image(out_path, result), overwrite=args.overwrite)
         log.info("%s: hole %.1f %% → %s", image_path.name, 100 * mask.mean(), out_path)
         done += 1
-    print(f"{done} image(s) inpainted with {args.model} → {args.out}")
+    print(f"{done} image(s) inpainted with {args.model} → {args.out} ({seconds:.1f} s inpainting)")
     return 0
