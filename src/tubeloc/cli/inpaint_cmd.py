@@ -421,12 +421,12 @@ def encode_image(path: Path, rgb: Any) -> bytes:
 def run_run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from tubeloc.cli.common import progress, want_progress
     from tubeloc.errors import ConfigError, DataError, OutputExistsError
     from tubeloc.fsutil import check_not_input, write_bytes
     from tubeloc.inpaint.api import inpaint, make_inpainter, model_names
     from tubeloc.inpaint.data import IMAGE_SUFFIXES, list_images, read_image
     from tubeloc.inpaint.large import STRATEGIES
-    from tubeloc.cli.common import progress, want_progress
     from tubeloc.inpaint.stored import check_format, compose, is_plain, read_stored, working_view
     from tubeloc.inpaint.tiled import TiledConfig, inpaint_tiled
 
@@ -494,7 +494,9 @@ def run_run(args: argparse.Namespace) -> int:
                 mask,
                 lambda im, m: inpaint(im, m, model=model, strategy=args.strategy, **options),
                 tiled,
-                progress=lambda items, n: progress(items, n, f"tiles of {image_path.name}", show),
+                progress=lambda items, n, label=f"tiles of {image_path.name}": progress(
+                    items, n, label, show
+                ),
             )
         else:
             result = inpaint(rgb, mask, model=model, strategy=args.strategy, **options)
