@@ -9,6 +9,7 @@ answer whose confidence is below ``--min-confidence`` (default: the matcher's ow
 from __future__ import annotations
 
 import argparse
+import array
 import json
 import math
 import sys
@@ -150,8 +151,10 @@ def run(args: argparse.Namespace) -> int:
         matcher.reset(route)
         if cleaner is not None:
             cleaner.reset()
-        seen: list[tuple[int, str]] = []
-        times: list[float] = []
+        # the frames still owed an answer (popped when answered: RSS stays flat on long streams)
+        seen: dict[int, tuple[int, str]] = {}
+        n_frames = 0
+        times = array.array("d")
         states: dict[str, int] = {}
         bar = Progress(
             len(source),
@@ -159,23 +162,24 @@ def run(args: argparse.Namespace) -> int:
             want_progress(args, stream_is_stdout=stream is sys.stdout and sys.stdout.isatty()),
         )
         for frame in source:
-            seen.append((frame.index, frame.name))
+            seen[n_frames] = (frame.index, frame.name)
+            n_frames += 1
             t0 = time.perf_counter()
             m = matcher.step(frame.image) if cleaner is None else cleaner.step(frame.image)
             ms = (time.perf_counter() - t0) * 1e3
             times.append(ms)
             if m.state != "pending":
-                emit(stream, m, seen[m.query_index], ms)
+                emit(stream, m, seen.pop(m.query_index), ms)
                 states[m.state] = states.get(m.state, 0) + 1
             bar.update()
         for m in matcher.flush():
-            emit(stream, m, seen[m.query_index], 0.0)
+            emit(stream, m, seen.pop(m.query_index), 0.0)
             states[m.state] = states.get(m.state, 0) + 1
         bar.close()
-        times.sort()
+        ordered = sorted(times)
         summary = {
-            "frames": len(seen),
-            "median_ms": times[len(times) // 2] if times else None,
+            "frames": n_frames,
+            "median_ms": ordered[len(ordered) // 2] if ordered else None,
             "states": states,
             "skipped_frames": len(source.skipped),
         }
