@@ -16,6 +16,7 @@ Interfaces (``eval`` is kept stable; other tools call it)::
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import os
@@ -418,10 +419,16 @@ def encode_image(path: Path, rgb: Any) -> bytes:
     return bytes(buf.tobytes())
 
 
+def _tile_progress(label: str, show: bool, items: Any, total: int) -> Any:
+    from tubeloc.cli.common import progress
+
+    return progress(items, total, label, show)
+
+
 def run_run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from tubeloc.cli.common import progress, want_progress
+    from tubeloc.cli.common import want_progress
     from tubeloc.errors import ConfigError, DataError, OutputExistsError
     from tubeloc.fsutil import check_not_input, write_bytes
     from tubeloc.inpaint.api import inpaint, make_inpainter, model_names
@@ -494,9 +501,7 @@ def run_run(args: argparse.Namespace) -> int:
                 mask,
                 lambda im, m: inpaint(im, m, model=model, strategy=args.strategy, **options),
                 tiled,
-                progress=lambda items, n, label=f"tiles of {image_path.name}": progress(
-                    items, n, label, show
-                ),
+                progress=functools.partial(_tile_progress, f"tiles of {image_path.name}", show),
             )
         else:
             result = inpaint(rgb, mask, model=model, strategy=args.strategy, **options)
