@@ -127,17 +127,17 @@ def big_image(folder: Path, side: int, seed: int = 0) -> tuple[Path, Path, float
         top, left = rng.integers(0, side - side // 20, 2)
         mask[top : top + rng.integers(side // 100, side // 20),
              left : left + rng.integers(side // 100, side // 20)] = 255  # fmt: skip
-    for _ in range(60):  # strokes
+    for _ in range(12):  # strokes
         pts = rng.integers(0, side, (4, 2)).astype(np.int32)
-        cv2.polylines(
-            mask, [pts], False, 255, thickness=int(rng.integers(side // 400, side // 150))
-        )
+        width = int(rng.integers(max(1, side // 1000), max(2, side // 300)))
+        cv2.polylines(mask, [pts], False, 255, thickness=width)
     mask_path = folder / "big_mask.png"
     cv2.imwrite(str(mask_path), mask)
     return image_path, mask_path, float((mask > 0).mean())
 
 
 def inpaint_rss(image: Path, mask: Path, out: Path, extra: list[str]) -> dict[str, float]:
+    errors = tempfile.TemporaryFile()
     t0 = time.perf_counter()
     proc = subprocess.Popen(
         [
@@ -155,7 +155,7 @@ def inpaint_rss(image: Path, mask: Path, out: Path, extra: list[str]) -> dict[st
             *extra,
         ],
         stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
+        stderr=errors,
         text=True,
     )
     assert proc.stdout is not None
@@ -163,7 +163,8 @@ def inpaint_rss(image: Path, mask: Path, out: Path, extra: list[str]) -> dict[st
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
-        raise RuntimeError(f"inpaint run {' '.join(extra)} failed ({proc.returncode})")
+        errors.seek(0)
+        raise RuntimeError(f"inpaint run failed: {errors.read().decode()[-400:]}")
     return {
         "peak_rss_mb": round(usage.ru_maxrss / 1024, 1),
         "wall_s": round(time.perf_counter() - t0, 1),
