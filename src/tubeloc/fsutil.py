@@ -33,6 +33,7 @@ import errno
 import json
 import logging
 import os
+import re
 import shutil
 import signal
 import tempfile
@@ -250,12 +251,15 @@ def recover_stale(target: str | Path) -> list[str]:
         prefix = f"{kind}{target.name}."
         for name in sorted(n for n in names if n.startswith(prefix)):
             entry = parent / name
-            pid_text = name[len(prefix) :].split(".", 1)[0]
-            if pid_text.isdigit():
-                pid = int(pid_text)
+            rest = name[len(prefix) :]
+            ours = _OURS.match(rest)
+            if ours:
+                pid = int(ours.group(1))
                 if _alive(pid):
                     continue
                 why = f"its process {pid} is gone"
+            elif not _LEGACY.match(rest):  # another target's entry (``a`` vs ``a.b``) or not ours
+                continue
             else:
                 try:
                     age = time.time() - entry.lstat().st_mtime
@@ -280,6 +284,10 @@ def recover_stale(target: str | Path) -> list[str]:
 
 
 # ---- helpers ---------------------------------------------------------------------------------
+
+
+_OURS = re.compile(r"(\d+)\.[a-z0-9_]+$")  # PID.RANDOM (mkstemp / mkdtemp suffix)
+_LEGACY = re.compile(r"[a-z0-9_]{8}$")  # RANDOM only: written by tubeloc before the pid
 
 
 def _temp_prefix(kind: str, target: Path) -> str:

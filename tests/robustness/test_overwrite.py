@@ -306,3 +306,18 @@ def test_inpaint_run_never_overwrites_its_inputs(tmp_path: Path, capsys) -> None
     assert main(["inpaint", "run", str(one), "--mask", str(mask), "-o", str(mask),
                  "--overwrite"]) == 2  # fmt: skip
     assert _snapshot(images) == before
+
+
+def test_legacy_and_other_targets_entries(tmp_path: Path) -> None:
+    target = tmp_path / "route"
+    old_legacy = tmp_path / ".tmp-route.k3j_x9a2"  # an older tubeloc's name: no pid
+    young_legacy = tmp_path / ".tmp-route.ab12cd34"
+    other = tmp_path / f".tmp-route.tlmap.{_dead_pid()}.abc"  # belongs to route.tlmap
+    for p in (old_legacy, young_legacy, other):
+        p.write_bytes(b"x")
+    two_days_ago = os.path.getmtime(old_legacy) - 2 * 86400
+    os.utime(old_legacy, (two_days_ago, two_days_ago))
+    lines = recover_stale(target)
+    assert not old_legacy.exists() and young_legacy.exists() and other.exists()
+    assert len(lines) == 1 and "older tubeloc" in lines[0]
+    assert recover_stale(tmp_path / "route.tlmap") and not other.exists()
