@@ -310,9 +310,8 @@ def _raise(exc: OSError) -> None:
 def _write_marker(folder: Path) -> None:
     from tubeloc import __version__
 
-    marker = {
+    marker = {  # no time stamp: the same output gives the same bytes (reproducible folders)
         "written_by": f"tubeloc {__version__}",
-        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "note": "tubeloc replaces this folder with --overwrite only while it holds just these",
         "files": [e for e in _walk(folder) if e != OWNER_MARKER],
     }
