@@ -136,3 +136,25 @@ def test_clean_keeps_depth_and_alpha(tmp_path: Path) -> None:
     code = main(["clean", str(frames), "--masks", str(masks), "-o", str(tmp_path / "j"),
                  "--ext", "jpg", "-q"])  # fmt: skip
     assert code == 2 and not (tmp_path / "j").exists()
+
+
+@pytest.mark.parametrize("kind", ["rgb8", "gray8", "rgb16", "gray16", "rgba8", "palette_trns"])
+def test_header_probe_agrees_with_the_decoder(tmp_path: Path, kind: str) -> None:
+    from tubeloc.inpaint.stored import _surely_plain, read_for_inpainting, read_stored
+
+    rng = np.random.default_rng(1)
+    path = tmp_path / f"{kind}.png"
+    if kind == "palette_trns":
+        pil = pytest.importorskip("PIL.Image")
+        img = pil.fromarray(rng.integers(0, 4, (8, 8), np.uint8), mode="P")
+        img.putpalette([0, 0, 0, 255, 0, 0, 0, 255, 0, 0, 0, 255])
+        img.save(path, transparency=0)
+    else:
+        shape = (8, 8) if kind.startswith("gray") else (8, 8, 4 if "a" in kind[3:] else 3)
+        dtype = np.uint16 if kind.endswith("16") else np.uint8
+        cv2.imwrite(str(path), rng.integers(0, np.iinfo(dtype).max, shape).astype(dtype))
+    plain = is_plain(read_stored(path))
+    assert _surely_plain(path) <= plain  # the probe never calls a deep / alpha file plain
+    assert _surely_plain(path) == (kind in ("rgb8", "gray8"))
+    rgb, stored = read_for_inpainting(path)
+    assert rgb.dtype == np.uint8 and rgb.shape == (8, 8, 3) and (stored is None) == plain

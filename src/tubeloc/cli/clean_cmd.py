@@ -120,13 +120,9 @@ def iter_frames(source: Path) -> tuple[int, Iterator[tuple[str, Any, Any]]]:
 
 
 def _folder_frame(path: Path) -> tuple[str, Any, Any]:
-    from tubeloc.inpaint.data import read_image
-    from tubeloc.inpaint.stored import is_plain, read_stored, working_view
+    from tubeloc.inpaint.stored import read_for_inpainting
 
-    stored = read_stored(path)
-    if is_plain(stored):  # read as before (EXIF orientation applied)
-        return path.stem, read_image(path), None
-    return path.stem, working_view(stored), stored
+    return (path.stem, *read_for_inpainting(path))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -432,9 +432,9 @@ def run_run(args: argparse.Namespace) -> int:
     from tubeloc.errors import ConfigError, DataError, OutputExistsError
     from tubeloc.fsutil import check_not_input, write_bytes
     from tubeloc.inpaint.api import inpaint, make_inpainter, model_names
-    from tubeloc.inpaint.data import IMAGE_SUFFIXES, list_images, read_image
+    from tubeloc.inpaint.data import IMAGE_SUFFIXES, list_images
     from tubeloc.inpaint.large import STRATEGIES
-    from tubeloc.inpaint.stored import check_format, compose, is_plain, read_stored, working_view
+    from tubeloc.inpaint.stored import check_format, compose, read_for_inpainting
     from tubeloc.inpaint.tiled import TiledConfig, inpaint_tiled
 
     check_model_options(args)
@@ -486,13 +486,9 @@ def run_run(args: argparse.Namespace) -> int:
     for image_path, mask_path, out_path in _progress(
         args, list(zip(images, masks, outputs, strict=True)), "inpaint"
     ):
-        stored: Any = read_stored(image_path)
-        if is_plain(stored):  # 8-bit RGB or gray: read as before (EXIF orientation applied)
-            stored = None
-            rgb = read_image(image_path)
-        else:  # 16-bit or alpha: inpaint the 8-bit view, put the fill back into the stored array
+        rgb, stored = read_for_inpainting(image_path)
+        if stored is not None:  # 16-bit or alpha: the 8-bit view is inpainted, the fill put back
             check_format(stored, out_path.suffix, image_path)
-            rgb = working_view(stored)
         mask = load_user_mask(mask_path, rgb.shape, args)
         t0 = time.perf_counter()
         if rgb.shape[0] * rgb.shape[1] > tiled.above_px:  # bounded memory: tile by tile

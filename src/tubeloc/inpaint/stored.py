@@ -40,6 +40,50 @@ def read_stored(path: str | Path) -> np.ndarray:
     return data
 
 
+def read_for_inpainting(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(uint8 RGB working image, stored array or None)`` of an image file.
+
+    ``None`` for 8-bit RGB / gray files, read exactly as before (OpenCV's colour read, EXIF
+    orientation applied); a JPEG, or a PNG whose header says 8-bit without alpha or
+    transparency, is decoded once, other files are probed with :func:`read_stored`.
+    """
+    from tubeloc.inpaint.data import read_image
+
+    if _surely_plain(Path(path)):
+        return read_image(path), None
+    stored = read_stored(path)
+    if is_plain(stored):
+        del stored
+        return read_image(path), None
+    return working_view(stored), stored
+
+
+def _surely_plain(path: Path) -> bool:
+    """From the header only: a file that decodes as 8-bit without alpha (JPEG, such PNGs)."""
+    suffix = path.suffix.lower()
+    if suffix in (".jpg", ".jpeg"):
+        return True
+    if suffix != ".png":
+        return False
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(33)
+            if len(head) < 33 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+                return False
+            if head[24] != 8 or head[25] in (4, 6):  # 16-bit, gray + alpha, RGBA
+                return False
+            for _ in range(64):  # the chunks before the image data: a tRNS means transparency
+                chunk = fh.read(8)
+                if len(chunk) < 8 or chunk[4:8] == b"IDAT":
+                    return len(chunk) == 8
+                if chunk[4:8] == b"tRNS":
+                    return False
+                fh.seek(int.from_bytes(chunk[:4], "big") + 4, 1)
+    except OSError:
+        return False
+    return False
+
+
 def is_plain(stored: np.ndarray) -> bool:
     """8-bit without alpha: inpainted and written as before (RGB)."""
     return stored.dtype == np.uint8 and (stored.ndim == 2 or stored.shape[2] == 3)
