@@ -100,7 +100,6 @@ def test_route_map_object_array_refused(tmp_path: Path, marker: Path) -> None:
 
 def _torch_payload(path: Path, marker: Path) -> Path:
     import torch
-
     torch.save({"format": "x", "state_dict": {"w": Payload(marker)}}, path)
     return path
 
