@@ -202,9 +202,10 @@ def atomic_dir(
     and ``path`` is untouched.
     """
     inputs = list(inputs)
-    target = check_out_dir(path, overwrite, inputs)
+    given = Path(path)
+    recover_stale(given.resolve() if given.is_symlink() else given)  # first: it may restore it
+    target = check_out_dir(given, overwrite, inputs)
     target.parent.mkdir(parents=True, exist_ok=True)
-    recover_stale(target)
     tmp = Path(tempfile.mkdtemp(prefix=_temp_prefix(".tmp-", target), dir=target.parent))
     try:
         yield tmp

@@ -321,3 +321,14 @@ def test_legacy_and_other_targets_entries(tmp_path: Path) -> None:
     assert not old_legacy.exists() and young_legacy.exists() and other.exists()
     assert len(lines) == 1 and "older tubeloc" in lines[0]
     assert recover_stale(tmp_path / "route.tlmap") and not other.exists()
+
+
+def test_restored_old_folder_is_not_overwritten_without_the_flag(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    with atomic_dir(out) as tmp:
+        (tmp / "a.txt").write_text("old")
+    out.rename(tmp_path / f".old-out.{_dead_pid()}.q1")  # a kill between the two renames
+    with pytest.raises(OutputExistsError, match="--overwrite"):
+        with atomic_dir(out):  # the old output comes back first, so this run must not replace it
+            pass
+    assert (out / "a.txt").read_text() == "old"
