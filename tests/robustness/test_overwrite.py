@@ -332,3 +332,18 @@ def test_restored_old_folder_is_not_overwritten_without_the_flag(tmp_path: Path)
         with atomic_dir(out):  # the old output comes back first, so this run must not replace it
             pass
     assert (out / "a.txt").read_text() == "old"
+
+
+def test_resample_into_its_own_traversals_is_refused(tmp_path: Path) -> None:
+    from tubeloc.synth import resample_traversal
+
+    ref, qry = tmp_path / "ref", tmp_path / "qry"
+    _frames(ref, 8)
+    _frames(qry, 8)
+    before = _snapshot(qry)
+    for out in (qry, qry / "resampled", tmp_path):
+        with pytest.raises(ConfigError, match="input"):
+            resample_traversal(qry, "synchronized", ref, "constant:1.0", out, overwrite=True)
+    assert _snapshot(qry) == before
+    result = resample_traversal(qry, "synchronized", ref, "constant:1.0", tmp_path / "ds")
+    assert (tmp_path / "ds" / OWNER_MARKER).is_file() and result is not None
