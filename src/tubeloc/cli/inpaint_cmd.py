@@ -16,9 +16,11 @@ Interfaces (``eval`` is kept stable; other tools call it)::
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -131,6 +133,18 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     r.add_argument("-o", "--out", type=Path, required=True, help="output file or folder")
     r.add_argument("--ext", default="png", help="output format for folders (default png)")
     r.add_argument("--progress", action="store_true", help="progress bar even without a terminal")
+    from tubeloc.inpaint.tiled import TiledConfig
+
+    t = r.add_argument_group("very large images (bounded memory, tubeloc.inpaint.tiled)")
+    t.add_argument(
+        "--tile-above",
+        type=int,
+        **library_default(TiledConfig, "above_px", "images with more pixels go tile by tile"),
+    )
+    t.add_argument("--tile-size", type=int, **library_default(TiledConfig, "tile", "tile px"))
+    t.add_argument(
+        "--tile-margin", type=int, **library_default(TiledConfig, "margin", "context px")
+    )
     r.set_defaults(func=run_run)
 
 
@@ -193,12 +207,11 @@ def _progress(args: argparse.Namespace, items: list[Any], label: str) -> Any:
     return progress(items, len(items), label, want_progress(args))
 
 
-def _check_out_dir(out: Path, overwrite: bool) -> None:
-    """Refuse an existing file or non-empty folder ``out`` unless ``overwrite`` (before work)."""
-    from tubeloc.errors import OutputExistsError
+def _check_out_dir(out: Path, overwrite: bool, inputs: list[Any] | tuple[Any, ...] = ()) -> None:
+    """The rules of :func:`tubeloc.fsutil.check_out_dir` for ``out``, before any work."""
+    from tubeloc.fsutil import check_out_dir
 
-    if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
-        raise OutputExistsError(f"{out} exists and is not empty (use --overwrite to replace it)")
+    check_out_dir(out, overwrite, inputs)
 
 
 # ---- masks -----------------------------------------------------------------------------------
@@ -218,6 +231,8 @@ def run_masks(args: argparse.Namespace) -> int:
     check_work_size(args.size, args.size, "--size")
     overrides = checked_overrides(args, set(MASKS.names()))
     options = overrides.get(args.kind, {})
+    inputs = [args.data_root or default_data_root()] if args.kind in OBJECT_KINDS else []
+    _check_out_dir(args.out, args.overwrite, inputs)
     if args.kind in OBJECT_KINDS:
         root = args.data_root or default_data_root()
         masks = object_mask_set(args.kind, args.n, args.size, args.seed, root)
@@ -241,7 +256,7 @@ def run_masks(args: argparse.Namespace) -> int:
             {"file": f"{i:05d}.png", "hole_ratio": round(r, 5)} for i, r in enumerate(ratios)
         ],
     }
-    with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
+    with atomic_dir(args.out, overwrite=args.overwrite, inputs=inputs) as tmp:
         for i, mask in enumerate(masks):
             write_mask(tmp / f"{i:05d}.png", mask)
         (tmp / "index.json").write_text(json.dumps(index, indent=2), encoding="utf-8")
@@ -312,8 +327,11 @@ def run_eval(args: argparse.Namespace) -> int:
         if name not in methods:
             raise ConfigError(f"--weights {name}=...: {name} is not among --methods")
     overrides = checked_overrides(args, set(model_names()))
-    _check_out_dir(args.out, args.overwrite)
     data_root = args.data_root or default_data_root()
+    inputs: list[Any] = [p for p in split_list(args.masks) if Path(p).exists()]
+    inputs += [args.images if Path(args.images).exists() else data_root]
+    inputs += list(weights.values())
+    _check_out_dir(args.out, args.overwrite, inputs)
     images = resolve_images(args.images, data_root)
     kinds = resolve_mask_kinds(split_list(args.masks), data_root if data_root.is_dir() else None)
     inpainters: dict[str, Any] = {}
@@ -334,7 +352,7 @@ def run_eval(args: argparse.Namespace) -> int:
         data_root=str(data_root),
     )
     jobs = len(kinds) * args.n
-    with atomic_dir(args.out, overwrite=args.overwrite) as tmp:
+    with atomic_dir(args.out, overwrite=args.overwrite, inputs=inputs) as tmp:
         from tubeloc.cli.common import progress, want_progress
 
         results = evaluate(
@@ -395,15 +413,18 @@ def pair_masks(images: list[Path], mask: Path) -> list[Path]:
 
 
 def encode_image(path: Path, rgb: Any) -> bytes:
-    """``uint8 (H, W, 3)`` RGB → encoded bytes in the format of ``path``'s suffix."""
+    """``(H, W, 3)`` RGB, ``(H, W, 4)`` RGBA or ``(H, W)`` gray, uint8 or uint16 → encoded bytes
+    in the format of ``path``'s suffix."""
     import cv2
 
     from tubeloc.errors import ConfigError
 
     suffix = path.suffix.lower() or ".png"
     params = [cv2.IMWRITE_JPEG_QUALITY, 95] if suffix in (".jpg", ".jpeg") else []
+    order = {3: [2, 1, 0], 4: [2, 1, 0, 3]}
+    bgr = rgb if rgb.ndim == 2 else rgb[:, :, order[rgb.shape[2]]]
     try:
-        ok, buf = cv2.imencode(suffix, rgb[:, :, ::-1], params)
+        ok, buf = cv2.imencode(suffix, bgr, params)
     except cv2.error:
         ok = False
     if not ok:
@@ -411,14 +432,23 @@ def encode_image(path: Path, rgb: Any) -> bytes:
     return bytes(buf.tobytes())
 
 
+def _tile_progress(label: str, show: bool, items: Any, total: int) -> Any:
+    from tubeloc.cli.common import progress
+
+    return progress(items, total, label, show)
+
+
 def run_run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from tubeloc.cli.common import want_progress
     from tubeloc.errors import ConfigError, DataError, OutputExistsError
-    from tubeloc.fsutil import write_bytes
+    from tubeloc.fsutil import check_not_input, write_bytes
     from tubeloc.inpaint.api import inpaint, make_inpainter, model_names
-    from tubeloc.inpaint.data import IMAGE_SUFFIXES, list_images, read_image
+    from tubeloc.inpaint.data import IMAGE_SUFFIXES, list_images
     from tubeloc.inpaint.large import STRATEGIES
+    from tubeloc.inpaint.stored import check_format, compose, read_for_inpainting
+    from tubeloc.inpaint.tiled import TiledConfig, inpaint_tiled
 
     check_model_options(args)
     overrides = checked_overrides(args, set(model_names()) | set(STRATEGIES.names()))
@@ -439,6 +469,12 @@ def run_run(args: argparse.Namespace) -> int:
     else:
         raise DataError(f"input {args.input} not found")
     masks = pair_masks(images, args.mask)
+    sources = {p.resolve() for p in [*images, *masks]}
+    clash = [o for o in outputs if o.resolve() in sources]
+    if clash:
+        raise ConfigError(f"output {clash[0]} would replace an input of this command: choose -o")
+    if args.input.is_dir():
+        check_not_input(args.out, [args.input, args.mask if args.mask.is_dir() else None])
     existing = [o for o in outputs if o.exists()]
     if existing and not args.overwrite:
         raise OutputExistsError(
@@ -454,15 +490,36 @@ def run_run(args: argparse.Namespace) -> int:
         args.model, weights=args.weights, device=args.device, **overrides.get(args.model, {})
     )
     options = overrides.get(args.strategy, {}) if args.strategy != "auto" else {}
-    done = 0
+    try:
+        tiled = TiledConfig(args.tile_above, args.tile_size, args.tile_margin)
+    except ValueError as exc:
+        raise ConfigError(f"--tile-above/--tile-size/--tile-margin: {exc}") from None
+    show = want_progress(args)
+    done, seconds = 0, 0.0
     for image_path, mask_path, out_path in _progress(
         args, list(zip(images, masks, outputs, strict=True)), "inpaint"
     ):
-        rgb = read_image(image_path)
+        rgb, stored = read_for_inpainting(image_path)
+        if stored is not None:  # 16-bit or alpha: the 8-bit view is inpainted, the fill put back
+            check_format(stored, out_path.suffix, image_path)
         mask = load_user_mask(mask_path, rgb.shape, args)
-        result = inpaint(rgb, mask, model=model, strategy=args.strategy, **options)
+        t0 = time.perf_counter()
+        if rgb.shape[0] * rgb.shape[1] > tiled.above_px:  # bounded memory: tile by tile
+            result = inpaint_tiled(
+                rgb,
+                mask,
+                lambda im, m: inpaint(im, m, model=model, strategy=args.strategy, **options),
+                tiled,
+                progress=functools.partial(_tile_progress, f"tiles of {image_path.name}", show),
+            )
+        else:
+            result = inpaint(rgb, mask, model=model, strategy=args.strategy, **options)
+        seconds += time.perf_counter() - t0
+        if stored is not None:
+            result = compose(stored, result, mask)
+            stored = None
         write_bytes(out_path, encode_image(out_path, result), overwrite=args.overwrite)
         log.info("%s: hole %.1f %% → %s", image_path.name, 100 * mask.mean(), out_path)
         done += 1
-    print(f"{done} image(s) inpainted with {args.model} → {args.out}")
+    print(f"{done} image(s) inpainted with {args.model} → {args.out} ({seconds:.1f} s inpainting)")
     return 0
