@@ -11,6 +11,11 @@ readable frame is lost; and the recovery: frames after the burst until the first
 ``--tolerance`` of the truth (0 = the first frame after the burst is right), reported with the
 correct fraction before and after the burst.
 
+The same burst is then injected into an MJPG AVI of the query (:func:`faulty_video`: no
+"resized" — a container holds one frame size; a dropped frame is simply not in the file, a
+corrupt one has the middle of its JPEG data zeroed), where the source's own index is the video
+position and the output name ``<video>#<position>``; the same checks per matcher.
+
 Usage::
 
     python benchmarks/stream_faults.py [--length 120] [--burst 12] [--json out/stream_faults.json]
@@ -34,6 +39,8 @@ import cv2
 import numpy as np
 
 FAULTS = ("drop", "duplicate", "black", "overexposed", "resized", "corrupt")
+# a container holds one frame size: no "resized" in a video
+VIDEO_FAULTS = ("drop", "duplicate", "black", "overexposed", "corrupt")
 NAME = re.compile(r"frame_(\d+)")
 
 
@@ -91,6 +98,86 @@ def faulty_query(ref: Path, out: Path, burst_start: int, burst: int, seed: int =
         if kind == "duplicate":
             (out / f"frame_{i:06d}_dup.png").write_bytes(data)
     return {"burst_start": burst_start, "burst_end": burst_start + burst, "faults": plan}
+
+
+def faulty_video(ref: Path, out: Path, burst_start: int, burst: int, seed: int = 0) -> dict:
+    """The same re-exposed query as an MJPG AVI with a burst of :data:`VIDEO_FAULTS`: a dropped
+    frame is not written (the positions after it move up), a duplicate is written twice, a
+    corrupt frame has the middle of its JPEG data zeroed in the file. The plan gives, per video
+    position, the true reference index and the fault, and the reference indices dropped."""
+    rng = np.random.default_rng(seed)
+    files = sorted(ref.glob("frame_*.png"))
+    first = cv2.imread(str(files[0]), cv2.IMREAD_COLOR)
+    h, w = first.shape[:2]
+    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (w, h))
+    truth: list[int] = []
+    faults: list[str] = []
+    dropped: list[int] = []
+    for i, f in enumerate(files):
+        img = cv2.imread(str(f), cv2.IMREAD_COLOR).astype(np.float32)
+        img = np.clip(img * 0.85 + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+        in_burst = 0 <= i - burst_start < burst
+        kind = VIDEO_FAULTS[(i - burst_start) % len(VIDEO_FAULTS)] if in_burst else ""
+        if kind == "drop":
+            dropped.append(i)
+            continue
+        if kind == "black":
+            img = np.zeros_like(img)
+        elif kind == "overexposed":
+            img = np.clip(img.astype(np.int32) * 6 + 80, 0, 255).astype(np.uint8)
+        for _ in range(2 if kind == "duplicate" else 1):
+            writer.write(img)
+            truth.append(i)
+            faults.append(kind)
+    writer.release()
+    data = bytearray(out.read_bytes())
+    starts = [m.start() for m in re.finditer(rb"\xff\xd8\xff", bytes(data))]
+    ends = [*starts[1:], len(data)]
+    if len(starts) != len(truth):
+        raise RuntimeError(f"{out}: {len(starts)} JPEG frames in the file, {len(truth)} written")
+    for pos, kind in enumerate(faults):
+        if kind == "corrupt":
+            a, b = starts[pos], ends[pos]
+            data[a + (b - a) // 3 : a + 2 * (b - a) // 3] = bytes(2 * (b - a) // 3 - (b - a) // 3)
+    out.write_bytes(bytes(data))
+    positions = [p for p, k in enumerate(faults) if k]
+    return {
+        "burst_start": positions[0],
+        "burst_end": positions[-1] + 1,
+        "truth": truth,
+        "faults": faults,
+        "dropped": dropped,
+    }
+
+
+def score_video(records: list[dict], plan: dict, tolerance: int) -> dict:
+    """:func:`score` for the video query: indices are video positions."""
+    truth, faults = plan["truth"], plan["faults"]
+    wrong_index = [
+        r for r in records
+        if not 0 <= r["query"] < len(truth) or not str(r["name"]).endswith(f"#{r['query']}")
+    ]  # fmt: skip
+    reported = {r["query"] for r in records}
+    lost = [p for p, k in enumerate(faults) if k != "corrupt" and p not in reported]
+
+    def correct(r: dict) -> bool:
+        ref = r["reference"]
+        return ref is not None and abs(int(ref) - truth[r["query"]]) <= tolerance
+
+    bad_ids = {id(r) for r in wrong_index}
+    clean = [r for r in records if id(r) not in bad_ids and not faults[r["query"]]]
+    before = [correct(r) for r in clean if r["query"] < plan["burst_start"]]
+    after = sorted((r for r in clean if r["query"] >= plan["burst_end"]), key=lambda r: r["query"])
+    recovery = next((r["query"] - plan["burst_end"] for r in after if correct(r)), None)
+    return {
+        "records": len(records),
+        "wrong_index": len(wrong_index),
+        "lost_frames": len(lost),
+        "correct_before": round(float(np.mean(before)), 3) if before else None,
+        "correct_after": round(float(np.mean([correct(r) for r in after])), 3) if after else None,
+        "recovery_frames": recovery,
+        "frames_after_burst": len(after),
+    }
 
 
 def localize(route: Path, query: Path, method: str, out: Path) -> tuple[int, list[dict], str]:
@@ -156,7 +243,11 @@ def run(root: Path, length: float | None, burst: int, tolerance: int) -> dict[st
     n = len(list(ref.glob("frame_*.png")))
     start = n // 3
     plan = faulty_query(ref, root / "query", start, burst)
+    video = root / "query.avi"
+    vplan = faulty_video(ref, video, start, burst)
+    video_routes = routes
     results: dict[str, dict] = {}
+    video_results: dict[str, dict] = {}
     for method in MATCHERS.names():
         t0 = time.perf_counter()
         code, records, err = localize(
@@ -166,7 +257,15 @@ def run(root: Path, length: float | None, burst: int, tolerance: int) -> dict[st
         res.update(score(records, root / "query", plan, tolerance))
         res["seconds"] = round(time.perf_counter() - t0, 2)
         results[method] = res
-    return {"frames": n, "plan": plan, "matchers": results}  # type: ignore[dict-item]
+        t0 = time.perf_counter()
+        out = root / f"{method}.video.jsonl"
+        code, records, err = localize(video_routes[method], video, method, out)
+        res = {"exit_code": code, "traceback": "Traceback" in err}
+        res.update(score_video(records, vplan, tolerance))
+        res["seconds"] = round(time.perf_counter() - t0, 2)
+        video_results[method] = res
+    return {"frames": n, "plan": plan, "matchers": results, "video_plan": vplan,
+            "video": video_results}  # type: ignore[dict-item]  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -184,9 +283,19 @@ def main(argv: list[str] | None = None) -> int:
         before, after = r["correct_before"], r["correct_after"]
         print(f"{name:14s} {r['exit_code']:4d}  {r['wrong_index']:10d} {r['lost_frames']:4d}  "
               f"{before!s:6s}  {after!s:5s}  {r['recovery_frames']}")  # fmt: skip
+    print(f"video (MJPG AVI), burst of {args.burst} at position {out['video_plan']['burst_start']}")
+    for name, r in out["video"].items():
+        before, after = r["correct_before"], r["correct_after"]
+        print(f"{name:14s} {r['exit_code']:4d}  {r['wrong_index']:10d} {r['lost_frames']:4d}  "
+              f"{before!s:6s}  {after!s:5s}  {r['recovery_frames']}")  # fmt: skip
     if args.json:
         args.json.write_text(json.dumps(out, indent=1))
-    bad = [n for n, r in out["matchers"].items() if r["exit_code"] or r["recovery_frames"] is None]
+    bad = [
+        n
+        for part in ("matchers", "video")
+        for n, r in out[part].items()
+        if r["exit_code"] or r["recovery_frames"] is None
+    ]
     return 1 if bad else 0
 
 

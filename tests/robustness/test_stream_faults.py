@@ -58,6 +58,33 @@ def test_faults_never_crash_and_the_matcher_recovers(
     assert "skipped" in err  # the skipped frames are reported
 
 
+@pytest.fixture(scope="module")
+def video(harness: ModuleType, street: dict[str, Any]) -> dict[str, Any]:
+    ref = street["root"] / "data" / "reference"
+    n = len(list(ref.glob("frame_*.png")))
+    path = street["root"] / "query.avi"
+    return {"path": path, "plan": harness.faulty_video(ref, path, n // 3, 12)}
+
+
+def test_every_video_fault_kind_is_injected(harness: ModuleType, video: dict[str, Any]) -> None:
+    plan = video["plan"]
+    kinds = {k for k in plan["faults"] if k} | ({"drop"} if plan["dropped"] else set())
+    assert sorted(kinds) == sorted(harness.VIDEO_FAULTS)
+
+
+@pytest.mark.parametrize("method", MATCHERS.names())
+def test_video_faults_keep_positions_and_the_matcher_recovers(
+    harness: ModuleType, street: dict[str, Any], video: dict[str, Any], method: str
+) -> None:
+    out = street["root"] / f"{method}.video.jsonl"
+    code, records, err = harness.localize(street["routes"][method], video["path"], method, out)
+    assert code == 0 and "Traceback" not in err, err[-2000:]
+    result = harness.score_video(records, video["plan"], tolerance=5)
+    assert result["wrong_index"] == 0  # video positions ("<video>#<position>")
+    assert result["lost_frames"] == 0
+    assert result["recovery_frames"] is not None, result
+
+
 def test_faults_without_skip_are_a_one_line_error(
     harness: ModuleType, street: dict[str, Any], capsys
 ) -> None:
