@@ -4,6 +4,7 @@ Interface (kept stable; other tools depend on it)::
 
     tubeloc eval --manifest FILE.toml --pair REF:QUERY
                | --reference DIR --query DIR --gt synchronized|FILE
+               | --map ROUTE.tlmap --query DIR --gt synchronized|FILE [--reference DIR]
                  --methods nn,seqslam,ablem[,...] --tolerance 2,5,15 --out OUTDIR
                  [--set method.key=value ...]
 """
@@ -40,6 +41,13 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         help="root for the manifest's relative paths (overrides its root)",
     )
     src.add_argument("--reference", help="reference traversal (folder or video)")
+    src.add_argument(
+        "--map",
+        type=Path,
+        default=None,
+        help="evaluate against this prebuilt route map (all its experiences); the ground truth "
+        "indexes its places; --reference defaults to the traversal it was built from",
+    )
     src.add_argument("--query", help="query traversal (folder or video)")
     src.add_argument("--gt", help="synchronized | none | FILE (.csv, .json, .npy, .bmp)")
     src.add_argument("--gt-kind", default="auto", choices=("auto", *FORMATS))
@@ -85,11 +93,27 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--tolerance {args.tolerance!r}: expected integers like 2,5,15"
         ) from None
+    route_map = None
+    reference_path = args.reference
+    if args.map is not None:
+        from tubeloc.route.routemap import RouteMap
+
+        if args.manifest is not None:
+            raise ConfigError("--map takes --query and --gt, not --manifest/--pair")
+        route_map = RouteMap.load(args.map)
+        if reference_path is None:
+            built_from = (route_map.meta.get("build_config") or {}).get("source")
+            if not built_from or not Path(str(built_from)).exists():
+                raise ConfigError(
+                    f"--map {args.map}: the traversal it was built from ({built_from}) is not "
+                    f"here; give it as --reference (the report shows its frames)"
+                )
+            reference_path = str(built_from)
     reference, query, gt, info = open_pair(
         manifest=args.manifest,
         pair=args.pair,
         data_root=args.data_root,
-        reference=args.reference,
+        reference=reference_path,
         query=args.query,
         gt=args.gt,
         gt_kind=args.gt_kind,
@@ -127,6 +151,7 @@ def run(args: argparse.Namespace) -> int:
         n_examples=args.examples,
         seed=args.seed,
         command=["tubeloc", *sys.argv[1:]],
+        route_map=route_map,
     )
     print_table(run_.metrics)
     print(

@@ -59,6 +59,17 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         ),
     )
     p.add_argument("--progress", action="store_true", help="progress bar even without a terminal")
+    p.add_argument(
+        "--update-map",
+        action="store_true",
+        help="when the drive ends, append it to ROUTE as a new experience (placed where it was "
+        "localized; frames reported 'unknown' get no place); the map is rewritten atomically",
+    )
+    p.add_argument(
+        "--new-places",
+        action="store_true",
+        help="with --update-map: store the frames reported 'unknown' as new places",
+    )
     add_source_options(p)
     _add_clean_options(p)
     p.set_defaults(func=run)
@@ -115,6 +126,15 @@ def run(args: argparse.Namespace) -> int:
     source = open_source(args.query, source_options(args))
     row_of = route.frames.row_of()
     cleaner = _clean_localizer(args, route, overrides) if args.clean else None
+    if args.new_places and not args.update_map:
+        from tubeloc.errors import ConfigError
+
+        raise ConfigError("--new-places needs --update-map")
+    if args.update_map and cleaner is not None:
+        from tubeloc.errors import ConfigError
+
+        raise ConfigError("--update-map does not combine with --clean")
+    placed: dict[int, tuple[int, float]] = {}  # for --update-map: frame -> (place, score)
 
     def emit(stream: IO[str], m: Any, meta: tuple[int, str], ms: float) -> None:
         q_index, q_name = meta
@@ -133,8 +153,13 @@ def run(args: argparse.Namespace) -> int:
             rec["ref_lat"] = _clean(float(route.frames.lat[row]))
             rec["ref_lon"] = _clean(float(route.frames.lon[row]))
         # matcher-specific values (tubing: tube size, ratio-test value)
-        extra = getattr(m, "extra", None) or {}
+        extra = dict(getattr(m, "extra", None) or {})
+        exp = extra.pop("experience", None)
+        if exp is not None and route.n_experiences > 1:  # which experience matched (issue 14)
+            rec["experience"] = route.experience_name(int(exp))
         rec.update({k: _clean(float(v)) for k, v in extra.items()})
+        if args.update_map and not unknown and m.ref_index >= 0:
+            placed[q_index] = (int(m.ref_index), float(m.score))
         if args.format == "jsonl":
             stream.write(json.dumps(rec) + "\n")
         else:
@@ -146,7 +171,13 @@ def run(args: argparse.Namespace) -> int:
     def work(stream: IO[str]) -> dict[str, Any]:
         if args.format == "csv":
             stream.write(",".join(_FIELDS) + "\n")
-        matcher.reset(route)
+        nonlocal matcher
+        if cleaner is None:
+            from tubeloc.match.experiences import bind
+
+            matcher = bind(matcher, route)
+        else:
+            matcher.reset(route)
         if cleaner is not None:
             cleaner.reset()
         seen: list[tuple[int, str]] = []
@@ -187,9 +218,32 @@ def run(args: argparse.Namespace) -> int:
     else:
         with atomic_open(args.out, "w", overwrite=args.overwrite) as fh:
             summary = work(fh)
+    if args.update_map:
+        summary["update_map"] = _update_map(args, route, placed, overrides)
     if not args.quiet:
         print(f"tubeloc localize: {json.dumps(summary)}", file=sys.stderr)
     return 0
+
+
+def _update_map(
+    args: argparse.Namespace, route: Any, placed: dict[int, tuple[int, float]], overrides: Any
+) -> dict[str, Any]:
+    """``--update-map``: the drive just localized becomes the map's next experience."""
+    from tubeloc.cli.common import source_options
+    from tubeloc.io.frames import open_source
+    from tubeloc.match.experiences import add_traversal
+
+    source = open_source(args.query, source_options(args))
+    _exp, summary = add_traversal(
+        route,
+        source,
+        answers=placed,
+        align_method=args.method,
+        new_places=args.new_places,
+        overrides=overrides,
+    )
+    route.save(args.route, overwrite=True)
+    return summary
 
 
 # ---- cleaning before localization (issue 16) ------------------------------------------------

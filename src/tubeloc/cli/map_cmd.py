@@ -1,4 +1,4 @@
-"""``tubeloc map build`` / ``tubeloc map info`` / ``tubeloc map show``."""
+"""``tubeloc map build`` / ``add`` / ``remove-experience`` / ``info`` / ``show``."""
 
 from __future__ import annotations
 
@@ -48,6 +48,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     add_source_options(b)
     _add_clean_options(b)
     b.set_defaults(func=run_build)
+    _register_experiences(msub, common)
     i = msub.add_parser("info", parents=[common], help="print what a route map holds (JSON)")
     i.add_argument("route", type=Path, help="route map file")
     i.set_defaults(func=run_info)
@@ -302,6 +303,144 @@ def run_show(args: argparse.Namespace) -> int:
                 "out": str(args.out),
                 "files": [p.name for p in written],
                 "keyframes": len(model.keyframes),
+            }
+        )
+    )
+    return 0
+
+
+# ---- experiences (issue 14): map add / map remove-experience --------------------------------
+
+
+def _register_experiences(msub: Any, common: argparse.ArgumentParser) -> None:
+    from tubeloc.io.groundtruth import FORMATS
+
+    a = msub.add_parser(
+        "add",
+        parents=[common],
+        help="append a traversal of the route as a new experience of its places",
+        description="Build TRAVERSAL like the map (same builder and settings) and append it as "
+        "a new experience; every matcher then uses all experiences of a place. With --gt its "
+        "frames are placed by the ground truth; without, by localizing it against the map "
+        "(frames below the confidence floor get no place, or new places with --new-places). "
+        "The map file is rewritten atomically: it holds the old or the new experiences, never "
+        "a mix.",
+    )
+    a.add_argument("route", type=Path, help="route map to extend (.tlmap)")
+    a.add_argument("traversal", help="video file or image folder of the new traversal")
+    a.add_argument(
+        "--gt",
+        default=None,
+        help="synchronized | FILE: where the traversal's frames are (queries: its frames, "
+        "references: the map's places); default: localize it",
+    )
+    a.add_argument("--gt-kind", default="auto", choices=("auto", *FORMATS))
+    a.add_argument(
+        "--align-method",
+        default=None,
+        help="matcher that localizes the traversal without --gt (default: fmpr on an FMPR map, "
+        "tubing on a plain map)",
+    )
+    a.add_argument(
+        "--min-confidence",
+        type=float,
+        default=None,
+        help="frames localized below this score get no place (default: the aligning matcher's "
+        "floor, 0.7 for fmpr; 0 for matchers whose score is not a probability)",
+    )
+    a.add_argument(
+        "--new-places",
+        action="store_true",
+        help="store the frames localized below the floor as new places (never done silently)",
+    )
+    a.add_argument("--name", default=None, help="experience name (default: the traversal's name)")
+    a.add_argument(
+        "--condition",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a condition label of the experience, e.g. light=night (repeatable)",
+    )
+    a.add_argument(
+        "-o", "--out", type=Path, default=None, help="write the result here instead of ROUTE"
+    )
+    add_source_options(a)
+    a.set_defaults(func=run_add)
+    r = msub.add_parser(
+        "remove-experience",
+        parents=[common],
+        help="drop one later experience from a route map (atomically)",
+    )
+    r.add_argument("route", type=Path, help="route map file")
+    r.add_argument("experience", type=int, help="experience id (map info lists them; not 0)")
+    r.add_argument(
+        "-o", "--out", type=Path, default=None, help="write the result here instead of ROUTE"
+    )
+    r.set_defaults(func=run_remove_experience)
+
+
+def parse_conditions(items: list[str]) -> dict[str, str]:
+    """``["light=night", ...]`` → ``{"light": "night"}``; ConfigError for an item without ``=``."""
+    from tubeloc.errors import ConfigError
+
+    out: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--condition {item!r}: expected KEY=VALUE, e.g. light=night")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def run_add(args: argparse.Namespace) -> int:
+    from tubeloc.cli.common import Progress, checked_overrides, source_options, want_progress
+    from tubeloc.errors import ConfigError
+    from tubeloc.io.frames import open_source
+    from tubeloc.route.routemap import RouteMap
+
+    overrides = checked_overrides(args)
+    if args.min_confidence is not None and not 0.0 <= args.min_confidence <= 1.0:
+        raise ConfigError(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
+    conditions = parse_conditions(args.condition)
+    route = RouteMap.load(args.route)
+    source = open_source(args.traversal, source_options(args))
+    bar = Progress(len(source), "describing", want_progress(args))
+    from tubeloc.match.experiences import add_traversal
+
+    _exp, summary = add_traversal(
+        route,
+        source,
+        gt=args.gt,
+        gt_kind=args.gt_kind,
+        align_method=args.align_method,
+        min_confidence=args.min_confidence,
+        new_places=args.new_places,
+        name=args.name,
+        conditions=conditions,
+        overrides=overrides,
+        on_frame=lambda _f: bar.update(),
+    )
+    bar.close()
+    out = args.out or args.route
+    route.save(out, overwrite=args.out is None or args.overwrite)
+    print(json.dumps({"route_map": str(out), **summary, "experiences": route.n_experiences}))
+    return 0
+
+
+def run_remove_experience(args: argparse.Namespace) -> int:
+    from tubeloc.route.routemap import RouteMap
+
+    route = RouteMap.load(args.route)
+    exp = route.remove_experience(args.experience)
+    out = args.out or args.route
+    route.save(out, overwrite=args.out is None or args.overwrite)
+    print(
+        json.dumps(
+            {
+                "route_map": str(out),
+                "removed": exp.id,
+                "name": exp.name,
+                "experiences": route.n_experiences,
             }
         )
     )

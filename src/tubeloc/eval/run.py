@@ -31,6 +31,7 @@ from tubeloc.fsutil import atomic_dir
 from tubeloc.io.frames import FrameSource
 from tubeloc.io.groundtruth import GroundTruth
 from tubeloc.match import MATCHERS, Match, create_matcher
+from tubeloc.match.experiences import bind
 
 # ``git_hash`` as git_hash: kept importable from here for tubeloc.inpaint.train until that
 # imports tubeloc.provenance itself (then it goes).
@@ -123,6 +124,7 @@ def evaluate(
     init_starts: int = 10,
     init_tolerance: int = 5,
     init_max_frames: int | None = None,
+    route_map: Any = None,
 ) -> EvalRun:
     """Run ``methods`` on ``query`` against a map of ``reference``; metrics, plots, report.
 
@@ -148,6 +150,10 @@ def evaluate(
             frames. Adds ``init_precision``, ``init_frames`` and ``init`` to each method's
             entry. 0 skips it.
         init_max_frames: at most this many frames per start (``None``: to the sequence's end).
+        route_map: a prebuilt :class:`RouteMap` every method runs on (``tubeloc eval --map``;
+            several experiences are used as :mod:`tubeloc.match.experiences` describes); the
+            ground truth then indexes its places, ``reference`` is its experience 0 (frames
+            for the report). ``None``: a map of ``reference`` is built per builder.
 
     Raises:
         ConfigError: unknown method/key, empty method list, bad tolerances.
@@ -157,7 +163,11 @@ def evaluate(
     tols = _check_arguments(methods, tolerances, out_dir, overwrite)
     matchers = {name: create_matcher(name, overrides) for name in methods}
     tick_factory = _tick_factory(progress)
-    maps, ref_timings = _build_reference(reference, matchers, overrides, tick_factory)
+    if route_map is None:
+        maps, ref_timings = _build_reference(reference, matchers, overrides, tick_factory)
+    else:
+        maps, ref_timings = {name: route_map for name in matchers}, {}
+    matchers = {name: bind(m, maps[name]) for name, m in matchers.items()}
     matrix = _MatrixSource.pick(methods, matchers, maps)
     keep_matrix = (
         plots
@@ -276,14 +286,12 @@ def _build_reference(
     tick_factory: Ticker,
 ) -> tuple[dict[str, Any], dict[str, list[float]]]:
     """Step 1: the route map of every matcher (each kind built once), and ms per reference frame
-    per descriptor key; every matcher is reset to its map."""
+    per descriptor key (the caller resets every matcher to its map: :func:`bind`)."""
     ref_timings: dict[str, list[float]] = {}
     tick = tick_factory("reference", len(reference))
     maps = build_maps(
         reference, matchers, overrides, on_frame=lambda _f: tick(), timings=ref_timings
     )
-    for name, m in matchers.items():
-        m.reset(maps[name])
     return maps, ref_timings
 
 
@@ -484,8 +492,9 @@ def _initialization(
     answered_q = np.full(starts.shape[0], -1, np.int64)
     answered_ref = np.full(starts.shape[0], -1, np.int64)
     frames_needed = np.zeros(starts.shape[0], np.int64)
+    proto = matcher
     for i, start in enumerate(starts.tolist()):
-        matcher.reset(route_map)
+        matcher = bind(proto, route_map)
         stop = n_query if max_frames is None else min(n_query, start + max_frames)
         found: Match | None = None
         fed = 0

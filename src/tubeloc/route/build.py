@@ -100,3 +100,85 @@ def build_route_map(
             )
         )
     return route
+
+
+# ---- experiences (issue 14): a later traversal built like the map ---------------------------
+
+
+def build_like(
+    route: RouteMap,
+    source: FrameSource,
+    *,
+    on_frame: Callable[[Frame], None] | None = None,
+) -> RouteMap:
+    """A map of ``source`` built by the builder and settings that built ``route`` (its
+    ``meta["builder"]``): the same descriptor sets, for FMPR the same learning settings.
+
+    Cleaned twins (``map build --clean``) and stored frames are not rebuilt.
+
+    Raises:
+        DataError: the map names a builder or descriptor this tubeloc does not have.
+    """
+    from tubeloc.config import config_from_dict
+    from tubeloc.describe import DESCRIPTORS
+
+    builder = str(route.meta.get("builder", "descriptors"))
+    descs: list[DescriptorBase] = []
+    for dset in route.descriptor_sets.values():
+        if dset.name not in DESCRIPTORS.names():
+            raise DataError(f"route map stores descriptor {dset.name!r}, not registered here")
+        entry = DESCRIPTORS.entry(dset.name)
+        desc = entry.cls(config_from_dict(entry.config_cls, dset.config, where=dset.name))
+        if desc.key != dset.key:
+            raise DataError(
+                f"route map descriptor set {dset.key!r}: its stored settings rebuild as "
+                f"{desc.key!r} (a different tubeloc version?)"
+            )
+        descs.append(desc)
+    if builder == "descriptors":
+        sub = build_route_map(
+            source, descs, on_frame=on_frame, build_config=route.meta.get("build_config")
+        )
+    elif builder == "fmpr":
+        from tubeloc.route.fmpr.build import FmprBuildConfig, build_fmpr_map
+
+        bc = route.meta.get("build_config") or {}
+        config = config_from_dict(FmprBuildConfig, bc.get("fmpr", {}), where="fmpr_build")
+        lowres_key = (route.meta.get("fmpr") or {}).get("descriptor_key")
+        lowres = next((d for d in descs if d.key == lowres_key), None) or next(
+            d for d in descs if d.name == "lowres"
+        )
+        sub = build_fmpr_map(
+            source,
+            config,
+            lowres=lowres,  # type: ignore[arg-type]
+            on_frame=on_frame,
+            tracking=[d for d in descs if d.key != lowres.key],
+        )
+    else:
+        raise DataError(f"route map was built by builder {builder!r}; 'map add' knows "
+                        f"descriptors and fmpr")  # fmt: skip
+    sub.meta.pop("experience", None)
+    return sub
+
+
+def places_synchronized(route: RouteMap, sub: RouteMap) -> np.ndarray:
+    """Places of ``sub``'s frames when the traversals are frame-synchronized: frame ``i`` of the
+    new traversal shows place ``i`` (``-1`` where the map has no place ``i``)."""
+    fi = sub.frames.frame_index
+    places = route.frames.frame_index
+    return np.where(np.isin(fi, places), fi, -1).astype(np.int64)
+
+
+def places_from_ground_truth(route: RouteMap, sub: RouteMap, gt: Any) -> np.ndarray:
+    """Places of ``sub``'s frames from a ground truth (queries: the new traversal's original
+    frames; references: the map's places); the middle accepted reference, ``-1`` without one."""
+    rep = gt.representative()
+    fi = sub.frames.frame_index
+    if fi.size and int(fi.max()) >= rep.size:
+        raise DataError(
+            f"ground truth {gt.source or ''} has {rep.size} queries, the traversal has frame "
+            f"{int(fi.max())}"
+        )
+    out = rep[fi] if fi.size else np.zeros(0, np.int64)
+    return np.where(np.isin(out, route.frames.frame_index), out, -1).astype(np.int64)

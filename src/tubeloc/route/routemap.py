@@ -21,6 +21,17 @@ Schema (version :data:`SCHEMA_VERSION`):
   builders, key-frame patches and shifted HOG vectors.
 * ``keyframes(id INTEGER PRIMARY KEY, frame_index, ref_row, attrs)``: key frames (FMPR); their
   patch arrays live in ``arrays`` under ``keyframe/<id>/...``.
+* ``experiences(id INTEGER PRIMARY KEY, name, conditions, meta, info)`` (version 2): the
+  traversals of the route's places (issue 14, life-long maps). Experience 0 is the traversal the
+  map was built from: its rows are the tables above with ``experience = 0`` and its frames *are*
+  the map's places (a place's index is experience 0's original frame index; places added by
+  ``map add --new-places`` get indices after the last one). Each later experience ``k`` is a whole
+  map of its own (frames, descriptor sets, key frames, ``meta``) in the same tables with
+  ``experience = k``, its arrays under ``experience/<k>/arrays/``, and
+  ``experience/<k>/place``: the place of each of its frames (``-1``: not a place).
+
+Version 1 (no experiences table, no ``experience`` columns) is migrated on open: it reads as a
+map of one experience, and the next save writes version 2.
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import logging
+import os
 import sqlite3
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -42,7 +54,8 @@ from tubeloc.fsutil import atomic_path
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # 1 is migrated on open
 CHUNK_BYTES = 64 << 20
 MOTION_TYPES = ("normal", "stop", "dead_slow", "tunnel", "unknown")
 
@@ -136,6 +149,45 @@ class KeyFrame:
 
 
 @dataclass
+class Experience:
+    """One later traversal of the map's places (experience 0 is the map itself).
+
+    Attributes:
+        id: ``>= 1``, unique in the map (ids of removed experiences are not reused while a later
+            one exists).
+        name: what the user called it (default: the traversal's folder name).
+        conditions: free-form labels, e.g. ``{"light": "night"}`` (``map add --condition``).
+        route: the experience's own map (frames, descriptor sets, key frames, arrays, meta), built
+            by the same builder and settings as the map.
+        place: ``(route.n_frames,) int64`` the place of each of its frames, ``-1``: not a place.
+        info: how it was added: ``alignment`` (``synchronized`` / ``gt`` / ``localized``),
+            ``added_utc``, ``source``, ``new_places`` ...
+    """
+
+    id: int
+    name: str
+    conditions: dict[str, Any]
+    route: RouteMap
+    place: np.ndarray
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.place = np.asarray(self.place, np.int64)
+        if self.place.shape != (self.route.n_frames,):
+            raise ValueError(
+                f"experience {self.id}: {self.place.shape[0] if self.place.ndim else 0} places "
+                f"for {self.route.n_frames} frames"
+            )
+
+    def place_lookup(self) -> np.ndarray:
+        """``lut[frame_index] = place`` over the experience's original frame indices (-1 none)."""
+        fi = self.route.frames.frame_index
+        lut = np.full(int(fi.max()) + 1 if fi.size else 0, -1, np.int64)
+        lut[fi] = self.place
+        return lut
+
+
+@dataclass
 class RouteMap:
     """A learned route: frame metadata, descriptor sets, key frames, extra arrays, metadata.
 
@@ -148,6 +200,104 @@ class RouteMap:
     keyframes: list[KeyFrame] = field(default_factory=list)
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     meta: dict[str, Any] = field(default_factory=dict)
+    experiences: list[Experience] = field(default_factory=list)  # the later ones (id >= 1)
+
+    # ---- experiences (issue 14) ------------------------------------------------------------
+    @property
+    def n_experiences(self) -> int:
+        return 1 + len(self.experiences)
+
+    def base_experience(self) -> dict[str, Any]:
+        """Name and conditions of experience 0 (the traversal the map was built from)."""
+        info = dict(self.meta.get("experience") or {})
+        info.setdefault("name", _source_name(self.meta.get("source")) or "reference")
+        info.setdefault("conditions", {})
+        return info
+
+    def experience_name(self, exp_id: int) -> str:
+        if exp_id == 0:
+            return str(self.base_experience()["name"])
+        return self.experience(exp_id).name
+
+    def experience(self, exp_id: int) -> Experience:
+        """Experience ``exp_id`` (``>= 1``); a ConfigError listing the ids when it is absent."""
+        for e in self.experiences:
+            if e.id == exp_id:
+                return e
+        have = ", ".join(str(e.id) for e in self.experiences) or "none but 0"
+        raise ConfigError(f"route map has no experience {exp_id} (later experiences: {have})")
+
+    def next_place(self) -> int:
+        """The index a new place gets: after every place of every experience."""
+        top = int(self.frames.frame_index.max()) if self.n_frames else -1
+        for e in self.experiences:
+            if e.place.size:
+                top = max(top, int(e.place.max()))
+        return top + 1
+
+    def add_experience(
+        self,
+        route: RouteMap,
+        place: np.ndarray,
+        name: str,
+        conditions: Mapping[str, Any] | None = None,
+        info: Mapping[str, Any] | None = None,
+    ) -> Experience:
+        """Append ``route`` (a map of one traversal) as the next experience; returns it."""
+        if route.experiences:
+            raise ValueError("an experience is a map of one traversal (it has experiences)")
+        used = [e.id for e in self.experiences] + [int(self.meta.get("last_experience_id", 0))]
+        exp = Experience(
+            max(used) + 1,
+            name,
+            dict(conditions or {}),
+            route,
+            place,
+            {
+                "added_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                **dict(info or {}),
+            },
+        )
+        self.experiences.append(exp)
+        self.meta["last_experience_id"] = exp.id
+        return exp
+
+    def remove_experience(self, exp_id: int) -> Experience:
+        """Drop experience ``exp_id`` (``>= 1``; experience 0 holds the places and stays)."""
+        if exp_id == 0:
+            raise ConfigError(
+                "experience 0 is the traversal the map's places come from; it cannot be removed"
+            )
+        exp = self.experience(exp_id)
+        self.experiences.remove(exp)
+        return exp
+
+    def experience_list(self) -> list[dict[str, Any]]:
+        """What ``map info`` prints about each experience."""
+        base = self.base_experience()
+        out = [
+            {
+                "id": 0,
+                "name": base["name"],
+                "conditions": base["conditions"],
+                "frames": self.n_frames,
+                "places": self.n_frames,
+                "alignment": "reference",
+                "source": self.meta.get("source"),
+            }
+        ]
+        for e in self.experiences:
+            out.append(
+                {
+                    "id": e.id,
+                    "name": e.name,
+                    "conditions": e.conditions,
+                    "frames": e.route.n_frames,
+                    "places": int(np.unique(e.place[e.place >= 0]).size),
+                    **e.info,
+                }
+            )
+        return out
 
     # ---- access --------------------------------------------------------------------------
     def add_descriptors(self, dset: DescriptorSet) -> None:
@@ -199,48 +349,29 @@ class RouteMap:
                         "INSERT INTO meta(key, value) VALUES (?, ?)",
                         [(k, json.dumps(v)) for k, v in meta.items()],
                     )
-                    f = self.frames
-                    conn.executemany(
-                        "INSERT INTO frames VALUES (?, ?, ?, ?, ?, ?, ?)",
-                        [
-                            (
-                                i,
-                                int(f.frame_index[i]),
-                                f.name[i],
-                                _num(f.timestamp[i]),
-                                _num(f.lat[i]),
-                                _num(f.lon[i]),
-                                f.motion[i],
-                            )
-                            for i in range(len(f))
-                        ],
+                    _write_route(conn, self, 0, "")
+                    base = self.base_experience()
+                    conn.execute(
+                        "INSERT INTO experiences VALUES (0, ?, ?, ?, ?)",
+                        (base["name"], json.dumps(base["conditions"]), "{}", "{}"),
                     )
-                    for dset in self.descriptor_sets.values():
-                        arr_name = f"descriptors/{dset.key}"
-                        _write_array(conn, arr_name, dset.data)
-                        _write_array(conn, arr_name + "/frame_index", dset.frame_index)
+                    for exp in self.experiences:
+                        prefix = f"experience/{exp.id}/"
+                        _write_route(conn, exp.route, exp.id, prefix + "arrays/")
+                        _write_array(conn, prefix + "place", exp.place)
                         conn.execute(
-                            "INSERT INTO descriptor_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                            "INSERT INTO experiences VALUES (?, ?, ?, ?, ?)",
                             (
-                                dset.key,
-                                dset.name,
-                                json.dumps(dset.config, sort_keys=True),
-                                dset.metric,
-                                dset.data.dtype.str,
-                                dset.data.shape[0],
-                                dset.data.shape[1],
-                                arr_name,
+                                exp.id,
+                                exp.name,
+                                json.dumps(exp.conditions),
+                                json.dumps(exp.route.meta),
+                                json.dumps(exp.info),
                             ),
                         )
-                    for kf in self.keyframes:
-                        conn.execute(
-                            "INSERT INTO keyframes VALUES (?, ?, ?, ?)",
-                            (kf.id, kf.frame_index, kf.ref_row, json.dumps(kf.attrs)),
-                        )
-                    for name, arr in self.arrays.items():
-                        _write_array(conn, name, arr)
             finally:
                 conn.close()
+            _fsync(tmp)  # the data is on disk before the rename makes it the map
         log.info(
             "wrote route map %s (%d frames, %d descriptor sets)",
             path,
@@ -251,7 +382,7 @@ class RouteMap:
 
     @classmethod
     def load(cls, path: str | Path) -> RouteMap:
-        """Read a map written by :meth:`save`.
+        """Read a map written by :meth:`save` (a version-1 map is migrated in memory).
 
         Raises:
             DataError: missing/unreadable file, not a route map, or another schema version.
@@ -269,46 +400,52 @@ class RouteMap:
             except sqlite3.DatabaseError:
                 raise DataError(f"{p}: not a tubeloc route map (no readable meta table)") from None
             version = meta.get("schema_version")
-            if version != SCHEMA_VERSION:
+            if version not in READABLE_VERSIONS:
                 raise DataError(
                     f"{p}: route map schema version {version} is not supported by tubeloc "
                     f"{__version__} (expects {SCHEMA_VERSION}); rebuild it with 'tubeloc map build'"
                 )
-            rows = conn.execute(
-                "SELECT frame_index, name, timestamp, lat, lon, motion FROM frames ORDER BY row"
-            ).fetchall()
-            frames = FrameTable(
-                np.array([r[0] for r in rows], np.int64),
-                [r[1] for r in rows],
-                np.array([_nan(r[2]) for r in rows], np.float64),
-                np.array([_nan(r[3]) for r in rows], np.float64),
-                np.array([_nan(r[4]) for r in rows], np.float64),
-                [r[5] for r in rows],
-            )
             arrays = _read_all_arrays(conn)
-            dsets: dict[str, DescriptorSet] = {}
-            for key, name, config, metric, _dtype, _n, _dim, arr_name in conn.execute(
-                "SELECT key, name, config, metric, dtype, n, dim, array FROM descriptor_sets"
-            ):
-                dsets[key] = DescriptorSet(
-                    key,
-                    name,
-                    json.loads(config),
-                    metric,
-                    arrays.pop(arr_name),
-                    arrays.pop(arr_name + "/frame_index"),
-                )
-            keyframes = [
-                KeyFrame(int(i), int(fi), int(rr), json.loads(attrs))
-                for i, fi, rr, attrs in conn.execute(
-                    "SELECT id, frame_index, ref_row, attrs FROM keyframes ORDER BY id"
-                )
-            ]
+            if version == 1:  # migration: the whole file is experience 0
+                route = _read_route(conn, None, arrays, meta)
+                route.meta["migrated_from_schema"] = 1
+                route.meta["schema_version"] = SCHEMA_VERSION
+                return route
+            base_arrays = {n: a for n, a in arrays.items() if not n.startswith("experience/")}
+            route = _read_route(conn, 0, base_arrays, meta)
+            rows = conn.execute(
+                "SELECT id, name, conditions, meta, info FROM experiences ORDER BY id"
+            ).fetchall()
+            for exp_id, name, conditions, sub_meta, info in rows:
+                if exp_id == 0:
+                    route.meta["experience"] = {"name": name, "conditions": json.loads(conditions)}
+                    continue
+                prefix = f"experience/{exp_id}/"
+                sub_arrays = {
+                    n[len(prefix) + len("arrays/") :]: a
+                    for n, a in arrays.items()
+                    if n.startswith(prefix + "arrays/")
+                }
+                if prefix + "place" not in arrays:
+                    raise sqlite3.DatabaseError(f"experience {exp_id} has no 'place' array")
+                sub = _read_route(conn, int(exp_id), sub_arrays, json.loads(sub_meta))
+                try:
+                    exp = Experience(
+                        int(exp_id),
+                        str(name),
+                        json.loads(conditions),
+                        sub,
+                        arrays[prefix + "place"],
+                        json.loads(info),
+                    )
+                except ValueError as exc:
+                    raise sqlite3.DatabaseError(str(exc)) from None
+                route.experiences.append(exp)
         except sqlite3.DatabaseError as exc:
             raise DataError(f"{p}: corrupt route map ({exc})") from None
         finally:
             conn.close()
-        return cls(frames, dsets, keyframes, arrays, meta)
+        return route
 
     def summary(self) -> dict[str, Any]:
         """A JSON-friendly description (what ``tubeloc map info`` prints)."""
@@ -337,7 +474,132 @@ class RouteMap:
             "keyframes": len(self.keyframes),
             "arrays": len(self.arrays),
             "build_config": self.meta.get("build_config"),
+            **(
+                {"migrated_from_schema": self.meta["migrated_from_schema"]}
+                if "migrated_from_schema" in self.meta
+                else {}
+            ),
+            "experiences": self.experience_list(),
         }
+
+
+def _source_name(source: Any) -> str | None:
+    """A short name for a traversal from its source description (the folder or file name)."""
+    if isinstance(source, Mapping):
+        source = source.get("path") or source.get("name")
+    if not source:
+        return None
+    return Path(str(source)).name or str(source)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _write_route(conn: sqlite3.Connection, route: RouteMap, exp: int, prefix: str) -> None:
+    """The frames, descriptor sets, key frames and arrays of one experience's map."""
+    f = route.frames
+    conn.executemany(
+        "INSERT INTO frames VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+        [
+            (
+                exp,
+                i,
+                int(f.frame_index[i]),
+                f.name[i],
+                _num(f.timestamp[i]),
+                _num(f.lat[i]),
+                _num(f.lon[i]),
+                f.motion[i],
+            )
+            for i in range(len(f))
+        ],
+    )
+    for dset in route.descriptor_sets.values():
+        arr_name = f"descriptors/{dset.key}"
+        _write_array(conn, prefix + arr_name, dset.data)
+        _write_array(conn, prefix + arr_name + "/frame_index", dset.frame_index)
+        conn.execute(
+            "INSERT INTO descriptor_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                exp,
+                dset.key,
+                dset.name,
+                json.dumps(dset.config, sort_keys=True),
+                dset.metric,
+                dset.data.dtype.str,
+                dset.data.shape[0],
+                dset.data.shape[1],
+                arr_name,
+            ),
+        )
+    for kf in route.keyframes:
+        conn.execute(
+            "INSERT INTO keyframes VALUES (?, ?, ?, ?, ?)",
+            (exp, kf.id, kf.frame_index, kf.ref_row, json.dumps(kf.attrs)),
+        )
+    for name, arr in route.arrays.items():
+        if name.startswith("experience/"):
+            raise ValueError(f"array {name!r}: the prefix 'experience/' is reserved")
+        _write_array(conn, prefix + name, arr)
+
+
+def _read_route(
+    conn: sqlite3.Connection, exp: int | None, arrays: dict[str, np.ndarray], meta: dict[str, Any]
+) -> RouteMap:
+    """One experience's map from the tables (``exp=None``: a version-1 file, no column).
+
+    ``arrays`` are the experience's arrays (names without its prefix); its descriptor arrays are
+    taken out of it, the rest become the map's ``arrays``.
+    """
+    where, args = ("", ()) if exp is None else (" WHERE experience = ?", (exp,))
+    rows = conn.execute(
+        "SELECT frame_index, name, timestamp, lat, lon, motion FROM frames"
+        + where
+        + " ORDER BY row",
+        args,
+    ).fetchall()
+    try:
+        frames = FrameTable(
+            np.array([r[0] for r in rows], np.int64),
+            [r[1] for r in rows],
+            np.array([_nan(r[2]) for r in rows], np.float64),
+            np.array([_nan(r[3]) for r in rows], np.float64),
+            np.array([_nan(r[4]) for r in rows], np.float64),
+            [r[5] for r in rows],
+        )
+    except (ValueError, TypeError) as exc:
+        raise sqlite3.DatabaseError(f"frames table: {exc}") from None
+    dsets: dict[str, DescriptorSet] = {}
+    for key, name, config, metric, _dtype, _n, _dim, arr_name in conn.execute(
+        "SELECT key, name, config, metric, dtype, n, dim, array FROM descriptor_sets" + where,
+        args,
+    ):
+        for a in (arr_name, arr_name + "/frame_index"):
+            if a not in arrays:
+                raise sqlite3.DatabaseError(f"descriptor set {key!r}: array {a!r} is missing")
+        try:
+            dsets[key] = DescriptorSet(
+                key,
+                name,
+                json.loads(config),
+                metric,
+                arrays.pop(arr_name),
+                arrays.pop(arr_name + "/frame_index"),
+            )
+        except ValueError as exc:
+            raise sqlite3.DatabaseError(str(exc)) from None
+    keyframes = [
+        KeyFrame(int(i), int(fi), int(rr), json.loads(attrs))
+        for i, fi, rr, attrs in conn.execute(
+            "SELECT id, frame_index, ref_row, attrs FROM keyframes" + where + " ORDER BY id", args
+        )
+    ]
+    return RouteMap(frames, dsets, keyframes, arrays, meta)
 
 
 def _num(x: float) -> float | None:
@@ -352,16 +614,21 @@ def _create_schema(conn: sqlite3.Connection) -> None:
     conn.executescript(
         """
         CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-        CREATE TABLE frames (row INTEGER PRIMARY KEY, frame_index INTEGER NOT NULL,
-                             name TEXT NOT NULL, timestamp REAL, lat REAL, lon REAL,
-                             motion TEXT NOT NULL);
-        CREATE TABLE descriptor_sets (key TEXT PRIMARY KEY, name TEXT NOT NULL,
-                             config TEXT NOT NULL, metric TEXT NOT NULL, dtype TEXT NOT NULL,
-                             n INTEGER NOT NULL, dim INTEGER NOT NULL, array TEXT NOT NULL);
+        CREATE TABLE frames (experience INTEGER NOT NULL, row INTEGER NOT NULL,
+                             frame_index INTEGER NOT NULL, name TEXT NOT NULL, timestamp REAL,
+                             lat REAL, lon REAL, motion TEXT NOT NULL,
+                             PRIMARY KEY (experience, row));
+        CREATE TABLE descriptor_sets (experience INTEGER NOT NULL, key TEXT NOT NULL,
+                             name TEXT NOT NULL, config TEXT NOT NULL, metric TEXT NOT NULL,
+                             dtype TEXT NOT NULL, n INTEGER NOT NULL, dim INTEGER NOT NULL,
+                             array TEXT NOT NULL, PRIMARY KEY (experience, key));
         CREATE TABLE arrays (name TEXT NOT NULL, chunk INTEGER NOT NULL, dtype TEXT NOT NULL,
                              shape TEXT NOT NULL, data BLOB NOT NULL, PRIMARY KEY (name, chunk));
-        CREATE TABLE keyframes (id INTEGER PRIMARY KEY, frame_index INTEGER NOT NULL,
-                             ref_row INTEGER NOT NULL, attrs TEXT NOT NULL);
+        CREATE TABLE keyframes (experience INTEGER NOT NULL, id INTEGER NOT NULL,
+                             frame_index INTEGER NOT NULL, ref_row INTEGER NOT NULL,
+                             attrs TEXT NOT NULL, PRIMARY KEY (experience, id));
+        CREATE TABLE experiences (id INTEGER PRIMARY KEY, name TEXT NOT NULL,
+                             conditions TEXT NOT NULL, meta TEXT NOT NULL, info TEXT NOT NULL);
         """
     )
 

@@ -1,0 +1,329 @@
+"""Matching against a map of several experiences (issue 14, life-long maps).
+
+Design: one track per experience. :func:`bind` resets a matcher on a route map; when the map holds
+one experience it *is* that matcher (nothing changes, answers bit-identical). With several, it
+returns an :class:`ExperienceMatcher`: one copy of the matcher per experience, each reset on that
+experience's own map (built by the same builder, so FMPR has its motion model and key frames per
+experience, tubing its tube, SeqSLAM its sequence), all fed the same query frames. Per query the
+answer is the one of highest score among the experiences that answered a place (ties: the lower
+experience id), translated from the experience's frame index into the map's place index; its
+candidates come first, then the other experiences' (places, each once) up to the longest list.
+The answer names its experience (``Match.extra["experience"]``).
+
+Why per-experience tracks and not one pooled reference set: the sequence matchers (seqslam,
+tubing, fmpr) need a reference set that is one traversal in order (a pooled set has no
+consistent slope), and FMPR's model (motion, key frames) is learned per traversal. The scores
+compared across tracks are each matcher's own confidence: a probability for fmpr's belief, a
+uniqueness ratio for nn, a normalised sequence score for seqslam (measured in docs/results.md
+§10: best score over experiences beat each single-experience map on GardensPoint).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tubeloc.match.base import Match
+from tubeloc.route.routemap import RouteMap
+
+__all__ = [
+    "ExperienceMatcher",
+    "add_traversal",
+    "bind",
+    "experience_maps",
+    "localize_for_alignment",
+    "places_from_answers",
+]
+
+
+def experience_maps(route: RouteMap) -> list[tuple[int, RouteMap, np.ndarray | None]]:
+    """``(id, map, place lookup)`` per experience; experience 0's lookup is ``None``
+    (its frame indices are the places)."""
+    out: list[tuple[int, RouteMap, np.ndarray | None]] = [(0, route, None)]
+    out.extend((e.id, e.route, e.place_lookup()) for e in route.experiences)
+    return out
+
+
+def bind(matcher: Any, route: RouteMap) -> Any:
+    """``matcher`` reset on ``route``: itself for a one-experience map, else an
+    :class:`ExperienceMatcher` over copies of it (``matcher`` must not have been stepped)."""
+    if route.n_experiences == 1:
+        matcher.reset(route)
+        return matcher
+    wrapped = ExperienceMatcher(matcher, route)
+    wrapped.reset(route)
+    return wrapped
+
+
+class ExperienceMatcher:
+    """One track per experience of a map; answers in the map's place index (module docstring).
+
+    Behaves as a matcher (``reset / step / step_described / flush``, ``name``, ``config``,
+    ``descriptors``, ``lookahead``, ``timing``); other attributes come from experience 0's copy.
+    """
+
+    def __init__(self, matcher: Any, route: RouteMap) -> None:
+        self._proto = matcher
+        self._route = route
+        self._subs: list[tuple[int, Any, np.ndarray | None]] = []
+        self.timing: dict[str, float] = {}
+
+    # the protocol's attributes
+    @property
+    def name(self) -> str:
+        return str(self._proto.name)
+
+    @property
+    def config(self) -> Any:
+        return self._proto.config
+
+    @property
+    def descriptors(self) -> list[Any]:
+        return list(self._proto.descriptors)
+
+    @property
+    def lookahead(self) -> int:
+        return int(getattr(self._proto, "lookahead", 0))
+
+    @property
+    def uses_frame(self) -> bool:
+        return bool(getattr(self._proto, "uses_frame", False))
+
+    def __getattr__(self, item: str) -> Any:
+        if item.startswith("_"):
+            raise AttributeError(item)
+        subs = self.__dict__.get("_subs")
+        return getattr(subs[0][1] if subs else self._proto, item)
+
+    def reset(self, route_map: RouteMap) -> None:
+        self._route = route_map
+        shared = {id(d): d for d in self._proto.descriptors}  # descriptors are stateless: share
+        for d in getattr(self._proto, "all_descriptors", ()):
+            shared[id(d)] = d
+        self._subs = []
+        for exp_id, sub_map, lut in experience_maps(route_map):
+            m = copy.deepcopy(self._proto, dict(shared))
+            m.reset(sub_map)
+            self._subs.append((exp_id, m, lut))
+
+    def _combine_timing(self) -> None:
+        total: dict[str, float] = {}
+        for _, m, _lut in self._subs:
+            for k, v in getattr(m, "timing", {}).items():
+                total[k] = total.get(k, 0.0) + float(v)
+        self.timing = total
+
+    def step(self, frame: np.ndarray) -> Match:
+        out = self._combine([m.step(frame) for _, m, _ in self._subs])
+        self._combine_timing()
+        return out
+
+    def step_described(self, query: np.ndarray, frame: np.ndarray | None = None) -> Match:
+        out = self._combine([m.step_described(query, frame) for _, m, _ in self._subs])
+        self._combine_timing()
+        return out
+
+    def flush(self) -> list[Match]:
+        per: dict[int, list[Match | None]] = {}
+        for i, (_, m, _lut) in enumerate(self._subs):
+            for a in m.flush():
+                per.setdefault(a.query_index, [None] * len(self._subs))[i] = a
+        out = []
+        for q in sorted(per):
+            answers = per[q]
+            filled = [a if a is not None else Match(-1, math.nan, "none", q) for a in answers]
+            out.append(self._combine(filled))
+        return out
+
+    # ---- the combination -------------------------------------------------------------------
+    def _place(self, lut: np.ndarray | None, ref: int) -> int:
+        if ref < 0:
+            return -1
+        if lut is None:
+            return int(ref)
+        return int(lut[ref]) if ref < lut.size else -1
+
+    def _places(self, lut: np.ndarray | None, cands: np.ndarray | None) -> np.ndarray:
+        if cands is None:
+            return np.zeros(0, np.int64)
+        c = np.asarray(cands, np.int64)
+        if lut is None:
+            return c
+        ok = (c >= 0) & (c < lut.size)
+        out = np.full(c.shape, -1, np.int64)
+        out[ok] = lut[c[ok]]
+        return out[out >= 0]
+
+    def _combine(self, answers: list[Match]) -> Match:
+        best = -1
+        best_score = -math.inf
+        for i, (a, (_, _, lut)) in enumerate(zip(answers, self._subs, strict=True)):
+            if a.state == "pending":
+                return Match(-1, math.nan, "pending", a.query_index)
+            score = float(a.score)
+            if self._place(lut, a.ref_index) < 0 or not score > best_score:
+                continue
+            best, best_score = i, score
+        first = answers[0]
+        k = max((len(a.candidates) for a in answers if a.candidates is not None), default=0)
+        if best < 0:  # no experience answered a place: experience 0's state
+            return Match(
+                -1, math.nan, first.state, first.query_index, None, math.nan,
+                _with_experience(first.extra, self._subs[0][0]),
+            )  # fmt: skip
+        win = answers[best]
+        exp_id, _, lut = self._subs[best]
+        cands = None
+        if k:
+            order = [best] + [i for i in range(len(answers)) if i != best]
+            merged = [self._places(self._subs[i][2], answers[i].candidates) for i in order]
+            flat = np.concatenate(merged) if merged else np.zeros(0, np.int64)
+            _, first_at = np.unique(flat, return_index=True)
+            cands = flat[np.sort(first_at)][:k]
+        return Match(
+            self._place(lut, win.ref_index),
+            win.score,
+            win.state,
+            win.query_index,
+            cands,
+            win.distance,
+            _with_experience(win.extra, exp_id),
+        )
+
+
+def _with_experience(extra: Mapping[str, float] | None, exp_id: int) -> dict[str, float]:
+    return {**dict(extra or {}), "experience": float(exp_id)}
+
+
+# ---- aligning a traversal without ground truth -------------------------------------------------
+
+
+def places_from_answers(
+    route: RouteMap,
+    sub: RouteMap,
+    answers: Mapping[int, tuple[int, float]],
+    min_confidence: float,
+    new_places: bool,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Places of ``sub``'s frames from a localization of its traversal against ``route``.
+
+    ``answers``: original frame index → (place, score). A frame answered a place with score at
+    least ``min_confidence`` gets that place; the others get no place (``-1``), or, with
+    ``new_places``, a new place each (indices from :meth:`RouteMap.next_place` on, in frame
+    order). Returns the places and counts (``aligned``, ``unaligned``, ``new_places``).
+    """
+    fi = sub.frames.frame_index
+    place = np.full(fi.size, -1, np.int64)
+    for row, f in enumerate(fi.tolist()):
+        ref, score = answers.get(int(f), (-1, math.nan))
+        if ref >= 0 and float(score) >= min_confidence:
+            place[row] = ref
+    low = np.flatnonzero(place < 0)
+    n_new = 0
+    if new_places and low.size:
+        place[low] = route.next_place() + np.arange(low.size)
+        n_new = int(low.size)
+    stats = {
+        "aligned": int(fi.size - low.size),
+        "unaligned": 0 if new_places else int(low.size),
+        "new_places": n_new,
+    }
+    return place, stats
+
+
+def localize_for_alignment(
+    matcher: Any, route: RouteMap, frames: Any
+) -> dict[int, tuple[int, float]]:
+    """Localize the frames of ``frames`` (a :class:`FrameSource`) against ``route`` with every
+    experience (:func:`bind`); original frame index → (place, score)."""
+    bound = bind(matcher, route)
+    seen: list[int] = []
+    out: dict[int, tuple[int, float]] = {}
+    for frame in frames:
+        seen.append(int(frame.index))
+        m = bound.step(frame.image)
+        if m.state != "pending":
+            out[seen[m.query_index]] = (int(m.ref_index), float(m.score))
+    for m in bound.flush():
+        out[seen[m.query_index]] = (int(m.ref_index), float(m.score))
+    return out
+
+
+# ---- appending a traversal as an experience ------------------------------------------------
+
+
+def add_traversal(
+    route: Any,
+    source: Any,
+    *,
+    gt: str | None = None,
+    gt_kind: str = "auto",
+    align_method: str | None = None,
+    min_confidence: float | None = None,
+    new_places: bool = False,
+    name: str | None = None,
+    conditions: dict[str, Any] | None = None,
+    overrides: dict[str, Any] | None = None,
+    answers: dict[int, tuple[int, float]] | None = None,
+    on_frame: Any = None,
+) -> tuple[Any, dict[str, Any]]:
+    """Build ``source`` like ``route`` and append it as an experience (in memory).
+
+    The places come from ``gt`` (``synchronized`` or a file), else from ``answers`` (a
+    localization already run: frame index → (place, score), what ``localize --update-map``
+    has), else from localizing ``source`` with ``align_method``. Returns the experience and a
+    JSON-friendly summary.
+    """
+    from tubeloc.errors import ConfigError
+    from tubeloc.io.groundtruth import read_ground_truth
+    from tubeloc.match import create_matcher, default_min_confidence
+    from tubeloc.route.build import build_like, places_from_ground_truth, places_synchronized
+
+    if gt is not None and new_places:
+        raise ConfigError("--new-places applies to a traversal aligned by localizing (no --gt)")
+    sub = build_like(route, source, on_frame=on_frame)
+    info: dict[str, Any] = {"source": source.describe()}
+    stats: dict[str, Any]
+    if gt == "synchronized":
+        place = places_synchronized(route, sub)
+        info["alignment"] = "synchronized"
+    elif gt is not None:
+        n_ref = int(route.frames.frame_index.max()) + 1
+        truth = read_ground_truth(gt, len(source), n_ref, gt_kind)
+        place = places_from_ground_truth(route, sub, truth)
+        info["alignment"] = f"gt:{gt}"
+    else:
+        if answers is None:
+            method = align_method or ("fmpr" if route.meta.get("builder") == "fmpr" else "tubing")
+            matcher = create_matcher(method, overrides or {})
+            floor = default_min_confidence(matcher.config)
+            answers = localize_for_alignment(matcher, route, source)
+            info["alignment"] = f"localized:{method}"
+        else:
+            floor = 0.0
+            method = align_method or "localize"
+            info["alignment"] = f"localized:{method}"
+        if min_confidence is not None:
+            floor = float(min_confidence)
+        place, stats = places_from_answers(route, sub, answers, floor, new_places)
+        info.update(stats, min_confidence=floor)
+    if not (place >= 0).any():
+        from tubeloc.errors import DataError
+
+        raise DataError(f"{source.name}: no frame of the traversal was placed on the map")
+    exp = route.add_experience(
+        sub, place, name or Path(str(source.name)).name or "traversal", conditions, info
+    )
+    summary = {
+        "experience": exp.id,
+        "name": exp.name,
+        "frames": sub.n_frames,
+        "placed": int((place >= 0).sum()),
+        **{k: v for k, v in info.items() if k != "source"},
+    }
+    return exp, summary
