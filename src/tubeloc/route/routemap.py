@@ -57,6 +57,9 @@ log = logging.getLogger(__name__)
 SCHEMA_VERSION = 2
 READABLE_VERSIONS = (1, 2)  # 1 is migrated on open
 CHUNK_BYTES = 64 << 20
+# Bounds on what reading one field of a map file may allocate (a map may come from elsewhere).
+MAX_ARRAY_BYTES = 64 << 30  # one stored array (a 10^6-frame map's descriptors are ~1-4 GB)
+MAX_TEXT_BYTES = 64 << 20  # one JSON text field
 MOTION_TYPES = ("normal", "stop", "dead_slow", "tunnel", "unknown")
 
 
@@ -337,6 +340,7 @@ class RouteMap:
         )
         meta["schema_version"] = SCHEMA_VERSION
         meta["package_version"] = __version__
+        meta["n_frames"] = self.n_frames  # a cut frames table is told from a short map
         with atomic_path(path, overwrite) as tmp:
             tmp.unlink()  # sqlite creates it
             conn = sqlite3.connect(tmp)
@@ -365,7 +369,7 @@ class RouteMap:
                                 exp.id,
                                 exp.name,
                                 json.dumps(exp.conditions),
-                                json.dumps(exp.route.meta),
+                                json.dumps({**exp.route.meta, "n_frames": exp.route.n_frames}),
                                 json.dumps(exp.info),
                             ),
                         )
@@ -396,9 +400,12 @@ class RouteMap:
             raise DataError(f"{p}: cannot open route map ({exc})") from None
         try:
             try:
-                meta = {k: json.loads(v) for k, v in conn.execute("SELECT key, value FROM meta")}
+                conn.execute("PRAGMA query_only = ON")
+                _refuse_code(conn, p)
+                meta_rows = conn.execute("SELECT key, value FROM meta").fetchall()
             except sqlite3.DatabaseError:
                 raise DataError(f"{p}: not a tubeloc route map (no readable meta table)") from None
+            meta = {str(k): _json(v, f"meta {k!r}") for k, v in meta_rows}
             version = meta.get("schema_version")
             if version not in READABLE_VERSIONS:
                 raise DataError(
@@ -418,7 +425,10 @@ class RouteMap:
             ).fetchall()
             for exp_id, name, conditions, sub_meta, info in rows:
                 if exp_id == 0:
-                    route.meta["experience"] = {"name": name, "conditions": json.loads(conditions)}
+                    route.meta["experience"] = {
+                        "name": str(name),
+                        "conditions": _json(conditions, "experiences.conditions of 0"),
+                    }
                     continue
                 prefix = f"experience/{exp_id}/"
                 sub_arrays = {
@@ -428,15 +438,16 @@ class RouteMap:
                 }
                 if prefix + "place" not in arrays:
                     raise sqlite3.DatabaseError(f"experience {exp_id} has no 'place' array")
-                sub = _read_route(conn, int(exp_id), sub_arrays, json.loads(sub_meta))
+                sub_meta = _json(sub_meta, f"experiences.meta of {exp_id}")
+                sub = _read_route(conn, int(exp_id), sub_arrays, sub_meta)
                 try:
                     exp = Experience(
                         int(exp_id),
                         str(name),
-                        json.loads(conditions),
+                        _json(conditions, f"experiences.conditions of {exp_id}"),
                         sub,
                         arrays[prefix + "place"],
-                        json.loads(info),
+                        _json(info, f"experiences.info of {exp_id}"),
                     )
                 except ValueError as exc:
                     raise sqlite3.DatabaseError(str(exc)) from None
@@ -563,6 +574,15 @@ def _read_route(
         + " ORDER BY row",
         args,
     ).fetchall()
+    n_declared = meta.get("n_frames")
+    if exp is not None and n_declared is None:
+        raise sqlite3.DatabaseError("meta 'n_frames' is missing")
+    if not rows:
+        raise sqlite3.DatabaseError("the frames table is empty")
+    if n_declared is not None and n_declared != len(rows):
+        raise sqlite3.DatabaseError(
+            f"the frames table has {len(rows)} rows, the map was saved with {n_declared} (cut?)"
+        )
     try:
         frames = FrameTable(
             np.array([r[0] for r in rows], np.int64),
@@ -575,7 +595,7 @@ def _read_route(
     except (ValueError, TypeError) as exc:
         raise sqlite3.DatabaseError(f"frames table: {exc}") from None
     dsets: dict[str, DescriptorSet] = {}
-    for key, name, config, metric, _dtype, _n, _dim, arr_name in conn.execute(
+    for key, name, config, metric, dtype, n, dim, arr_name in conn.execute(
         "SELECT key, name, config, metric, dtype, n, dim, array FROM descriptor_sets" + where,
         args,
     ):
@@ -586,15 +606,25 @@ def _read_route(
             dsets[key] = DescriptorSet(
                 key,
                 name,
-                json.loads(config),
+                _json(config, f"descriptor_sets.config of {key!r}"),
                 metric,
                 arrays.pop(arr_name),
                 arrays.pop(arr_name + "/frame_index"),
             )
         except ValueError as exc:
             raise sqlite3.DatabaseError(str(exc)) from None
+        data = dsets[key].data
+        if str(dtype) != data.dtype.str or (n, dim) != data.shape:
+            raise sqlite3.DatabaseError(
+                f"descriptor_sets.dtype/n/dim of {key!r} ({dtype!r}, {n}, {dim}) do not match "
+                f"its array ({data.dtype.str!r}, {data.shape[0]}, {data.shape[1]})"
+            )
+        if not np.isin(dsets[key].frame_index, frames.frame_index).all():
+            raise sqlite3.DatabaseError(
+                f"descriptor set {key!r} describes frames the frames table lacks (cut?)"
+            )
     keyframes = [
-        KeyFrame(int(i), int(fi), int(rr), json.loads(attrs))
+        KeyFrame(int(i), int(fi), int(rr), _json(attrs, f"keyframes.attrs of {i}"))
         for i, fi, rr, attrs in conn.execute(
             "SELECT id, frame_index, ref_row, attrs FROM keyframes" + where + " ORDER BY id", args
         )
@@ -661,14 +691,71 @@ def _plain_dtype(name: str, text: Any) -> np.dtype:
     return dtype
 
 
+def _refuse_code(conn: sqlite3.Connection, path: Path) -> None:
+    """A map is plain tables: a view or trigger (SQL that runs when read) is refused."""
+    rows = conn.execute(
+        "SELECT type, name FROM sqlite_master WHERE type IN ('view', 'trigger')"
+    ).fetchall()
+    if rows:
+        raise DataError(
+            f"{path}: holds a {rows[0][0]} {rows[0][1]!r}; a tubeloc route map has plain "
+            f"tables only (refused: SQL in a map file could run when it is read)"
+        )
+
+
+def _json(text: Any, field: str) -> Any:
+    """A JSON column's value; a corrupt-map error naming the field."""
+    if not isinstance(text, str):
+        raise sqlite3.DatabaseError(f"{field}: expected JSON text, got {type(text).__name__}")
+    if len(text) > MAX_TEXT_BYTES:
+        raise sqlite3.DatabaseError(f"{field}: {len(text)} characters (limit {MAX_TEXT_BYTES})")
+    try:
+        return json.loads(text)
+    except ValueError as exc:
+        raise sqlite3.DatabaseError(f"{field}: not valid JSON ({exc})") from None
+
+
+def _shape(name: str, text: Any) -> list[int]:
+    shape = _json(text, f"arrays.shape of {name!r}")
+    if not isinstance(shape, list) or not all(
+        isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 1 << 48 for v in shape
+    ):
+        raise sqlite3.DatabaseError(f"array {name!r}: shape {text!r} is not a list of sizes")
+    return shape
+
+
+def _check_array_sizes(conn: sqlite3.Connection) -> None:
+    """Before any blob is read: every array's chunks are 0..k-1 blobs whose bytes add up to its
+    declared dtype x shape, and no array declares more than :data:`MAX_ARRAY_BYTES`."""
+    for name, n, first, last, total, kinds, dtype, shape, n_meta in conn.execute(
+        "SELECT name, count(*), min(chunk), max(chunk), sum(length(data)), "
+        "sum(typeof(data) != 'blob'), min(dtype), min(shape), count(DISTINCT dtype || shape) "
+        "FROM arrays GROUP BY name"
+    ):
+        if kinds or first != 0 or last != n - 1 or n_meta != 1:
+            raise sqlite3.DatabaseError(f"array {name!r}: inconsistent chunks")
+        dt = _plain_dtype(name, dtype)
+        size = int(np.prod(_shape(name, shape), dtype=object)) * dt.itemsize
+        if size > MAX_ARRAY_BYTES:
+            raise sqlite3.DatabaseError(
+                f"array {name!r} declares {size} bytes (limit {MAX_ARRAY_BYTES}; "
+                f"tubeloc.route.routemap.MAX_ARRAY_BYTES)"
+            )
+        if size != int(total or 0):
+            raise sqlite3.DatabaseError(
+                f"array {name!r} stores {int(total or 0)} bytes, its dtype and shape say {size}"
+            )
+
+
 def _read_all_arrays(conn: sqlite3.Connection) -> dict[str, np.ndarray]:
+    _check_array_sizes(conn)
     parts: dict[str, list[bytes]] = {}
     info: dict[str, tuple[str, list[int]]] = {}
     for name, _chunk, dtype, shape, data in conn.execute(
         "SELECT name, chunk, dtype, shape, data FROM arrays ORDER BY name, chunk"
     ):
         parts.setdefault(name, []).append(data)
-        info[name] = (dtype, json.loads(shape))
+        info[name] = (dtype, _shape(name, shape))
     out = {}
     for name, chunks in parts.items():
         dtype, shape = info[name]

@@ -1,0 +1,183 @@
+"""Issue 14 acceptance: maps of two experiences against maps of one, every method.
+
+* GardensPoint: night_right localized against day_left, day_right, day_left + day_right (the
+  second experience placed by ``--gt synchronized``) and day_left + day_right self-aligned (placed
+  by localizing it against the day_left map: fmpr on the FMPR map, tubing on the plain map; frames
+  below the aligning matcher's floor get no place).
+* Synthetic (preset ``small``): night_stops against the day reference, and against the day
+  reference + the dusk_stops rendering of the same route (placed by its ground-truth file).
+
+Every method of ``tubeloc.match.MATCHERS`` runs on the map of its builder; the metrics are the
+eval harness's (precision at full recall and Recall@1, tolerance ±2). Usage::
+
+    PYTHONPATH=src python benchmarks/experiences.py [--data-root ../shared/data]
+        [--cache benchmarks/.cache] [--skip-synthetic] [--out out/experiences.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from _common import REPO, git_hash, machine
+
+
+def _maps_of(source: Any, matchers: dict[str, Any]) -> dict[str, Any]:
+    """One map per builder ({builder: RouteMap}) of ``source``."""
+    from tubeloc.route.builders import build_maps, builder_of
+
+    built = build_maps(source, matchers)
+    return {builder_of(m): built[n] for n, m in matchers.items()}
+
+
+def _combined(base: Any, sub: Any, place: Any, name: str, info: dict[str, Any]) -> Any:
+    from tubeloc.route.routemap import RouteMap
+
+    multi = RouteMap(
+        base.frames, dict(base.descriptor_sets), list(base.keyframes), dict(base.arrays),
+        dict(base.meta),
+    )  # fmt: skip
+    multi.add_experience(sub, place, name, info=info)
+    return multi
+
+
+def _self_aligned(base: Any, sub: Any, source: Any, builder: str) -> tuple[Any, dict[str, Any]]:
+    from tubeloc.match import create_matcher, default_min_confidence
+    from tubeloc.match.experiences import localize_for_alignment, places_from_answers
+
+    method = "fmpr" if builder == "fmpr" else "tubing"
+    matcher = create_matcher(method)
+    answers = localize_for_alignment(matcher, base, source)
+    place, stats = places_from_answers(
+        base, sub, answers, default_min_confidence(matcher.config), False
+    )
+    # how right the alignment is (GardensPoint is synchronized: place i is frame i)
+    fi = sub.frames.frame_index
+    ok = place >= 0
+    stats["correct_within_2"] = float((abs(place[ok] - fi[ok]) <= 2).mean()) if ok.any() else 0.0
+    stats["method"] = method
+    return place, stats
+
+
+def _evaluate(reference: Any, query: Any, gt: Any, route: Any, methods: list[str]) -> dict:
+    from tubeloc.eval.run import evaluate
+
+    run = evaluate(reference, query, gt, methods, route_map=route, init_starts=0, plots=False)
+    out = {}
+    for name, m in run.metrics["methods"].items():
+        out[name] = {
+            "p_at_r1_2": m["precision_at_full_recall"]["2"],
+            "r1_2": m["recall_at_k"]["1"],
+            "auc_2": m["auc"]["2"],
+            "ms": m["ms_per_frame"]["median"],
+        }
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data-root", type=Path, default=REPO.parent / "shared" / "data")
+    ap.add_argument("--cache", type=Path, default=REPO / "benchmarks" / ".cache")
+    ap.add_argument("--skip-synthetic", action="store_true")
+    ap.add_argument("--skip-gardens", action="store_true")
+    ap.add_argument("--out", type=Path, default=REPO / "out" / "experiences.json")
+    args = ap.parse_args()
+    sys.path.insert(0, str(REPO / "src"))
+    from tubeloc.io.frames import open_source
+    from tubeloc.io.groundtruth import read_ground_truth, synchronized
+    from tubeloc.match import MATCHERS, create_matcher
+    from tubeloc.route.build import places_from_ground_truth, places_synchronized
+    from tubeloc.route.builders import builder_of
+
+    names = sorted(MATCHERS.names())
+    matchers = {n: create_matcher(n) for n in names}
+    by_builder: dict[str, list[str]] = {}
+    for n, m in matchers.items():
+        by_builder.setdefault(builder_of(m), []).append(n)
+    results: dict[str, Any] = {
+        "machine": machine(),
+        "commit": git_hash(),
+        "date": time.strftime("%Y-%m-%d", time.gmtime()),
+    }
+    t_start = time.time()
+
+    def run_cases(cases: dict[str, dict[str, Any]], query: Any, gt: Any) -> dict[str, Any]:
+        table: dict[str, Any] = {}
+        for label, case in cases.items():
+            table[label] = {"info": case.get("info", {})}
+            for builder, methods in by_builder.items():
+                table[label].update(
+                    _evaluate(case["reference"], query, gt, case["maps"][builder], methods)
+                )
+            print(label, json.dumps(table[label]), flush=True)
+        return table
+
+    if not args.skip_gardens:
+        gp = args.data_root / "vpr" / "gardens_point"
+        left, right = open_source(gp / "day_left"), open_source(gp / "day_right")
+        night = open_source(gp / "night_right")
+        gt = synchronized(len(night), len(left))
+        m_left, m_right = _maps_of(left, matchers), _maps_of(right, matchers)
+        sync = {b: places_synchronized(m_left[b], m_right[b]) for b in m_left}
+        aligned = {b: _self_aligned(m_left[b], m_right[b], right, b) for b in m_left}
+        cases = {
+            "day_left": {"reference": left, "maps": m_left},
+            "day_right": {"reference": right, "maps": m_right},
+            "day_left + day_right (--gt synchronized)": {
+                "reference": left,
+                "maps": {
+                    b: _combined(m_left[b], m_right[b], sync[b], "day_right", {}) for b in m_left
+                },
+            },
+            "day_left + day_right (self-aligned)": {
+                "reference": left,
+                "maps": {
+                    b: _combined(m_left[b], m_right[b], aligned[b][0], "day_right", aligned[b][1])
+                    for b in m_left
+                },
+                "info": {b: aligned[b][1] for b in m_left},
+            },
+        }
+        results["gardens_point_night_right"] = run_cases(cases, night, gt)
+    if not args.skip_synthetic:
+        from tubeloc.io.dataset import load_manifest
+        from tubeloc.synth.route import preset, write_dataset
+
+        folder = args.cache / "synth_small"
+        if not (folder / "manifest.toml").is_file():
+            write_dataset(preset("small"), folder, seed=0)
+        ds = load_manifest(folder / "manifest.toml")
+        ref, dusk, night = ds.open("reference"), ds.open("dusk_stops"), ds.open("night_stops")
+        gt = ds.ground_truth(ds.pair("reference", "night_stops"), ref, night)
+        dusk_gt = read_ground_truth(folder / "gt" / "dusk_stops.csv", len(dusk), len(ref))
+        m_ref, m_dusk = _maps_of(ref, matchers), _maps_of(dusk, matchers)
+        cases = {
+            "day": {"reference": ref, "maps": m_ref},
+            "day + dusk (gt file)": {
+                "reference": ref,
+                "maps": {
+                    b: _combined(
+                        m_ref[b],
+                        m_dusk[b],
+                        places_from_ground_truth(m_ref[b], m_dusk[b], dusk_gt),
+                        "dusk_stops",
+                        {},
+                    )
+                    for b in m_ref
+                },
+            },
+        }
+        results["synthetic_small_night_stops"] = run_cases(cases, night, gt)
+    results["seconds"] = round(time.time() - t_start, 1)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
