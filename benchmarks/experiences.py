@@ -26,12 +26,20 @@ from typing import Any
 from _common import REPO, git_hash, machine
 
 
-def _maps_of(source: Any, matchers: dict[str, Any]) -> dict[str, Any]:
-    """One map per builder ({builder: RouteMap}) of ``source``."""
+def _maps_of(source: Any, matchers: dict[str, Any], cache: Path, tag: str) -> dict[str, Any]:
+    """One map per builder ({builder: RouteMap}) of ``source`` (kept in ``cache``)."""
     from tubeloc.route.builders import build_maps, builder_of
+    from tubeloc.route.routemap import RouteMap
 
+    kinds = sorted({builder_of(m) for m in matchers.values()})
+    files = {k: cache / f"{tag}_{k}.tlmap" for k in kinds}
+    if all(f.is_file() for f in files.values()):
+        return {k: RouteMap.load(f) for k, f in files.items()}
     built = build_maps(source, matchers)
-    return {builder_of(m): built[n] for n, m in matchers.items()}
+    out = {builder_of(m): built[n] for n, m in matchers.items()}
+    for k, route in out.items():
+        route.save(files[k], overwrite=True)
+    return out
 
 
 def _combined(base: Any, sub: Any, place: Any, name: str, info: dict[str, Any]) -> Any:
@@ -63,10 +71,15 @@ def _self_aligned(base: Any, sub: Any, source: Any, builder: str) -> tuple[Any, 
     return place, stats
 
 
-def _evaluate(reference: Any, query: Any, gt: Any, route: Any, methods: list[str]) -> dict:
+def _evaluate(
+    reference: Any, query: Any, gt: Any, route: Any, methods: list[str], select: str
+) -> dict:
     from tubeloc.eval.run import evaluate
 
-    run = evaluate(reference, query, gt, methods, route_map=route, init_starts=0, plots=False)
+    ov = {"experiences": {"select": select}}
+    run = evaluate(
+        reference, query, gt, methods, overrides=ov, route_map=route, init_starts=0, plots=False
+    )
     out = {}
     for name, m in run.metrics["methods"].items():
         out[name] = {
@@ -85,6 +98,7 @@ def main() -> int:
     ap.add_argument("--skip-synthetic", action="store_true")
     ap.add_argument("--skip-gardens", action="store_true")
     ap.add_argument("--out", type=Path, default=REPO / "out" / "experiences.json")
+    ap.add_argument("--select", default="recent,frame", help="experiences.select modes to run")
     args = ap.parse_args()
     sys.path.insert(0, str(REPO / "src"))
     from tubeloc.io.frames import open_source
@@ -108,12 +122,18 @@ def main() -> int:
     def run_cases(cases: dict[str, dict[str, Any]], query: Any, gt: Any) -> dict[str, Any]:
         table: dict[str, Any] = {}
         for label, case in cases.items():
-            table[label] = {"info": case.get("info", {})}
-            for builder, methods in by_builder.items():
-                table[label].update(
-                    _evaluate(case["reference"], query, gt, case["maps"][builder], methods)
-                )
-            print(label, json.dumps(table[label]), flush=True)
+            multi = case["maps"]["descriptors"].n_experiences > 1
+            for select in args.select.split(",") if multi else ["-"]:
+                row = f"{label} [{select}]" if multi else label
+                table[row] = {"info": case.get("info", {})}
+                for builder, methods in by_builder.items():
+                    table[row].update(
+                        _evaluate(
+                            case["reference"], query, gt, case["maps"][builder], methods,
+                            "recent" if select == "-" else select,
+                        )
+                    )  # fmt: skip
+                print(row, json.dumps(table[row]), flush=True)
         return table
 
     if not args.skip_gardens:
@@ -121,7 +141,10 @@ def main() -> int:
         left, right = open_source(gp / "day_left"), open_source(gp / "day_right")
         night = open_source(gp / "night_right")
         gt = synchronized(len(night), len(left))
-        m_left, m_right = _maps_of(left, matchers), _maps_of(right, matchers)
+        cache = args.cache / "experiences"
+        cache.mkdir(parents=True, exist_ok=True)
+        m_left = _maps_of(left, matchers, cache, "gp_day_left")
+        m_right = _maps_of(right, matchers, cache, "gp_day_right")
         sync = {b: places_synchronized(m_left[b], m_right[b]) for b in m_left}
         aligned = {b: _self_aligned(m_left[b], m_right[b], right, b) for b in m_left}
         cases = {
@@ -154,7 +177,10 @@ def main() -> int:
         ref, dusk, night = ds.open("reference"), ds.open("dusk_stops"), ds.open("night_stops")
         gt = ds.ground_truth(ds.pair("reference", "night_stops"), ref, night)
         dusk_gt = read_ground_truth(folder / "gt" / "dusk_stops.csv", len(dusk), len(ref))
-        m_ref, m_dusk = _maps_of(ref, matchers), _maps_of(dusk, matchers)
+        cache = args.cache / "experiences"
+        cache.mkdir(parents=True, exist_ok=True)
+        m_ref = _maps_of(ref, matchers, cache, "small_reference")
+        m_dusk = _maps_of(dusk, matchers, cache, "small_dusk_stops")
         cases = {
             "day": {"reference": ref, "maps": m_ref},
             "day + dusk (gt file)": {

@@ -20,7 +20,7 @@ from tubeloc.cli import main
 from tubeloc.errors import ConfigError, DataError
 from tubeloc.io.frames import open_source
 from tubeloc.match import MATCHERS, create_matcher, match_all
-from tubeloc.match.experiences import ExperienceMatcher, bind
+from tubeloc.match.experiences import ExperienceConfig, ExperienceMatcher, bind
 from tubeloc.route.build import build_like, places_synchronized
 from tubeloc.route.builders import build_maps
 from tubeloc.route.routemap import SCHEMA_VERSION, RouteMap
@@ -191,20 +191,29 @@ def test_every_matcher_uses_every_experience(street, maps, name) -> None:
     answered = [a for a in answers if a.ref_index >= 0]
     assert answered, name
     assert all(a.ref_index in places for a in answered)
-    # the answer is the highest-scoring experience's, in place index (each run on its own)
+    # the answer is the best experience's (recent mean score by default; this frame's score
+    # with select=frame), in place index, each experience run on its own
     exp = multi.experiences[0]
     alone = [_run(bind(create_matcher(name), r), frames) for r in (single, exp.route)]
     lut = exp.place_lookup()
-    for q, a in enumerate(answers):
-        a0, a1 = alone[0][q], alone[1][q]
-        p1 = int(lut[a1.ref_index]) if a1.ref_index >= 0 else -1
-        s0 = a0.score if a0.ref_index >= 0 else -np.inf
-        s1 = a1.score if p1 >= 0 else -np.inf
-        if a.ref_index < 0:
-            assert not (s0 > -np.inf or s1 > -np.inf)
-            continue
-        want = (1, p1) if s1 > s0 else (0, a0.ref_index)
-        assert (int(a.extra["experience"]), a.ref_index) == want, (name, q)
+    frame_mode = _run(bind(create_matcher(name), multi, ExperienceConfig(select="frame")), frames)
+    for mode, got in (("recent", answers), ("frame", frame_mode)):
+        history: list[list[float]] = []
+        for q, a in enumerate(got):
+            a0, a1 = alone[0][q], alone[1][q]
+            where = [a0.ref_index, int(lut[a1.ref_index]) if a1.ref_index >= 0 else -1]
+            s = [
+                float(x.score) if p >= 0 and np.isfinite(x.score) else -np.inf
+                for x, p in zip((a0, a1), where, strict=True)
+            ]
+            history.append([v if np.isfinite(v) else 0.0 for v in s])
+            key = s if mode == "frame" else np.mean(history[-10:], axis=0).tolist()
+            key = [k if np.isfinite(v) else -np.inf for k, v in zip(key, s, strict=True)]
+            if not np.isfinite(max(key)):
+                assert a.ref_index < 0, (mode, q)
+                continue
+            win = int(np.argmax(key))
+            assert (int(a.extra["experience"]), a.ref_index) == (win, where[win]), (mode, q)
     assert {int(a.extra["experience"]) for a in answered} == {0, 1}
     for a in answered:
         if a.candidates is not None:

@@ -241,12 +241,18 @@ def source_options(args: argparse.Namespace, prefix: str = "") -> Any:
 
 def localization_namespaces() -> set[str]:
     """The ``--set`` namespaces of the localization commands: every matcher and descriptor,
-    every route-map builder's settings (``fmpr_build``), ``synth`` and ``eval``."""
+    every route-map builder's settings (``fmpr_build``), ``synth``, ``eval`` and ``experiences``
+    (how a map's experiences are combined)."""
     from tubeloc.describe import DESCRIPTORS
     from tubeloc.match import MATCHERS
     from tubeloc.route.builders import build_namespaces
 
-    return set(MATCHERS.names()) | set(DESCRIPTORS.names()) | build_namespaces() | {"synth", "eval"}
+    return (
+        set(MATCHERS.names())
+        | set(DESCRIPTORS.names())
+        | build_namespaces()
+        | {"synth", "eval", "experiences"}
+    )
 
 
 def check_namespaces(

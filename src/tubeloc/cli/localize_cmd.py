@@ -173,9 +173,9 @@ def run(args: argparse.Namespace) -> int:
             stream.write(",".join(_FIELDS) + "\n")
         nonlocal matcher
         if cleaner is None:
-            from tubeloc.match.experiences import bind
+            from tubeloc.match.experiences import bind, experience_config
 
-            matcher = bind(matcher, route)
+            matcher = bind(matcher, route, experience_config(overrides))
         else:
             matcher.reset(route)
         if cleaner is not None:

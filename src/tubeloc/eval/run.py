@@ -31,7 +31,7 @@ from tubeloc.fsutil import atomic_dir
 from tubeloc.io.frames import FrameSource
 from tubeloc.io.groundtruth import GroundTruth
 from tubeloc.match import MATCHERS, Match, create_matcher
-from tubeloc.match.experiences import bind
+from tubeloc.match.experiences import bind, experience_config
 
 # ``git_hash`` as git_hash: kept importable from here for tubeloc.inpaint.train until that
 # imports tubeloc.provenance itself (then it goes).
@@ -167,7 +167,8 @@ def evaluate(
         maps, ref_timings = _build_reference(reference, matchers, overrides, tick_factory)
     else:
         maps, ref_timings = {name: route_map for name in matchers}, {}
-    matchers = {name: bind(m, maps[name]) for name, m in matchers.items()}
+    exp_cfg = experience_config(overrides)
+    matchers = {name: bind(m, maps[name], exp_cfg) for name, m in matchers.items()}
     matrix = _MatrixSource.pick(methods, matchers, maps)
     keep_matrix = (
         plots
@@ -494,7 +495,7 @@ def _initialization(
     frames_needed = np.zeros(starts.shape[0], np.int64)
     proto = matcher
     for i, start in enumerate(starts.tolist()):
-        matcher = bind(proto, route_map)
+        matcher = bind(proto, route_map, experience_config(overrides))
         stop = n_query if max_frames is None else min(n_query, start + max_frames)
         found: Match | None = None
         fed = 0

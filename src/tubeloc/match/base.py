@@ -127,6 +127,7 @@ class MatcherBase:
         if len(dset) == 0:
             raise ValueError(f"{self.name}: the route map has no reference frames")
         self._refs = dset
+        self._route_map = route_map  # for matchers that keep more of the map (a vector index)
         self._query_count = 0
         self._prepare(dset)
 

@@ -22,19 +22,25 @@ from __future__ import annotations
 
 import copy
 import math
+from collections import deque
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
+from tubeloc.config import config_from_dict, require_at_least
+from tubeloc.errors import ConfigError
 from tubeloc.match.base import Match
 from tubeloc.route.routemap import RouteMap
 
 __all__ = [
+    "ExperienceConfig",
     "ExperienceMatcher",
     "add_traversal",
     "bind",
+    "experience_config",
     "experience_maps",
     "localize_for_alignment",
     "places_from_answers",
@@ -49,13 +55,36 @@ def experience_maps(route: RouteMap) -> list[tuple[int, RouteMap, np.ndarray | N
     return out
 
 
-def bind(matcher: Any, route: RouteMap) -> Any:
+@dataclass(frozen=True)
+class ExperienceConfig:
+    """How the answers of a map's experiences are combined (``--set experiences.KEY=VALUE``)."""
+
+    # recent: the experience of highest mean score over the last `window` frames answers;
+    # frame: the highest score of each frame (measured worse: docs/results.md §10).
+    select: Literal["recent", "frame"] = "recent"
+    # Frames the mean of select=recent covers (a frame without a placed answer counts 0); ours.
+    window: int = 10
+
+    def __post_init__(self) -> None:
+        require_at_least(self, window=1)
+        if self.select not in ("recent", "frame"):
+            raise ConfigError(f"experiences.select {self.select!r}: expected recent or frame")
+
+
+def experience_config(overrides: Mapping[str, Mapping[str, Any]] | None = None) -> ExperienceConfig:
+    """The ``experiences`` namespace of ``overrides`` (validated, keys listed)."""
+    values = dict((overrides or {}).get("experiences", {}))
+    out: ExperienceConfig = config_from_dict(ExperienceConfig, values, where="experiences")
+    return out
+
+
+def bind(matcher: Any, route: RouteMap, config: ExperienceConfig | None = None) -> Any:
     """``matcher`` reset on ``route``: itself for a one-experience map, else an
     :class:`ExperienceMatcher` over copies of it (``matcher`` must not have been stepped)."""
     if route.n_experiences == 1:
         matcher.reset(route)
         return matcher
-    wrapped = ExperienceMatcher(matcher, route)
+    wrapped = ExperienceMatcher(matcher, route, config)
     wrapped.reset(route)
     return wrapped
 
@@ -67,9 +96,13 @@ class ExperienceMatcher:
     ``descriptors``, ``lookahead``, ``timing``); other attributes come from experience 0's copy.
     """
 
-    def __init__(self, matcher: Any, route: RouteMap) -> None:
+    def __init__(
+        self, matcher: Any, route: RouteMap, config: ExperienceConfig | None = None
+    ) -> None:
         self._proto = matcher
         self._route = route
+        self.experience_config = config or ExperienceConfig()
+        self._recent: deque[np.ndarray] = deque()
         self._subs: list[tuple[int, Any, np.ndarray | None]] = []
         self.timing: dict[str, float] = {}
 
@@ -106,6 +139,7 @@ class ExperienceMatcher:
         for d in getattr(self._proto, "all_descriptors", ()):
             shared[id(d)] = d
         self._subs = []
+        self._recent = deque(maxlen=self.experience_config.window)
         for exp_id, sub_map, lut in experience_maps(route_map):
             m = copy.deepcopy(self._proto, dict(shared))
             m.reset(sub_map)
@@ -160,15 +194,23 @@ class ExperienceMatcher:
         return out[out >= 0]
 
     def _combine(self, answers: list[Match]) -> Match:
-        best = -1
-        best_score = -math.inf
-        for i, (a, (_, _, lut)) in enumerate(zip(answers, self._subs, strict=True)):
-            if a.state == "pending":
-                return Match(-1, math.nan, "pending", a.query_index)
-            score = float(a.score)
-            if self._place(lut, a.ref_index) < 0 or not score > best_score:
-                continue
-            best, best_score = i, score
+        if any(a.state == "pending" for a in answers):
+            return Match(-1, math.nan, "pending", answers[0].query_index)
+        placed = np.array(
+            [
+                self._place(lut, a.ref_index) >= 0
+                for a, (_, _, lut) in zip(answers, self._subs, strict=True)
+            ]
+        )
+        scores = np.array([float(a.score) for a in answers])
+        scores = np.where(placed & np.isfinite(scores), scores, -np.inf)
+        self._recent.append(np.where(np.isfinite(scores), scores, 0.0))
+        if self.experience_config.select == "recent":
+            rank = np.mean(np.stack(self._recent), axis=0)
+        else:
+            rank = scores
+        rank = np.where(placed & np.isfinite(scores), rank, -np.inf)
+        best = int(np.argmax(rank)) if np.isfinite(rank).any() else -1
         first = answers[0]
         k = max((len(a.candidates) for a in answers if a.candidates is not None), default=0)
         if best < 0:  # no experience answered a place: experience 0's state
@@ -237,11 +279,11 @@ def places_from_answers(
 
 
 def localize_for_alignment(
-    matcher: Any, route: RouteMap, frames: Any
+    matcher: Any, route: RouteMap, frames: Any, config: ExperienceConfig | None = None
 ) -> dict[int, tuple[int, float]]:
     """Localize the frames of ``frames`` (a :class:`FrameSource`) against ``route`` with every
     experience (:func:`bind`); original frame index → (place, score)."""
-    bound = bind(matcher, route)
+    bound = bind(matcher, route, config)
     seen: list[int] = []
     out: dict[int, tuple[int, float]] = {}
     for frame in frames:
@@ -302,7 +344,7 @@ def add_traversal(
             method = align_method or ("fmpr" if route.meta.get("builder") == "fmpr" else "tubing")
             matcher = create_matcher(method, overrides or {})
             floor = default_min_confidence(matcher.config)
-            answers = localize_for_alignment(matcher, route, source)
+            answers = localize_for_alignment(matcher, route, source, experience_config(overrides))
             info["alignment"] = f"localized:{method}"
         else:
             floor = 0.0

@@ -1,0 +1,230 @@
+"""Candidate retrieval for the global searches of large maps (issue 14): a faiss vector index.
+
+A global search (nn's full search) compares a query with every reference: O(n_ref · dim) per
+frame, 370 ms at 10^5 lowres references. :class:`CandidateIndex` returns a *shortlist* of rows
+instead, which the caller re-ranks with the descriptor's own exact distance
+(:func:`shortlist_distances`), so what is ranked is always the true distance; only which rows
+are looked at is approximate.
+
+* The index holds a proxy of the descriptors in float32 under L2: ``cosine`` rows are
+  normalised (L2 on unit rows orders like cosine), ``hamming`` rows are unpacked to bits (L2² on
+  bits is the Hamming distance), ``l1`` rows (``lowres``, ``sad``) are kept as they are (L2 is
+  a proxy of L1; the exact re-ranking restores the order). With ``reduce > 0`` a PCA to that
+  many dimensions comes first (trained on a sample of at most 50 000 rows).
+* ``flat`` is exact search of the proxy; ``hnsw`` (graph) and ``ivfpq`` (inverted lists of
+  product-quantized codes) are approximate; ``auto`` takes ``flat`` below ``threshold`` rows
+  and ``hnsw`` above (the choice measured by ``benchmarks/map_scale.py``, docs/results.md §10).
+* The index is kept in the map's ``arrays`` (``index/<descriptor key>/faiss``, a serialized
+  faiss index, and ``.../fingerprint``), so it is written in the same transaction as the map
+  and a crash never leaves a map and an index that disagree; an index whose fingerprint does
+  not match its descriptor set is not used (rebuilt in memory, with a log line).
+
+faiss is an optional dependency (extra ``maps``); without it :func:`available` is False and the
+matchers keep their linear search.
+"""
+
+from __future__ import annotations
+
+import logging
+import zlib
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from tubeloc.config import require_at_least
+from tubeloc.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+IndexKind = Literal["off", "auto", "flat", "hnsw", "ivfpq"]
+_PCA_SAMPLE = 50_000
+
+
+def available() -> bool:
+    """Whether faiss can be imported (``pip install tubeloc[maps]``)."""
+    try:
+        import faiss  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@dataclass(frozen=True)
+class IndexConfig:
+    """Settings of the candidate index of a global search."""
+
+    # off: linear search; auto: linear below threshold, hnsw above; flat / hnsw / ivfpq: always.
+    kind: IndexKind = "auto"
+    # References from which "auto" uses the approximate index (below: today's linear search).
+    threshold: int = 100_000
+    # PCA dimensions of the indexed proxy (0: the descriptor's own dimension).
+    reduce: int = 64
+    # Rows the index returns per query shift; they are re-ranked by the exact distance.
+    shortlist: int = 64
+    # HNSW: neighbours per node, candidate list while building and while searching.
+    hnsw_m: int = 32
+    ef_construction: int = 64
+    ef_search: int = 128
+    # IVF-PQ: inverted lists (0: 4 * sqrt(n)), lists visited, bytes per code.
+    ivf_lists: int = 0
+    nprobe: int = 16
+    pq_bytes: int = 16
+
+    def __post_init__(self) -> None:
+        require_at_least(
+            self, threshold=0, reduce=0, shortlist=1, hnsw_m=2, ef_construction=1, ef_search=1,
+            ivf_lists=0, nprobe=1, pq_bytes=1,
+        )  # fmt: skip
+
+    def resolved(self, n: int) -> str:
+        """The index kind used for ``n`` references (``"off"``: linear search)."""
+        if self.kind == "auto":
+            return "hnsw" if n >= self.threshold else "off"
+        return self.kind
+
+
+def fingerprint(data: np.ndarray) -> np.ndarray:
+    """``(3,) int64``: rows, columns and CRC-32 of the descriptor bytes (which set an index
+    was built from)."""
+    crc = zlib.crc32(np.ascontiguousarray(data).tobytes())
+    return np.array([data.shape[0], data.shape[1], crc], np.int64)
+
+
+def proxy(data: np.ndarray, metric: str) -> np.ndarray:
+    """The float32 rows the index holds (module docstring)."""
+    if metric == "hamming":
+        return np.unpackbits(np.ascontiguousarray(data, np.uint8), axis=1).astype(np.float32)
+    x = np.ascontiguousarray(data, np.float32)
+    if metric == "cosine":
+        norm = np.linalg.norm(x, axis=1, keepdims=True)
+        x = x / np.maximum(norm, np.float32(1e-12))
+    return x
+
+
+class CandidateIndex:
+    """A faiss index over the proxy of one descriptor set (module docstring)."""
+
+    def __init__(self, index: Any, kind: str, metric: str, config: IndexConfig) -> None:
+        self.index = index
+        self.kind = kind
+        self.metric = metric
+        self.config = config
+
+    @classmethod
+    def build(cls, data: np.ndarray, metric: str, config: IndexConfig) -> CandidateIndex:
+        """Index ``data (n, dim)``; ``config.resolved(n)`` must not be ``"off"``."""
+        import faiss
+
+        kind = config.resolved(data.shape[0])
+        if kind == "off":
+            raise ValueError("CandidateIndex.build: the config resolves to the linear search")
+        x = proxy(data, metric)
+        n, d = x.shape
+        rng = np.random.default_rng(0)
+        sample = x[np.sort(rng.choice(n, min(n, _PCA_SAMPLE), replace=False))]
+        out_d = d if not config.reduce or config.reduce >= d else config.reduce
+        inner: Any
+        if kind == "flat":
+            inner = faiss.IndexFlatL2(out_d)
+        elif kind == "hnsw":
+            inner = faiss.IndexHNSWFlat(out_d, config.hnsw_m)
+            inner.hnsw.efConstruction = config.ef_construction
+        elif kind == "ivfpq":
+            lists = config.ivf_lists or max(1, int(4 * np.sqrt(n)))
+            m = config.pq_bytes
+            while out_d % m:
+                m -= 1
+            quant = faiss.IndexFlatL2(out_d)
+            inner = faiss.IndexIVFPQ(quant, out_d, min(lists, max(1, n // 39)), m, 8)
+        else:
+            raise ConfigError(f"index kind {kind!r}: expected one of off, auto, flat, hnsw, ivfpq")
+        index: Any = inner
+        if out_d != d:
+            pca = faiss.PCAMatrix(d, out_d)
+            index = faiss.IndexPreTransform(pca, inner)
+        if not index.is_trained:
+            index.train(sample)
+        for lo in range(0, n, 65536):  # bounded temporaries while adding
+            index.add(x[lo : lo + 65536])
+        out = cls(index, kind, metric, config)
+        out._tune()
+        return out
+
+    def _tune(self) -> None:
+        import faiss
+
+        inner: Any = faiss.downcast_index(
+            self.index.index if isinstance(self.index, faiss.IndexPreTransform) else self.index
+        )
+        if self.kind == "hnsw":
+            inner.hnsw.efSearch = max(self.config.ef_search, self.config.shortlist)
+        elif self.kind == "ivfpq":
+            inner.nprobe = self.config.nprobe
+
+    def search(self, queries: np.ndarray, k: int | None = None) -> np.ndarray:
+        """``(m, k)`` rows (``-1`` where fewer exist) nearest in the proxy to each query row."""
+        q = proxy(np.atleast_2d(queries), self.metric)
+        _d, rows = self.index.search(q, int(k or self.config.shortlist))
+        return rows.astype(np.int64)
+
+    # ---- storage in the map's arrays ---------------------------------------------------------
+    def to_array(self) -> np.ndarray:
+        import faiss
+
+        return np.asarray(faiss.serialize_index(self.index), np.uint8)
+
+    @classmethod
+    def from_array(
+        cls, blob: np.ndarray, kind: str, metric: str, config: IndexConfig
+    ) -> CandidateIndex:
+        import faiss
+
+        out = cls(faiss.deserialize_index(np.ascontiguousarray(blob, np.uint8)), kind, metric,
+                  config)  # fmt: skip
+        out._tune()
+        return out
+
+
+def shortlist_distances(
+    descriptor: Any, query: np.ndarray, data: np.ndarray, rows: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct valid ``rows`` (of any shape) sorted by the descriptor's exact distance to
+    ``query (n_shift, dim)``: ``(rows (m,), distances (m,))``, nearest first (ties by row)."""
+    r = np.unique(rows[rows >= 0])
+    d = descriptor.distances(query, data[r])
+    order = np.lexsort((r, d))
+    return r[order], np.asarray(d, np.float64)[order]
+
+
+def index_for(route: Any, key: str, metric: str, config: IndexConfig) -> CandidateIndex | None:
+    """The candidate index of descriptor set ``key`` of ``route``: the one stored in the map
+    when it was built from these descriptors with this kind, else one built now and kept in
+    ``route.arrays`` (so that the next :meth:`RouteMap.save` stores it); ``None`` when the
+    config resolves to the linear search."""
+    dset = route.descriptors(key)
+    kind = config.resolved(len(dset))
+    if kind == "off":
+        return None
+    if not available():
+        raise ConfigError(
+            f"a {kind} candidate index needs faiss (pip install 'tubeloc[maps]'), or set "
+            f"index=off for the linear search"
+        )
+    base = f"index/{key}/{kind}"
+    cache: dict[str, CandidateIndex] = route.__dict__.setdefault("_candidate_indexes", {})
+    if base in cache:
+        return cache[base]
+    fp = fingerprint(dset.data)
+    blob, stored_fp = route.arrays.get(base + "/faiss"), route.arrays.get(base + "/fingerprint")
+    index = None
+    if blob is not None and stored_fp is not None and np.array_equal(stored_fp, fp):
+        index = CandidateIndex.from_array(blob, kind, metric, config)
+    else:
+        if blob is not None:
+            log.info("the stored %s index of %s does not match its descriptors: rebuilt", kind, key)
+        index = CandidateIndex.build(dset.data, metric, config)
+        route.arrays[base + "/faiss"] = index.to_array()
+        route.arrays[base + "/fingerprint"] = fp
+    cache[base] = index
+    return index
