@@ -81,13 +81,14 @@ def test_index_answers_equal_the_linear_search(kind) -> None:
 def test_index_is_stored_with_the_map_and_checked(tmp_path) -> None:
     rng = np.random.default_rng(3)
     nn = create_matcher("nn", {"nn": {"index": "hnsw"}})
-    data = _walk(300, 64, rng)
+    data = _walk(300, 128, rng)
     route = _route(data, nn.descriptor.key)
     nn.reset(route)
     stored = [k for k in route.arrays if k.startswith("index/")]
     assert sorted(stored) == [
-        f"index/{nn.descriptor.key}/hnsw/faiss", f"index/{nn.descriptor.key}/hnsw/fingerprint",
-    ]  # fmt: skip
+        f"index/{nn.descriptor.key}/hnsw/{n}"
+        for n in ("faiss", "fingerprint", "mean", "projection")
+    ]
     back = RouteMap.load(route.save(tmp_path / "m.tlmap"))
     cfg = IndexConfig("hnsw")
     loaded = index_for(back, nn.descriptor.key, "l1", cfg)

@@ -10,12 +10,14 @@ are looked at is approximate.
   normalised (L2 on unit rows orders like cosine), ``hamming`` rows are unpacked to bits (L2² on
   bits is the Hamming distance), ``l1`` rows (``lowres``, ``sad``) are kept as they are (L2 is
   a proxy of L1; the exact re-ranking restores the order). With ``reduce > 0`` a PCA to that
-  many dimensions comes first (trained on a sample of at most 50 000 rows).
+  many dimensions comes first (randomized, on a sample of at most 20 000 rows; numpy, kept
+  beside the faiss index: faiss's own PCA took 100 s on 3 072 dimensions here).
 * ``flat`` is exact search of the proxy; ``hnsw`` (graph) and ``ivfpq`` (inverted lists of
   product-quantized codes) are approximate; ``auto`` takes ``flat`` below ``threshold`` rows
   and ``hnsw`` above (the choice measured by ``benchmarks/map_scale.py``, docs/results.md §10).
-* The index is kept in the map's ``arrays`` (``index/<descriptor key>/faiss``, a serialized
-  faiss index, and ``.../fingerprint``), so it is written in the same transaction as the map
+* The index is kept in the map's ``arrays`` (``index/<descriptor key>/<kind>/faiss``, a
+  serialized faiss index, ``.../mean`` and ``.../projection`` of the PCA, and
+  ``.../fingerprint``), so it is written in the same transaction as the map
   and a crash never leaves a map and an index that disagree; an index whose fingerprint does
   not match its descriptor set is not used (rebuilt in memory, with a log line).
 
@@ -38,7 +40,7 @@ from tubeloc.errors import ConfigError
 log = logging.getLogger(__name__)
 
 IndexKind = Literal["off", "auto", "flat", "hnsw", "ivfpq"]
-_PCA_SAMPLE = 50_000
+_PCA_SAMPLE = 20_000
 
 
 def available() -> bool:
@@ -105,11 +107,28 @@ def proxy(data: np.ndarray, metric: str) -> np.ndarray:
 class CandidateIndex:
     """A faiss index over the proxy of one descriptor set (module docstring)."""
 
-    def __init__(self, index: Any, kind: str, metric: str, config: IndexConfig) -> None:
+    def __init__(
+        self,
+        index: Any,
+        kind: str,
+        metric: str,
+        config: IndexConfig,
+        mean: np.ndarray | None = None,
+        projection: np.ndarray | None = None,
+    ) -> None:
         self.index = index
         self.kind = kind
         self.metric = metric
         self.config = config
+        self.mean = mean  # (dim,) float32, with projection (dim, reduce): the PCA; None: none
+        self.projection = projection
+
+    def transform(self, data: np.ndarray) -> np.ndarray:
+        """The rows the faiss index holds: the proxy, PCA-reduced when there is one."""
+        x = proxy(data, self.metric)
+        if self.projection is None or self.mean is None:
+            return x
+        return np.ascontiguousarray((x - self.mean) @ self.projection, np.float32)
 
     @classmethod
     def build(cls, data: np.ndarray, metric: str, config: IndexConfig) -> CandidateIndex:
@@ -119,11 +138,13 @@ class CandidateIndex:
         kind = config.resolved(data.shape[0])
         if kind == "off":
             raise ValueError("CandidateIndex.build: the config resolves to the linear search")
-        x = proxy(data, metric)
-        n, d = x.shape
+        n, d = data.shape[0], proxy(data[:1], metric).shape[1]
         rng = np.random.default_rng(0)
-        sample = x[np.sort(rng.choice(n, min(n, _PCA_SAMPLE), replace=False))]
+        sample = proxy(data[np.sort(rng.choice(n, min(n, _PCA_SAMPLE), replace=False))], metric)
         out_d = d if not config.reduce or config.reduce >= d else config.reduce
+        mean = projection = None
+        if out_d != d:
+            mean, projection = _pca(sample, out_d, rng)
         inner: Any
         if kind == "flat":
             inner = faiss.IndexFlatL2(out_d)
@@ -139,24 +160,18 @@ class CandidateIndex:
             inner = faiss.IndexIVFPQ(quant, out_d, min(lists, max(1, n // 39)), m, 8)
         else:
             raise ConfigError(f"index kind {kind!r}: expected one of off, auto, flat, hnsw, ivfpq")
-        index: Any = inner
-        if out_d != d:
-            pca = faiss.PCAMatrix(d, out_d)
-            index = faiss.IndexPreTransform(pca, inner)
-        if not index.is_trained:
-            index.train(sample)
+        out = cls(inner, kind, metric, config, mean, projection)
+        if not inner.is_trained:
+            inner.train(out.transform(data[np.sort(rng.choice(n, min(n, _PCA_SAMPLE), False))]))
         for lo in range(0, n, 65536):  # bounded temporaries while adding
-            index.add(x[lo : lo + 65536])
-        out = cls(index, kind, metric, config)
+            inner.add(out.transform(data[lo : lo + 65536]))
         out._tune()
         return out
 
     def _tune(self) -> None:
         import faiss
 
-        inner: Any = faiss.downcast_index(
-            self.index.index if isinstance(self.index, faiss.IndexPreTransform) else self.index
-        )
+        inner: Any = faiss.downcast_index(self.index)
         if self.kind == "hnsw":
             inner.hnsw.efSearch = max(self.config.ef_search, self.config.shortlist)
         elif self.kind == "ivfpq":
@@ -164,26 +179,44 @@ class CandidateIndex:
 
     def search(self, queries: np.ndarray, k: int | None = None) -> np.ndarray:
         """``(m, k)`` rows (``-1`` where fewer exist) nearest in the proxy to each query row."""
-        q = proxy(np.atleast_2d(queries), self.metric)
+        q = self.transform(np.atleast_2d(queries))
         _d, rows = self.index.search(q, int(k or self.config.shortlist))
         return rows.astype(np.int64)
 
     # ---- storage in the map's arrays ---------------------------------------------------------
-    def to_array(self) -> np.ndarray:
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """``{"faiss": serialized index, "mean", "projection"}`` (the PCA ones when used)."""
         import faiss
 
-        return np.asarray(faiss.serialize_index(self.index), np.uint8)
+        out = {"faiss": np.asarray(faiss.serialize_index(self.index), np.uint8)}
+        if self.mean is not None and self.projection is not None:
+            out.update(mean=self.mean, projection=self.projection)
+        return out
 
     @classmethod
-    def from_array(
-        cls, blob: np.ndarray, kind: str, metric: str, config: IndexConfig
+    def from_arrays(
+        cls, arrays: dict[str, np.ndarray], kind: str, metric: str, config: IndexConfig
     ) -> CandidateIndex:
         import faiss
 
-        out = cls(faiss.deserialize_index(np.ascontiguousarray(blob, np.uint8)), kind, metric,
-                  config)  # fmt: skip
+        index = faiss.deserialize_index(np.ascontiguousarray(arrays["faiss"], np.uint8))
+        out = cls(index, kind, metric, config, arrays.get("mean"), arrays.get("projection"))
         out._tune()
         return out
+
+
+def _pca(sample: np.ndarray, k: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Mean ``(d,)`` and the top-``k`` principal directions ``(d, k)`` of ``sample`` (randomized
+    range finder with two power iterations: O(m d k), not O(d^3))."""
+    mean = sample.mean(axis=0).astype(np.float32)
+    x = (sample - mean).astype(np.float32)
+    omega = rng.standard_normal((x.shape[1], k + 10)).astype(np.float32)
+    y = x @ omega
+    for _ in range(2):
+        y, _r = np.linalg.qr(x @ (x.T @ y))
+    q, _r = np.linalg.qr(y)
+    _u, _s, vt = np.linalg.svd(q.T @ x, full_matrices=False)
+    return mean, np.ascontiguousarray(vt[:k].T, np.float32)
 
 
 def shortlist_distances(
@@ -216,15 +249,17 @@ def index_for(route: Any, key: str, metric: str, config: IndexConfig) -> Candida
     if base in cache:
         return cache[base]
     fp = fingerprint(dset.data)
-    blob, stored_fp = route.arrays.get(base + "/faiss"), route.arrays.get(base + "/fingerprint")
-    index = None
-    if blob is not None and stored_fp is not None and np.array_equal(stored_fp, fp):
-        index = CandidateIndex.from_array(blob, kind, metric, config)
+    stored = {n[len(base) + 1 :]: a for n, a in route.arrays.items() if n.startswith(base + "/")}
+    if "faiss" in stored and np.array_equal(stored.get("fingerprint", np.zeros(0)), fp):
+        index = CandidateIndex.from_arrays(stored, kind, metric, config)
     else:
-        if blob is not None:
+        if stored:
             log.info("the stored %s index of %s does not match its descriptors: rebuilt", kind, key)
+        for n in list(route.arrays):
+            if n.startswith(base + "/"):
+                del route.arrays[n]
         index = CandidateIndex.build(dset.data, metric, config)
-        route.arrays[base + "/faiss"] = index.to_array()
-        route.arrays[base + "/fingerprint"] = fp
+        for n, a in {**index.to_arrays(), "fingerprint": fp}.items():
+            route.arrays[f"{base}/{n}"] = a
     cache[base] = index
     return index
