@@ -43,15 +43,15 @@ def _walk(n: int, rng, block: int = 65536):  # type: ignore[no-untyped-def]
     cur = np.full(DIM, 128.0, np.float32)
     for lo in range(0, n, block):
         m = min(block, n - lo)
-        steps = rng.normal(0, 1.5, (m, DIM)).astype(np.float32)
+        steps = rng.normal(0, 8.0, (m, DIM)).astype(np.float32)
         walk = cur + np.cumsum(steps, axis=0)
-        walk = 128 + 60 * np.sin(walk / 40.0)  # bounded, still smooth
+        walk = 128 + 60 * np.sin(walk / 60.0)  # bounded, still smooth
         out[lo : lo + m] = walk.astype(np.uint8)
         cur = cur + steps.sum(axis=0)
     return out
 
 
-def _one(n: int, frames: int, recall_queries: int, tmp: Path) -> dict:
+def _one(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int) -> dict:
     import numpy as np
 
     from tubeloc.match import create_matcher
@@ -81,7 +81,7 @@ def _one(n: int, frames: int, recall_queries: int, tmp: Path) -> dict:
     data = route.descriptors(key).data
     # queries: references along the route plus noise
     pos = rng.integers(0, n, max(frames, recall_queries))
-    noise = rng.integers(-12, 13, (pos.size, DIM))
+    noise = rng.integers(-6, 7, (pos.size, DIM))
     queries = np.clip(data[pos].astype(np.int16) + noise, 0, 255).astype(np.uint8)
 
     def per_frame(m, qs):  # type: ignore[no-untyped-def]
@@ -114,6 +114,10 @@ def _one(n: int, frames: int, recall_queries: int, tmp: Path) -> dict:
     out["top1_agreement"] = round(
         float(np.mean([a.ref_index == e.ref_index for a, e in zip(approx, exact, strict=True)])), 4
     )
+    out["peak_rss_mb_nn"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3, 1)
+    if n > tubing_max:  # tubing embeds the map in float32 (4x the uint8 descriptors)
+        out["peak_rss_mb"] = out["peak_rss_mb_nn"]
+        return out
     # tubing: initialization (full search) and tracking along a journey
     tub = create_matcher("tubing", {"tubing": {"descriptor": "lowres"}})
     tub.reset(route)
@@ -141,6 +145,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--recall-queries", type=int, default=1000)
     ap.add_argument("--out", type=Path, default=Path("out/map_scale.json"))
+    ap.add_argument("--tubing-max", type=int, default=200_000, help="skip tubing above this")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--tmp", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -150,19 +155,25 @@ def main() -> int:
         import faiss
 
         faiss.omp_set_num_threads(1)
-        print(json.dumps(_one(args.one, args.frames, args.recall_queries, args.tmp)))
+        print(
+            json.dumps(_one(args.one, args.frames, args.recall_queries, args.tmp, args.tubing_max))
+        )
         return 0
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _common import git_hash, machine
 
     rows = []
+    if args.out.is_file():  # sizes run earlier (e.g. 10^6 on its own) are kept
+        rows = [r for r in json.loads(args.out.read_text()).get("rows", [])
+                if str(r["n"]) not in args.sizes.split(",")]  # fmt: skip
     with tempfile.TemporaryDirectory(
         dir=args.out.parent if args.out.parent.is_dir() else None
     ) as t:
         for n in (int(s) for s in args.sizes.split(",")):
             res = subprocess.run(
                 [sys.executable, __file__, "--one", str(n), "--frames", str(args.frames),
-                 "--recall-queries", str(args.recall_queries), "--tmp", t],
+                 "--recall-queries", str(args.recall_queries), "--tmp", t,
+                 "--tubing-max", str(args.tubing_max)],
                 capture_output=True, text=True, check=True,
             )  # fmt: skip
             rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
