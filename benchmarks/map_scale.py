@@ -118,23 +118,31 @@ def _one(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int) -
     if n > tubing_max:  # tubing embeds the map in float32 (4x the uint8 descriptors)
         out["peak_rss_mb"] = out["peak_rss_mb_nn"]
         return out
-    # tubing: initialization (full search) and tracking along a journey
-    tub = create_matcher("tubing", {"tubing": {"descriptor": "lowres"}})
-    tub.reset(route)
+    # tubing: initialization (full search, or the index) and tracking along a journey
     start = int(rng.integers(0, max(1, n - 2 * frames)))
     journey = np.minimum(n - 1, start + np.arange(frames))
     jq = np.clip(data[journey].astype(np.int16) + noise[:frames], 0, 255).astype(np.uint8)
-    times, states = [], []
-    for q in jq:
-        t = time.perf_counter()
-        m = tub.step_described(q)
-        times.append((time.perf_counter() - t) * 1e3)
-        states.append(m.state)
-    out["tubing_first_ms"] = round(times[0], 2)
-    tracking = [t for t, s in zip(times, states, strict=True) if s == "tracking"]
-    out["tubing_tracking_ms"] = round(statistics.median(tracking), 3) if tracking else None
-    out["tubing_tracking_share"] = round(len(tracking) / len(times), 3)
-    out["tubing_states"] = {s: states.count(s) for s in sorted(set(states))}
+    for kind in ("off", "hnsw"):
+        tub = create_matcher("tubing", {"tubing": {"descriptor": "lowres", "index": kind}})
+        t0 = time.perf_counter()
+        tub.reset(route)
+        reset_s = time.perf_counter() - t0
+        times, states, right = [], [], 0
+        for q, f in zip(jq, journey, strict=True):
+            t = time.perf_counter()
+            m = tub.step_described(q)
+            times.append((time.perf_counter() - t) * 1e3)
+            states.append(m.state)
+            right += abs(m.ref_index - int(f)) <= 2
+        tracking = [t for t, s in zip(times, states, strict=True) if s == "tracking"]
+        out[f"tubing_{kind}"] = {
+            "reset_s": round(reset_s, 2),
+            "first_ms": round(times[0], 2),
+            "tracking_ms": round(statistics.median(tracking), 3) if tracking else None,
+            "tracking_share": round(len(tracking) / len(times), 3),
+            "within_2": round(right / len(times), 3),
+        }
+        del tub
     out["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3, 1)
     return out
 

@@ -115,3 +115,24 @@ def test_index_is_stored_with_the_map_and_checked(tmp_path) -> None:
 def test_build_refuses_the_linear_kind() -> None:
     with pytest.raises(ValueError, match="linear"):
         CandidateIndex.build(np.zeros((3, 4), np.uint8), "l1", IndexConfig("off"))
+
+
+def test_tubing_with_a_full_shortlist_answers_as_the_full_search() -> None:
+    """tubing's first query through the index (shortlist = the whole map) = its full search."""
+    rng = np.random.default_rng(5)
+    lin = create_matcher("tubing")
+    data = _walk(300, 256, rng)
+    route = _route(data, lin.descriptor.key)
+    journey = np.r_[np.arange(40, 120), np.arange(200, 260)]  # a jump: re-initialization
+    queries = [np.clip(data[i].astype(int) + rng.integers(-4, 5, 256), 0, 255).astype(np.uint8)
+               for i in journey]  # fmt: skip
+    idx = create_matcher("tubing", {"tubing": {"index": "flat", "index_shortlist": 300}})
+    lin.reset(route)
+    idx.reset(route)
+    assert idx._index is not None and lin._index is None
+    a = [lin.step_described(q) for q in queries]
+    b = [idx.step_described(q) for q in queries]
+    assert [m.ref_index for m in a] == [m.ref_index for m in b]
+    assert [m.state for m in a] == [m.state for m in b]
+    assert np.allclose([m.score for m in a], [m.score for m in b], atol=1e-5)
+    assert np.mean([abs(m.ref_index - f) <= 2 for m, f in zip(a, journey, strict=True)]) > 0.75

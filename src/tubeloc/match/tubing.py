@@ -86,6 +86,7 @@ from tubeloc.config import require_at_least
 from tubeloc.describe.base import DescriptorBase, Metric
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
+from tubeloc.route.index import IndexConfig, IndexKind, index_for
 from tubeloc.route.routemap import DescriptorSet
 
 __all__ = [
@@ -143,11 +144,19 @@ class TubingConfig:
     score: Literal["ratio", "wss"] = "ratio"
     # Candidates returned for Recall@K.
     top_k: int = 10
+    # Candidate index of the full search (first query): off, auto (hnsw from index_threshold
+    # refs), flat, hnsw; with one, an unsure first query keeps index_shortlist candidates. Ours.
+    index: IndexKind = "auto"
+    # References from which index=auto uses the approximate index; ours (issue 14).
+    index_threshold: int = 100_000
+    # Rows the index shortlists for the first query (ratio test and the top-K tube); ours.
+    index_shortlist: int = 1000
 
     def __post_init__(self) -> None:
         require_at_least(
-            self, alpha=0, beta=0, window=0, max_tube=1, top_k=1, domain_prior=0, domain_window=0
-        )
+            self, alpha=0, beta=0, window=0, max_tube=1, top_k=1, domain_prior=0, domain_window=0,
+            index_threshold=0, index_shortlist=1,
+        )  # fmt: skip
         if self.center not in ("mean", "none", "domain"):
             raise ValueError(f"center must be 'mean', 'none' or 'domain', got {self.center!r}")
         if not 0.0 < self.top_percent <= 100.0:
@@ -297,6 +306,12 @@ class TubingMatcher(MatcherBase):
                 self._qmean = mean.copy()
         self._P = np.ascontiguousarray(embed(references.data, metric, self._mean))
         self._n = self._P.shape[0]
+        cfg = self.config
+        self._index = index_for(
+            self._route_map, references.key, "cosine",
+            IndexConfig(cfg.index, cfg.index_threshold, shortlist=cfg.index_shortlist),
+            data=self._P, tag=f"tubing-{cfg.center}",
+        )  # fmt: skip
         self._k = max(1, min(self._n, math.ceil(self.config.top_percent / 100.0 * self._n)))
         self._offsets = np.arange(-self.config.alpha, self.config.beta + 1)
         self._attempt_state = STATE_INITIALIZING
@@ -446,6 +461,8 @@ class TubingMatcher(MatcherBase):
         Returns ``(best row, candidate scores for ranking, decision value)``.
         """
         cfg = self.config
+        if self._index is not None:
+            return self._start_attempt_indexed(qs, q0)
         t0 = time.perf_counter()
         sims = self._sims_full(qs)
         self.timing["full"] += (time.perf_counter() - t0) * 1e3
@@ -460,6 +477,26 @@ class TubingMatcher(MatcherBase):
         self._seed(q0, top, sims[top])
         self._last_ours = ours
         return best, sims[top], decision
+
+    def _start_attempt_indexed(
+        self, qs: np.ndarray, q0: np.ndarray
+    ) -> tuple[int, np.ndarray, float]:
+        """:meth:`_start_attempt` over the index's shortlist (exact similarities of those rows;
+        the ratio test's second best and the tube's top K come from the shortlist)."""
+        cfg = self.config
+        assert self._index is not None
+        t0 = time.perf_counter()
+        rows = np.unique(self._index.search(qs))
+        rows = rows[rows >= 0]
+        sims = self._sims_rows(qs, rows)
+        order = np.lexsort((rows, -sims))
+        rows, sims = rows[order], sims[order]
+        self.timing["full"] += (time.perf_counter() - t0) * 1e3
+        decision, ours = ratio_value(sims, rows, 0, cfg.window, cfg.ratio)
+        k = min(self._k, rows.size)
+        self._seed(q0, rows[:k], sims[:k])
+        self._last_ours = ours
+        return int(rows[0]), sims[:k], decision
 
     def _initialized(self, qs: np.ndarray, q0: np.ndarray, row: int) -> None:
         """Reset the tube for recognition (§4): one track from the initial match ``row``.

@@ -230,13 +230,22 @@ def shortlist_distances(
     return r[order], np.asarray(d, np.float64)[order]
 
 
-def index_for(route: Any, key: str, metric: str, config: IndexConfig) -> CandidateIndex | None:
+def index_for(
+    route: Any,
+    key: str,
+    metric: str,
+    config: IndexConfig,
+    data: np.ndarray | None = None,
+    tag: str = "",
+) -> CandidateIndex | None:
     """The candidate index of descriptor set ``key`` of ``route``: the one stored in the map
     when it was built from these descriptors with this kind, else one built now and kept in
     ``route.arrays`` (so that the next :meth:`RouteMap.save` stores it); ``None`` when the
-    config resolves to the linear search."""
+    config resolves to the linear search. ``data`` (with a ``tag`` naming it): index these rows
+    instead of the set's descriptors (tubing indexes its embedded references)."""
     dset = route.descriptors(key)
-    kind = config.resolved(len(dset))
+    rows = dset.data if data is None else data
+    kind = config.resolved(len(rows))
     if kind == "off":
         return None
     if not available():
@@ -244,11 +253,11 @@ def index_for(route: Any, key: str, metric: str, config: IndexConfig) -> Candida
             f"a {kind} candidate index needs faiss (pip install 'tubeloc[maps]'), or set "
             f"index=off for the linear search"
         )
-    base = f"index/{key}/{kind}"
+    base = f"index/{key}/{kind}" + (f"/{tag}" if tag else "")
     cache: dict[str, CandidateIndex] = route.__dict__.setdefault("_candidate_indexes", {})
     if base in cache:
         return cache[base]
-    fp = fingerprint(dset.data)
+    fp = fingerprint(rows)
     stored = {n[len(base) + 1 :]: a for n, a in route.arrays.items() if n.startswith(base + "/")}
     if "faiss" in stored and np.array_equal(stored.get("fingerprint", np.zeros(0)), fp):
         index = CandidateIndex.from_arrays(stored, kind, metric, config)
@@ -258,7 +267,7 @@ def index_for(route: Any, key: str, metric: str, config: IndexConfig) -> Candida
         for n in list(route.arrays):
             if n.startswith(base + "/"):
                 del route.arrays[n]
-        index = CandidateIndex.build(dset.data, metric, config)
+        index = CandidateIndex.build(rows, metric, config)
         for n, a in {**index.to_arrays(), "fingerprint": fp}.items():
             route.arrays[f"{base}/{n}"] = a
     cache[base] = index
