@@ -59,8 +59,7 @@ def experience_maps(route: RouteMap) -> list[tuple[int, RouteMap, np.ndarray | N
 class ExperienceConfig:
     """How the answers of a map's experiences are combined (``--set experiences.KEY=VALUE``)."""
 
-    # recent: the experience of highest mean score over the last `window` frames answers;
-    # frame: the highest score of each frame (measured worse: docs/results.md §10).
+    # recent: best mean score of the last `window` frames; frame: best this frame (results §10).
     select: Literal["recent", "frame"] = "recent"
     # Frames the mean of select=recent covers (a frame without a placed answer counts 0); ours.
     window: int = 10

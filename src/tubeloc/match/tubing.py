@@ -144,8 +144,7 @@ class TubingConfig:
     score: Literal["ratio", "wss"] = "ratio"
     # Candidates returned for Recall@K.
     top_k: int = 10
-    # Candidate index of the full search (first query): off, auto (hnsw from index_threshold
-    # refs), flat, hnsw; with one, an unsure first query keeps index_shortlist candidates. Ours.
+    # Index of the first query's full search: off, auto (hnsw from index_threshold), flat, hnsw.
     index: IndexKind = "auto"
     # References from which index=auto uses the approximate index; ours (issue 14).
     index_threshold: int = 100_000

@@ -56,7 +56,7 @@ def available() -> bool:
 class IndexConfig:
     """Settings of the candidate index of a global search."""
 
-    # off: linear search; auto: linear below threshold, hnsw above; flat / hnsw / ivfpq: always.
+    # off: linear search; auto: linear below threshold, hnsw above; flat, hnsw, ivfpq: always.
     kind: IndexKind = "auto"
     # References from which "auto" uses the approximate index (below: today's linear search).
     threshold: int = 100_000
@@ -64,13 +64,17 @@ class IndexConfig:
     reduce: int = 64
     # Rows the index returns per query shift; they are re-ranked by the exact distance.
     shortlist: int = 64
-    # HNSW: neighbours per node, candidate list while building and while searching.
+    # HNSW: neighbours per node.
     hnsw_m: int = 32
+    # HNSW: candidate list while building.
     ef_construction: int = 64
+    # HNSW: candidate list while searching (at least the shortlist).
     ef_search: int = 128
-    # IVF-PQ: inverted lists (0: 4 * sqrt(n)), lists visited, bytes per code.
+    # IVF-PQ: inverted lists (0: 4 * sqrt(n)).
     ivf_lists: int = 0
+    # IVF-PQ: lists visited per query.
     nprobe: int = 16
+    # IVF-PQ: bytes per code (lowered to a divisor of the dimension).
     pq_bytes: int = 16
 
     def __post_init__(self) -> None:
