@@ -136,3 +136,33 @@ def test_tubing_with_a_full_shortlist_answers_as_the_full_search() -> None:
     assert [m.state for m in a] == [m.state for m in b]
     assert np.allclose([m.score for m in a], [m.score for m in b], atol=1e-5)
     assert np.mean([abs(m.ref_index - f) <= 2 for m, f in zip(a, journey, strict=True)]) > 0.75
+
+
+def test_fmpr_sequence_search_through_the_index(tmp_path) -> None:
+    """FMPR's lost-track / unknown-start sequence search on windows around the index's
+    shortlist: a shortlist covering the map gives the whole-map search's answers."""
+    from tubeloc.io.frames import open_source
+    from tubeloc.match import match_all
+    from tubeloc.route.builders import build_maps
+    from tubeloc.synth import tiny_dataset
+
+    street = tiny_dataset(tmp_path / "street").parent
+    ov_off = {"fmpr": {"index": "off", "start_index": None}}
+    ov_idx = {"fmpr": {"index": "flat", "index_shortlist": 4096, "start_index": None}}
+    plain = create_matcher("fmpr", ov_off)
+    route = build_maps(open_source(street / "reference"), {"fmpr": plain})["fmpr"]
+    frames = [f.image for f in open_source(street / "night_stops")]
+    a = match_all(plain, route, frames)
+    indexed = create_matcher("fmpr", ov_idx)
+    b = match_all(indexed, route, frames)
+    assert indexed._index is not None and indexed._index.kind == "flat"
+    assert [m.ref_index for m in a] == [m.ref_index for m in b]
+    assert [m.state for m in a] == [m.state for m in b]
+    assert any(m.state != "tracking" for m in a)  # the sequence search ran (unknown start)
+    # a short list still finds the start
+    short = create_matcher(
+        "fmpr", {"fmpr": {"index": "flat", "index_shortlist": 4, "start_index": None}}
+    )
+    c = match_all(short, route, frames)
+    agree = np.mean([abs(x.ref_index - y.ref_index) <= 2 for x, y in zip(a, c, strict=True)])
+    assert agree > 0.9, agree

@@ -178,6 +178,12 @@ class FmprConfig:
     min_confidence: float = 0.7
     # candidates returned for Recall@K
     top_k: int = 10
+    # Index of the sequence search's candidates: off, auto (hnsw from index_threshold), flat, hnsw.
+    index: Literal["off", "auto", "flat", "hnsw", "ivfpq"] = "auto"
+    # References from which index=auto shortlists the sequence search's end rows; ours (issue 14).
+    index_threshold: int = 100_000
+    # Rows the index shortlists per history frame (each opens a window of the search); ours.
+    index_shortlist: int = 16
     # keep per-frame records in FmprMatcher.trace (tubeloc map show, plots)
     trace: bool = False
 

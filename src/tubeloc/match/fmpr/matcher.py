@@ -48,6 +48,7 @@ from tubeloc.route.fmpr.model import (
     patch_shifts,
     patch_vector,
 )
+from tubeloc.route.index import IndexConfig, index_for
 from tubeloc.route.routemap import RouteMap
 
 __all__ = ["FmprMatcher", "FmprNoKfMatcher", "JourneyState", "RouteState", "WorkingFrame"]
@@ -228,6 +229,11 @@ class FmprMatcher(MatcherBase):
         super().reset(route_map)  # the reference set (the tracking key) and the query counter
         refs = self.references
         data = np.ascontiguousarray(refs.data)
+        # large maps (issue 14): the sequence search's candidate rows from a faiss index
+        self._index = index_for(
+            route_map, refs.key, self.descriptor.metric,
+            IndexConfig(cfg.index, cfg.index_threshold, shortlist=cfg.index_shortlist),
+        )  # fmt: skip
         frames = refs.frame_index
         n_ref = len(refs)
         width, height = (int(v) for v in model.params.get("working_size", (640, 480)))
@@ -678,7 +684,7 @@ class FmprMatcher(MatcherBase):
         ):
             t2 = time.perf_counter()
             journey.next_search = clock + max(1, cfg.reloc_cooldown)
-            scores, line, offsets = self._sequence_search()
+            scores, line, offsets = self._sequence_search(keep=final)
             best = int(np.argmin(scores))
             if abs(best - final) > cfg.belief_reach:
                 off = offsets[line[best]]
@@ -905,7 +911,13 @@ class FmprMatcher(MatcherBase):
             return data
         return pool_rows(data, self.lowres.config.out_size, self.config.reloc_pool)
 
-    def _sequence_search(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _sequence_search(
+        self, keep: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sequence scores per end row: over the whole map, or (with a candidate index, large
+        maps) over windows around the index's shortlist of the history frames and ``keep``."""
+        if self._index is not None:
+            return self._sequence_search_indexed(keep)
         queries = self._pool_rows(np.stack(self._journey.history))
         distances = None
         if self.generic:
@@ -918,11 +930,52 @@ class FmprMatcher(MatcherBase):
             queries, self._pooled_references(), self._velocities, distances=distances
         )
 
+    def _sequence_search_indexed(
+        self, keep: int | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_sequence_search` on windows of the map (issue 14): each shortlisted row of a
+        history frame, and ``keep``, open a window wide enough for every line through it; the
+        column enhancement is computed inside each window. Rows outside score ``inf``."""
+        cfg: FmprConfig = self.config
+        assert self._index is not None
+        hist = np.stack(self._journey.history)
+        n_ref = len(self._route.data)
+        span = int(np.ceil(len(hist) * float(np.max(self._velocities)))) + 6
+        rows = self._index.search(hist).reshape(-1)
+        centres = np.unique(np.r_[rows[rows >= 0], [] if keep is None else [keep]]).astype(int)
+        lo = np.maximum(centres - span, 0)
+        hi = np.minimum(centres + span + 1, n_ref)
+        scores = np.full(n_ref, np.inf, np.float32)
+        line = np.zeros(n_ref, np.int64)
+        offsets = np.zeros((0, len(hist)), np.int64)
+        queries = self._pool_rows(hist)
+        pooled = self._pooled_references()
+        distances = None
+        if self.generic:
+            desc = self.descriptor
+
+            def distances(q: np.ndarray, refs: np.ndarray) -> np.ndarray:
+                return np.stack([desc.distances(row[None], refs) for row in q])
+
+        start = 0
+        while start < centres.size:  # merge overlapping windows
+            a, b = int(lo[start]), int(hi[start])
+            start += 1
+            while start < centres.size and lo[start] <= b:
+                b = max(b, int(hi[start]))
+                start += 1
+            s, ln, offsets = sequence_scores(
+                queries, pooled[a:b], self._velocities, distances=distances
+            )
+            scores[a:b], line[a:b] = s, ln
+        del cfg
+        return scores, line, offsets
+
     def _relocalize(self, position: int, clock: int, rec: dict[str, Any] | None) -> int | None:
         """Run the sequence search; the new row when the track jumps, else ``None``."""
         cfg: FmprConfig = self.config
         self._journey.next_search = clock + max(1, cfg.reloc_cooldown)
-        scores, line, offsets = self._sequence_search()
+        scores, line, offsets = self._sequence_search(keep=position)
         best = int(np.argmin(scores))
         gain = float(scores[position] - scores[best])
         far = abs(best - position) > cfg.zeta  # beyond what the window search reaches by itself
