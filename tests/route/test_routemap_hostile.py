@@ -4,6 +4,7 @@ field — never another exception, never a map that loads with a cut frames tabl
 
 from __future__ import annotations
 
+import os
 import shutil
 import sqlite3
 
@@ -127,7 +128,9 @@ VALUES = st.one_of(
 
 
 @settings(
-    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=int(os.environ.get("TUBELOC_FUZZ_EXAMPLES", "60")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
 )
 @given(cell=st.sampled_from(TABLE_CELLS), value=VALUES, which=st.integers(0, 5))
 def test_any_corrupted_cell_loads_or_is_a_data_error(good, tmp_path, cell, value, which) -> None:

@@ -427,7 +427,7 @@ class RouteMap:
                 if exp_id == 0:
                     route.meta["experience"] = {
                         "name": str(name),
-                        "conditions": _json(conditions, "experiences.conditions of 0"),
+                        "conditions": _json(conditions, "experiences.conditions of 0", dict),
                     }
                     continue
                 prefix = f"experience/{exp_id}/"
@@ -438,16 +438,16 @@ class RouteMap:
                 }
                 if prefix + "place" not in arrays:
                     raise sqlite3.DatabaseError(f"experience {exp_id} has no 'place' array")
-                sub_meta = _json(sub_meta, f"experiences.meta of {exp_id}")
+                sub_meta = _json(sub_meta, f"experiences.meta of {exp_id}", dict)
                 sub = _read_route(conn, int(exp_id), sub_arrays, sub_meta)
                 try:
                     exp = Experience(
                         int(exp_id),
                         str(name),
-                        _json(conditions, f"experiences.conditions of {exp_id}"),
+                        _json(conditions, f"experiences.conditions of {exp_id}", dict),
                         sub,
                         arrays[prefix + "place"],
-                        _json(info, f"experiences.info of {exp_id}"),
+                        _json(info, f"experiences.info of {exp_id}", dict),
                     )
                 except ValueError as exc:
                     raise sqlite3.DatabaseError(str(exc)) from None
@@ -568,6 +568,18 @@ def _read_route(
     taken out of it, the rest become the map's ``arrays``.
     """
     where, args = ("", ()) if exp is None else (" WHERE experience = ?", (exp,))
+    bad = conn.execute(
+        "SELECT row FROM frames"
+        + (where + " AND " if where else " WHERE ")
+        + "(typeof(frame_index) != 'integer' OR frame_index < 0 OR frame_index > (1 << 62)"
+        " OR typeof(name) != 'text' OR typeof(motion) != 'text'"
+        " OR typeof(timestamp) NOT IN ('real', 'integer', 'null')"
+        " OR typeof(lat) NOT IN ('real', 'integer', 'null')"
+        " OR typeof(lon) NOT IN ('real', 'integer', 'null')) LIMIT 1",
+        args,
+    ).fetchone()
+    if bad is not None:
+        raise sqlite3.DatabaseError(f"frames row {bad[0]!r}: a field of the wrong type or range")
     rows = conn.execute(
         "SELECT frame_index, name, timestamp, lat, lon, motion FROM frames"
         + where
@@ -599,6 +611,10 @@ def _read_route(
         "SELECT key, name, config, metric, dtype, n, dim, array FROM descriptor_sets" + where,
         args,
     ):
+        if not all(
+            isinstance(v, str) for v in (key, name, config, metric, dtype, arr_name)
+        ) or not (all(isinstance(v, int) for v in (n, dim))):
+            raise sqlite3.DatabaseError(f"descriptor_sets row {key!r}: a field of the wrong type")
         for a in (arr_name, arr_name + "/frame_index"):
             if a not in arrays:
                 raise sqlite3.DatabaseError(f"descriptor set {key!r}: array {a!r} is missing")
@@ -606,7 +622,7 @@ def _read_route(
             dsets[key] = DescriptorSet(
                 key,
                 name,
-                _json(config, f"descriptor_sets.config of {key!r}"),
+                _json(config, f"descriptor_sets.config of {key!r}", dict),
                 metric,
                 arrays.pop(arr_name),
                 arrays.pop(arr_name + "/frame_index"),
@@ -624,7 +640,7 @@ def _read_route(
                 f"descriptor set {key!r} describes frames the frames table lacks (cut?)"
             )
     keyframes = [
-        KeyFrame(int(i), int(fi), int(rr), _json(attrs, f"keyframes.attrs of {i}"))
+        KeyFrame(int(i), int(fi), int(rr), _json(attrs, f"keyframes.attrs of {i}", dict))
         for i, fi, rr, attrs in conn.execute(
             "SELECT id, frame_index, ref_row, attrs FROM keyframes" + where + " ORDER BY id", args
         )
@@ -703,16 +719,20 @@ def _refuse_code(conn: sqlite3.Connection, path: Path) -> None:
         )
 
 
-def _json(text: Any, field: str) -> Any:
-    """A JSON column's value; a corrupt-map error naming the field."""
+def _json(text: Any, field: str, expect: type | None = None) -> Any:
+    """A JSON column's value (of type ``expect`` when given); a corrupt-map error naming the
+    field."""
     if not isinstance(text, str):
         raise sqlite3.DatabaseError(f"{field}: expected JSON text, got {type(text).__name__}")
     if len(text) > MAX_TEXT_BYTES:
         raise sqlite3.DatabaseError(f"{field}: {len(text)} characters (limit {MAX_TEXT_BYTES})")
     try:
-        return json.loads(text)
+        value = json.loads(text)
     except ValueError as exc:
         raise sqlite3.DatabaseError(f"{field}: not valid JSON ({exc})") from None
+    if expect is not None and not isinstance(value, expect):
+        raise sqlite3.DatabaseError(f"{field}: expected a JSON {expect.__name__}")
+    return value
 
 
 def _shape(name: str, text: Any) -> list[int]:
@@ -724,18 +744,23 @@ def _shape(name: str, text: Any) -> list[int]:
     return shape
 
 
-def _check_array_sizes(conn: sqlite3.Connection) -> None:
+def _check_array_sizes(conn: sqlite3.Connection) -> dict[str, tuple[np.dtype, list[int], int]]:
     """Before any blob is read: every array's chunks are 0..k-1 blobs whose bytes add up to its
-    declared dtype x shape, and no array declares more than :data:`MAX_ARRAY_BYTES`."""
+    declared dtype x shape, and no array declares more than :data:`MAX_ARRAY_BYTES`. Returns
+    ``{name: (dtype, shape, bytes)}``."""
+    out = {}
     for name, n, first, last, total, kinds, dtype, shape, n_meta in conn.execute(
         "SELECT name, count(*), min(chunk), max(chunk), sum(length(data)), "
         "sum(typeof(data) != 'blob'), min(dtype), min(shape), count(DISTINCT dtype || shape) "
         "FROM arrays GROUP BY name"
     ):
+        if not isinstance(name, str):
+            raise sqlite3.DatabaseError(f"arrays.name {name!r} is not text")
         if kinds or first != 0 or last != n - 1 or n_meta != 1:
             raise sqlite3.DatabaseError(f"array {name!r}: inconsistent chunks")
         dt = _plain_dtype(name, dtype)
-        size = int(np.prod(_shape(name, shape), dtype=object)) * dt.itemsize
+        dims = _shape(name, shape)
+        size = int(np.prod(dims, dtype=object)) * dt.itemsize
         if size > MAX_ARRAY_BYTES:
             raise sqlite3.DatabaseError(
                 f"array {name!r} declares {size} bytes (limit {MAX_ARRAY_BYTES}; "
@@ -745,26 +770,25 @@ def _check_array_sizes(conn: sqlite3.Connection) -> None:
             raise sqlite3.DatabaseError(
                 f"array {name!r} stores {int(total or 0)} bytes, its dtype and shape say {size}"
             )
+        out[name] = (dt, dims, size)
+    return out
 
 
 def _read_all_arrays(conn: sqlite3.Connection) -> dict[str, np.ndarray]:
-    _check_array_sizes(conn)
-    parts: dict[str, list[bytes]] = {}
-    info: dict[str, tuple[str, list[int]]] = {}
-    for name, _chunk, dtype, shape, data in conn.execute(
-        "SELECT name, chunk, dtype, shape, data FROM arrays ORDER BY name, chunk"
-    ):
-        parts.setdefault(name, []).append(data)
-        info[name] = (dtype, _shape(name, shape))
+    """Every stored array; each chunk is copied into its array's buffer as it is fetched (the
+    peak is the arrays plus one chunk, not twice the arrays)."""
+    info = _check_array_sizes(conn)
+    bufs = {name: np.empty(size, np.uint8) for name, (_dt, _shape, size) in info.items()}
+    filled = dict.fromkeys(info, 0)
+    for name, data in conn.execute("SELECT name, data FROM arrays ORDER BY name, chunk"):
+        at = filled[name]
+        if at + len(data) > bufs[name].size:
+            raise sqlite3.DatabaseError(f"array {name!r} changed while it was read")
+        bufs[name][at : at + len(data)] = np.frombuffer(data, np.uint8)
+        filled[name] = at + len(data)
     out = {}
-    for name, chunks in parts.items():
-        dtype, shape = info[name]
-        buf = chunks[0] if len(chunks) == 1 else b"".join(chunks)
-        arr = np.frombuffer(buf, dtype=_plain_dtype(name, dtype))
-        expected = int(np.prod(shape)) if shape else 1
-        if arr.size != expected:
-            raise sqlite3.DatabaseError(f"array {name!r} has {arr.size} values, expected {shape}")
-        out[name] = arr.reshape(shape)
+    for name, (dt, dims, _size) in info.items():
+        out[name] = bufs[name].view(dt).reshape(dims)
     return out
 
 
