@@ -5,13 +5,16 @@ synthetic ``lowres``-shaped descriptors (uint8, 64 x 48 = 3 072 values, compared
 as a smooth random walk (neighbouring references look alike, as on a real route; no frame is
 rendered), in a fresh subprocess so that its peak RSS is its own. Measured, one thread:
 
-* build: drawing + saving the map (s), peak RSS (MB), file size (MB), open time (s);
+* build (one process): drawing the descriptors, building the HNSW indexes (nn's, and tubing's
+  over its embedded references), saving the map with them (s), its peak RSS, file size (MB);
+* search (a second process): open time (s), the stored index's load time, and peak RSS;
 * nn, global search, per frame (median over ``--frames`` queries, ms): the linear search
   (``index=off``) and the HNSW candidate index (``index=hnsw``: PCA-64 proxy, 64-row shortlist
-  re-ranked by the exact L1), and the index's build time;
+  re-ranked by the exact L1);
 * recall@10 of the indexed search against the exact one on ``--recall-queries`` queries (the
   share of the exact top 10 that the indexed top 10 holds);
-* tubing per frame on the same map: its initialization (a full search) and tracking.
+* tubing per frame on the same map, without and with its index: the first query (a full
+  search, or the index's shortlist), tracking, and the share of answers within ±2.
 
 FMPR at scale (its model needs rendered frames) is not measured here. Run::
 
@@ -35,7 +38,7 @@ from pathlib import Path
 DIM = 3072
 
 
-def _walk(n: int, rng, block: int = 65536):  # type: ignore[no-untyped-def]
+def _walk(n: int, rng, block: int = 8192):  # type: ignore[no-untyped-def]
     """``(n, DIM) uint8``: a smooth random walk (one-off data generation, in blocks)."""
     import numpy as np
 
@@ -51,7 +54,7 @@ def _walk(n: int, rng, block: int = 65536):  # type: ignore[no-untyped-def]
     return out
 
 
-def _one(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int) -> dict:
+def _build(n: int, tmp: Path, tubing_max: int) -> dict:
     import numpy as np
 
     from tubeloc.match import create_matcher
@@ -70,11 +73,36 @@ def _one(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int) -
     key = nn.descriptor.key
     route = RouteMap(table, meta={"builder": "descriptors"})
     route.add_descriptors(DescriptorSet(key, "lowres", {}, "l1", data, idx))
+    out["draw_s"] = round(time.perf_counter() - t0, 2)
+    t0 = time.perf_counter()
+    hn = create_matcher("nn", {"nn": {"index": "hnsw"}})
+    hn.reset(route)  # builds the HNSW index into route.arrays: saved with the map
+    tub = create_matcher("tubing", {"tubing": {"descriptor": "lowres", "index": "hnsw"}})
+    if n <= tubing_max:
+        tub.reset(route)  # and tubing's index over its embedded references
+    out["index_build_s"] = round(time.perf_counter() - t0, 2)
+    del hn, tub
+    t0 = time.perf_counter()
     path = route.save(tmp / f"scale_{n}.tlmap", overwrite=True)
-    out["build_s"] = round(time.perf_counter() - t0, 2)
+    out["save_s"] = round(time.perf_counter() - t0, 2)
     out["file_mb"] = round(path.stat().st_size / 1e6, 1)
     out["descriptor_mb"] = round(data.nbytes / 1e6, 1)
-    del route
+    out["build_peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3, 1)
+    return out
+
+
+def _search(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int) -> dict:
+    """Open the map ``_build`` wrote and time the searches (a fresh process: its own RSS)."""
+    import numpy as np
+
+    from tubeloc.match import create_matcher
+    from tubeloc.route.routemap import RouteMap
+
+    rng = np.random.default_rng(n + 1)
+    out: dict = {}
+    path = tmp / f"scale_{n}.tlmap"
+    nn = create_matcher("nn", {"nn": {"index": "off"}})
+    key = nn.descriptor.key
     t0 = time.perf_counter()
     route = RouteMap.load(path)
     out["open_s"] = round(time.perf_counter() - t0, 2)
@@ -97,7 +125,7 @@ def _one(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int) -
     t0 = time.perf_counter()
     hn = create_matcher("nn", {"nn": {"index": "hnsw"}})
     hn.reset(route)
-    out["index_build_s"] = round(time.perf_counter() - t0, 2)
+    out["index_open_s"] = round(time.perf_counter() - t0, 3)
     out["nn_hnsw_ms"], approx = per_frame(hn, queries[:frames])
     # recall@10 against the exact search
     if recall_queries > frames:
@@ -114,9 +142,10 @@ def _one(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int) -
     out["top1_agreement"] = round(
         float(np.mean([a.ref_index == e.ref_index for a, e in zip(approx, exact, strict=True)])), 4
     )
-    out["peak_rss_mb_nn"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3, 1)
+    out["search_peak_rss_mb_nn"] = round(
+        resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3, 1
+    )
     if n > tubing_max:  # tubing embeds the map in float32 (4x the uint8 descriptors)
-        out["peak_rss_mb"] = out["peak_rss_mb_nn"]
         return out
     # tubing: initialization (full search, or the index) and tracking along a journey
     start = int(rng.integers(0, max(1, n - 2 * frames)))
@@ -143,7 +172,7 @@ def _one(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int) -
             "within_2": round(right / len(times), 3),
         }
         del tub
-    out["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3, 1)
+    out["search_peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3, 1)
     return out
 
 
@@ -155,6 +184,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path("out/map_scale.json"))
     ap.add_argument("--tubing-max", type=int, default=200_000, help="skip tubing above this")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--search", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--tmp", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -163,9 +193,14 @@ def main() -> int:
         import faiss
 
         faiss.omp_set_num_threads(1)
-        print(
-            json.dumps(_one(args.one, args.frames, args.recall_queries, args.tmp, args.tubing_max))
-        )
+        print(json.dumps(_build(args.one, args.tmp, args.tubing_max)))
+        return 0
+    if args.search is not None:
+        import faiss
+
+        faiss.omp_set_num_threads(1)
+        res = _search(args.search, args.frames, args.recall_queries, args.tmp, args.tubing_max)
+        print(json.dumps(res))
         return 0
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _common import git_hash, machine
@@ -178,13 +213,16 @@ def main() -> int:
         dir=args.out.parent if args.out.parent.is_dir() else None
     ) as t:
         for n in (int(s) for s in args.sizes.split(",")):
-            res = subprocess.run(
-                [sys.executable, __file__, "--one", str(n), "--frames", str(args.frames),
-                 "--recall-queries", str(args.recall_queries), "--tmp", t,
-                 "--tubing-max", str(args.tubing_max)],
-                capture_output=True, text=True, check=True,
-            )  # fmt: skip
-            rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+            row: dict = {}
+            for step in ("--one", "--search"):
+                res = subprocess.run(
+                    [sys.executable, __file__, step, str(n), "--frames", str(args.frames),
+                     "--recall-queries", str(args.recall_queries), "--tmp", t,
+                     "--tubing-max", str(args.tubing_max)],
+                    capture_output=True, text=True, check=True,
+                )  # fmt: skip
+                row.update(json.loads(res.stdout.strip().splitlines()[-1]))
+            rows.append(row)
             print(json.dumps(rows[-1]), flush=True)
     report = {"machine": machine(), "commit": git_hash(), "rows": rows}
     args.out.write_text(json.dumps(report, indent=2))
