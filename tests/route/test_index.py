@@ -47,7 +47,7 @@ def test_proxies() -> None:
 
 
 def test_auto_is_the_linear_search_below_the_threshold() -> None:
-    assert IndexConfig().resolved(99_999) == "off" and IndexConfig().resolved(100_000) == "hnsw"
+    assert IndexConfig().resolved(99_999) == "off" and IndexConfig().resolved(100_000) == "ivfpq"
     nn = create_matcher("nn")
     route = _route(_walk(50, 16, np.random.default_rng(1)), nn.descriptor.key)
     nn.reset(route)

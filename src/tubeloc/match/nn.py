@@ -16,7 +16,7 @@ Score (higher = more confident), option ``score``:
 * ``"similarity"``: :func:`tubeloc.describe.base.similarity_from_distance` of ``d_best``.
 
 Large maps (issue 14): from ``index_threshold`` references on (``index = "auto"``) the full
-search becomes a candidate retrieval from a faiss index (:mod:`tubeloc.route.index`, HNSW on a
+search becomes a candidate retrieval from a faiss index (:mod:`tubeloc.route.index`, IVF-PQ on a
 PCA proxy) whose ``index_shortlist`` rows per query shift are re-ranked by the exact distance;
 the ratio's second best is then the best shortlisted row outside the window. Below the threshold
 (every map of the quality benchmarks) the linear search runs as before.
@@ -55,7 +55,7 @@ class NNConfig:
     ratio_window: int = 10
     # Candidates returned for Recall@K.
     top_k: int = 10
-    # Candidate index of the full search: off, auto (hnsw from index_threshold refs), flat, hnsw.
+    # Candidate index of the full search: off, auto (ivfpq from index_threshold refs), flat, hnsw.
     index: IndexKind = "auto"
     # References from which index=auto uses the approximate index; ours (benchmarks/map_scale.py).
     index_threshold: int = 100_000

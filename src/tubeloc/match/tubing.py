@@ -144,7 +144,7 @@ class TubingConfig:
     score: Literal["ratio", "wss"] = "ratio"
     # Candidates returned for Recall@K.
     top_k: int = 10
-    # Index of the first query's full search: off, auto (hnsw from index_threshold), flat, hnsw.
+    # Index of the first query's full search: off, auto (ivfpq from index_threshold), flat, hnsw.
     index: IndexKind = "auto"
     # References from which index=auto uses the approximate index; ours (issue 14).
     index_threshold: int = 100_000

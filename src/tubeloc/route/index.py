@@ -13,8 +13,9 @@ are looked at is approximate.
   many dimensions comes first (randomized, on a sample of at most 20 000 rows; numpy, kept
   beside the faiss index: faiss's own PCA took 100 s on 3 072 dimensions here).
 * ``flat`` is exact search of the proxy; ``hnsw`` (graph) and ``ivfpq`` (inverted lists of
-  product-quantized codes) are approximate; ``auto`` takes ``flat`` below ``threshold`` rows
-  and ``hnsw`` above (the choice measured by ``benchmarks/map_scale.py``, docs/results.md §10).
+  product-quantized codes) are approximate; ``auto`` keeps the caller's linear search below
+  ``threshold`` rows and takes ``ivfpq`` above (measured at 10^5: recall@10 1.000 against
+  HNSW's 0.969 at the same 0.17 ms, an index 19x smaller; docs/results.md §10.2).
 * The index is kept in the map's ``arrays`` (``index/<descriptor key>/<kind>/faiss``, a
   serialized faiss index, ``.../mean`` and ``.../projection`` of the PCA, and
   ``.../fingerprint``), so it is written in the same transaction as the map
@@ -56,7 +57,7 @@ def available() -> bool:
 class IndexConfig:
     """Settings of the candidate index of a global search."""
 
-    # off: linear search; auto: linear below threshold, hnsw above; flat, hnsw, ivfpq: always.
+    # off: linear search; auto: linear below threshold, ivfpq above; flat, hnsw, ivfpq: always.
     kind: IndexKind = "auto"
     # References from which "auto" uses the approximate index (below: today's linear search).
     threshold: int = 100_000
@@ -86,7 +87,7 @@ class IndexConfig:
     def resolved(self, n: int) -> str:
         """The index kind used for ``n`` references (``"off"``: linear search)."""
         if self.kind == "auto":
-            return "hnsw" if n >= self.threshold else "off"
+            return "ivfpq" if n >= self.threshold else "off"
         return self.kind
 
 
@@ -166,7 +167,9 @@ class CandidateIndex:
             raise ConfigError(f"index kind {kind!r}: expected one of off, auto, flat, hnsw, ivfpq")
         out = cls(inner, kind, metric, config, mean, projection)
         if not inner.is_trained:
-            inner.train(out.transform(data[np.sort(rng.choice(n, min(n, _PCA_SAMPLE), False))]))
+            lists_used = int(getattr(inner, "nlist", 0))  # k-means wants ~39+ points per list
+            m_train = min(n, max(_PCA_SAMPLE, 64 * lists_used))
+            inner.train(out.transform(data[np.sort(rng.choice(n, m_train, False))]))
         for lo in range(0, n, 65536):  # bounded temporaries while adding
             inner.add(out.transform(data[lo : lo + 65536]))
         out._tune()

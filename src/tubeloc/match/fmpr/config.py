@@ -178,7 +178,7 @@ class FmprConfig:
     min_confidence: float = 0.7
     # candidates returned for Recall@K
     top_k: int = 10
-    # Index of the sequence search's candidates: off, auto (hnsw from index_threshold), flat, hnsw.
+    # Index of the sequence search's candidates: off, auto (ivfpq from index_threshold), flat, hnsw.
     index: Literal["off", "auto", "flat", "hnsw", "ivfpq"] = "auto"
     # References from which index=auto shortlists the sequence search's end rows; ours (issue 14).
     index_threshold: int = 100_000
