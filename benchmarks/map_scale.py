@@ -9,7 +9,7 @@ rendered), in a fresh subprocess so that its peak RSS is its own. Measured, one 
   over its embedded references), saving the map with them (s), its peak RSS, file size (MB);
 * search (a second process): open time (s), the stored index's load time, and peak RSS;
 * nn, global search, per frame (median over ``--frames`` queries, ms): the linear search
-  (``index=off``) and the HNSW candidate index (``index=hnsw``: PCA-64 proxy, 64-row shortlist
+  (``index=off``) and the candidate index (``--kind``, default ivfpq: PCA-64 proxy, 64-row shortlist
   re-ranked by the exact L1);
 * recall@10 of the indexed search against the exact one on ``--recall-queries`` queries (the
   share of the exact top 10 that the indexed top 10 holds);
@@ -54,7 +54,7 @@ def _walk(n: int, rng, block: int = 8192):  # type: ignore[no-untyped-def]
     return out
 
 
-def _build(n: int, tmp: Path, tubing_max: int) -> dict:
+def _build(n: int, tmp: Path, tubing_max: int, kind: str) -> dict:
     import numpy as np
 
     from tubeloc.match import create_matcher
@@ -75,9 +75,9 @@ def _build(n: int, tmp: Path, tubing_max: int) -> dict:
     route.add_descriptors(DescriptorSet(key, "lowres", {}, "l1", data, idx))
     out["draw_s"] = round(time.perf_counter() - t0, 2)
     t0 = time.perf_counter()
-    hn = create_matcher("nn", {"nn": {"index": "hnsw"}})
-    hn.reset(route)  # builds the HNSW index into route.arrays: saved with the map
-    tub = create_matcher("tubing", {"tubing": {"descriptor": "lowres", "index": "hnsw"}})
+    hn = create_matcher("nn", {"nn": {"index": kind}})
+    hn.reset(route)  # builds the index into route.arrays: saved with the map
+    tub = create_matcher("tubing", {"tubing": {"descriptor": "lowres", "index": kind}})
     if n <= tubing_max:
         tub.reset(route)  # and tubing's index over its embedded references
     out["index_build_s"] = round(time.perf_counter() - t0, 2)
@@ -91,7 +91,9 @@ def _build(n: int, tmp: Path, tubing_max: int) -> dict:
     return out
 
 
-def _search(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int) -> dict:
+def _search(
+    n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int, kind: str
+) -> dict:
     """Open the map ``_build`` wrote and time the searches (a fresh process: its own RSS)."""
     import numpy as np
 
@@ -123,10 +125,10 @@ def _search(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int
     nn.reset(route)
     out["nn_linear_ms"], exact = per_frame(nn, queries[:frames])
     t0 = time.perf_counter()
-    hn = create_matcher("nn", {"nn": {"index": "hnsw"}})
+    hn = create_matcher("nn", {"nn": {"index": kind}})
     hn.reset(route)
     out["index_open_s"] = round(time.perf_counter() - t0, 3)
-    out["nn_hnsw_ms"], approx = per_frame(hn, queries[:frames])
+    out["nn_index_ms"], approx = per_frame(hn, queries[:frames])
     # recall@10 against the exact search
     if recall_queries > frames:
         _, more = per_frame(nn, queries[frames:recall_queries])
@@ -151,8 +153,8 @@ def _search(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int
     start = int(rng.integers(0, max(1, n - 2 * frames)))
     journey = np.minimum(n - 1, start + np.arange(frames))
     jq = np.clip(data[journey].astype(np.int16) + noise[:frames], 0, 255).astype(np.uint8)
-    for kind in ("off", "hnsw"):
-        tub = create_matcher("tubing", {"tubing": {"descriptor": "lowres", "index": kind}})
+    for tk in ("off", kind):
+        tub = create_matcher("tubing", {"tubing": {"descriptor": "lowres", "index": tk}})
         t0 = time.perf_counter()
         tub.reset(route)
         reset_s = time.perf_counter() - t0
@@ -164,7 +166,7 @@ def _search(n: int, frames: int, recall_queries: int, tmp: Path, tubing_max: int
             states.append(m.state)
             right += abs(m.ref_index - int(f)) <= 2
         tracking = [t for t, s in zip(times, states, strict=True) if s == "tracking"]
-        out[f"tubing_{kind}"] = {
+        out[f"tubing_{'index' if tk == kind else tk}"] = {
             "reset_s": round(reset_s, 2),
             "first_ms": round(times[0], 2),
             "tracking_ms": round(statistics.median(tracking), 3) if tracking else None,
@@ -183,6 +185,7 @@ def main() -> int:
     ap.add_argument("--recall-queries", type=int, default=1000)
     ap.add_argument("--out", type=Path, default=Path("out/map_scale.json"))
     ap.add_argument("--tubing-max", type=int, default=200_000, help="skip tubing above this")
+    ap.add_argument("--kind", default="ivfpq", help="approximate index: ivfpq or hnsw")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--search", type=int, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--tmp", type=Path, default=None, help=argparse.SUPPRESS)
@@ -193,13 +196,15 @@ def main() -> int:
         import faiss
 
         faiss.omp_set_num_threads(1)
-        print(json.dumps(_build(args.one, args.tmp, args.tubing_max)))
+        print(json.dumps(_build(args.one, args.tmp, args.tubing_max, args.kind)))
         return 0
     if args.search is not None:
         import faiss
 
         faiss.omp_set_num_threads(1)
-        res = _search(args.search, args.frames, args.recall_queries, args.tmp, args.tubing_max)
+        res = _search(
+            args.search, args.frames, args.recall_queries, args.tmp, args.tubing_max, args.kind
+        )
         print(json.dumps(res))
         return 0
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -218,13 +223,13 @@ def main() -> int:
                 res = subprocess.run(
                     [sys.executable, __file__, step, str(n), "--frames", str(args.frames),
                      "--recall-queries", str(args.recall_queries), "--tmp", t,
-                     "--tubing-max", str(args.tubing_max)],
+                     "--tubing-max", str(args.tubing_max), "--kind", args.kind],
                     capture_output=True, text=True, check=True,
                 )  # fmt: skip
                 row.update(json.loads(res.stdout.strip().splitlines()[-1]))
             rows.append(row)
             print(json.dumps(rows[-1]), flush=True)
-    report = {"machine": machine(), "commit": git_hash(), "rows": rows}
+    report = {"machine": machine(), "commit": git_hash(), "kind": args.kind, "rows": rows}
     args.out.write_text(json.dumps(report, indent=2))
     print(f"wrote {args.out}")
     return 0

@@ -162,7 +162,8 @@ class CandidateIndex:
             while out_d % m:
                 m -= 1
             quant = faiss.IndexFlatL2(out_d)
-            inner = faiss.IndexIVFPQ(quant, out_d, min(lists, max(1, n // 39)), m, 8)
+            nbits = int(min(8, max(1, np.floor(np.log2(max(2, n // 39))))))  # ~39 points each
+            inner = faiss.IndexIVFPQ(quant, out_d, min(lists, max(1, n // 39)), m, nbits)
         else:
             raise ConfigError(f"index kind {kind!r}: expected one of off, auto, flat, hnsw, ivfpq")
         out = cls(inner, kind, metric, config, mean, projection)
