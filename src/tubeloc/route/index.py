@@ -94,7 +94,7 @@ class IndexConfig:
 def fingerprint(data: np.ndarray) -> np.ndarray:
     """``(3,) int64``: rows, columns and CRC-32 of the descriptor bytes (which set an index
     was built from)."""
-    crc = zlib.crc32(np.ascontiguousarray(data).tobytes())
+    crc = zlib.crc32(memoryview(np.ascontiguousarray(data).reshape(-1).view(np.uint8)))  # no copy
     return np.array([data.shape[0], data.shape[1], crc], np.int64)
 
 

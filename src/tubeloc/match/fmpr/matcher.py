@@ -936,7 +936,6 @@ class FmprMatcher(MatcherBase):
         """:meth:`_sequence_search` on windows of the map (issue 14): each shortlisted row of a
         history frame, and ``keep``, open a window wide enough for every line through it; the
         column enhancement is computed inside each window. Rows outside score ``inf``."""
-        cfg: FmprConfig = self.config
         assert self._index is not None
         hist = np.stack(self._journey.history)
         n_ref = len(self._route.data)
@@ -968,7 +967,6 @@ class FmprMatcher(MatcherBase):
                 queries, pooled[a:b], self._velocities, distances=distances
             )
             scores[a:b], line[a:b] = s, ln
-        del cfg
         return scores, line, offsets
 
     def _relocalize(self, position: int, clock: int, rec: dict[str, Any] | None) -> int | None:
