@@ -5,17 +5,22 @@ one experience it *is* that matcher (nothing changes, answers bit-identical). Wi
 returns an :class:`ExperienceMatcher`: one copy of the matcher per experience, each reset on that
 experience's own map (built by the same builder, so FMPR has its motion model and key frames per
 experience, tubing its tube, SeqSLAM its sequence), all fed the same query frames. Per query the
-answer is the one of highest score among the experiences that answered a place (ties: the lower
-experience id), translated from the experience's frame index into the map's place index; its
-candidates come first, then the other experiences' (places, each once) up to the longest list.
-The answer names its experience (``Match.extra["experience"]``).
+answer comes from one experience (:class:`ExperienceConfig`: by default the one of highest mean
+score over the last 10 frames among those that answered a place; ``select=frame``: the highest
+score of this frame; ties: the lower experience id), translated from the experience's frame
+index into the map's place index; its candidates come first, then the other experiences'
+(places, each once) up to the longest list. The answer names its experience
+(``Match.extra["experience"]``).
 
 Why per-experience tracks and not one pooled reference set: the sequence matchers (seqslam,
 tubing, fmpr) need a reference set that is one traversal in order (a pooled set has no
 consistent slope), and FMPR's model (motion, key frames) is learned per traversal. The scores
-compared across tracks are each matcher's own confidence: a probability for fmpr's belief, a
-uniqueness ratio for nn, a normalised sequence score for seqslam (measured in docs/results.md
-§10: best score over experiences beat each single-experience map on GardensPoint).
+compared across tracks are each matcher's own confidence (a probability for fmpr's belief, a
+uniqueness ratio for nn). Measured (docs/results.md §11.1): a day map plus a dusk drive beats the
+day map for a night query with every method but one; on GardensPoint day_left + day_right does
+not beat day_right alone for night_right (choosing one experience per frame is bounded there:
+day_left is right where day_right is wrong on one frame of 200 for fmpr). Fusing experiences'
+evidence inside a matcher is the next step.
 """
 
 from __future__ import annotations
@@ -59,7 +64,7 @@ def experience_maps(route: RouteMap) -> list[tuple[int, RouteMap, np.ndarray | N
 class ExperienceConfig:
     """How the answers of a map's experiences are combined (``--set experiences.KEY=VALUE``)."""
 
-    # recent: best mean score of the last `window` frames; frame: best this frame (results §10).
+    # recent: best mean score of the last `window` frames; frame: best this frame (results §11).
     select: Literal["recent", "frame"] = "recent"
     # Frames the mean of select=recent covers (a frame without a placed answer counts 0); ours.
     window: int = 10
