@@ -776,6 +776,91 @@ def _run_video(work: Path, data: bytes) -> Any:
     return frames
 
 
+@functools.cache
+def route_map_seed() -> bytes:
+    """A valid two-experience route map (12 places, a lowres set), as file bytes."""
+    import tempfile
+
+    from tubeloc.route.routemap import DescriptorSet, FrameTable, RouteMap
+
+    n = 12
+    frames = FrameTable(np.arange(n), [f"{i}.png" for i in range(n)], np.zeros(n), np.zeros(n),
+                        np.zeros(n), ["normal"] * n)  # fmt: skip
+    rng = np.random.default_rng(0)
+    route = RouteMap(frames, meta={"source": "x"})
+    data = rng.integers(0, 255, (n, 8), dtype=np.uint8)
+    route.add_descriptors(DescriptorSet("lowres:k", "lowres", {}, "l1", data, frames.frame_index))
+    sub = RouteMap(frames, {"lowres:k": route.descriptor_sets["lowres:k"]})
+    route.add_experience(sub, np.arange(n), "night")
+    with tempfile.TemporaryDirectory() as tmp:
+        return route.save(Path(tmp) / "seed.tlmap").read_bytes()
+
+
+_MAP_CELLS = [
+    ("frames", "frame_index"), ("frames", "motion"), ("frames", "name"), ("frames", "row"),
+    ("frames", "experience"), ("descriptor_sets", "n"), ("descriptor_sets", "dim"),
+    ("descriptor_sets", "metric"), ("descriptor_sets", "dtype"), ("descriptor_sets", "array"),
+    ("descriptor_sets", "key"), ("descriptor_sets", "config"), ("arrays", "chunk"),
+    ("arrays", "shape"), ("arrays", "dtype"), ("arrays", "data"), ("arrays", "name"),
+    ("experiences", "id"), ("experiences", "meta"), ("experiences", "info"), ("meta", "value"),
+    ("meta", "key"),
+]  # fmt: skip
+_MAP_VALUES = st.one_of(
+    st.none(), st.integers(-(2**40), 2**40), st.floats(allow_nan=True), st.text(max_size=12),
+    st.binary(max_size=12), json_scalar,
+    st.sampled_from(["[]", "[-1]", "{}", "null", "<u1", "|O", "[3, 8]", "[1099511627776, 8]"]),
+)  # fmt: skip
+_MAP_SQL = st.sampled_from([
+    "CREATE VIEW v AS SELECT * FROM meta",
+    "CREATE TRIGGER t AFTER INSERT ON meta BEGIN DELETE FROM frames; END",
+    "DELETE FROM frames", "DELETE FROM frames WHERE row >= 6", "DELETE FROM arrays",
+    "DELETE FROM descriptor_sets", "DELETE FROM experiences WHERE id = 1", "DROP TABLE keyframes",
+    "DELETE FROM meta WHERE key = 'schema_version'",
+    "UPDATE meta SET value = '1' WHERE key = 'schema_version'",
+    "UPDATE meta SET value = '99' WHERE key = 'schema_version'",
+])  # fmt: skip
+route_map_inputs = st.one_of(
+    st.tuples(st.just("cell"), st.sampled_from(_MAP_CELLS), _MAP_VALUES, st.integers(0, 40)),
+    st.tuples(st.just("sql"), st.lists(_MAP_SQL, min_size=1, max_size=3)),
+    st.tuples(st.just("bytes"), mutated([route_map_seed()], header_dims=False)),
+)
+
+
+def _run_route_map(work: Path, value: tuple) -> Any:
+    """A route map with inconsistent tables (a corrupted cell, hostile SQL, mutated file bytes):
+    it loads whole (every descriptor set and experience readable) or is a ``DataError``."""
+    import sqlite3
+
+    from tubeloc.route.routemap import RouteMap
+
+    path = _write(work, "map.tlmap", route_map_seed() if value[0] != "bytes" else value[1])
+    if value[0] != "bytes":
+        con = sqlite3.connect(path)
+        try:
+            with con:
+                if value[0] == "cell":
+                    (table, column), cell, which = value[1], value[2], value[3]
+                    rowids = [r[0] for r in con.execute(f"SELECT rowid FROM {table}")]
+                    if rowids:
+                        con.execute(f"UPDATE {table} SET {column} = ? WHERE rowid = ?",
+                                    (cell, rowids[which % len(rowids)]))  # fmt: skip
+                else:
+                    for q in value[1]:
+                        con.execute(q)
+        except (sqlite3.Error, OverflowError):
+            return None  # SQLite refused the edit (or the value): nothing new to load
+        finally:
+            con.close()
+    route = RouteMap.load(path)
+    for key in route.descriptor_sets:
+        np.asarray(route.descriptors(key).data).sum()
+    for exp in route.experiences:
+        exp.place_lookup()
+        for key in exp.route.descriptor_sets:
+            np.asarray(exp.route.descriptors(key).data).sum()
+    return route
+
+
 def loaders() -> list[Loader]:
     """Every loader under test."""
     return [
@@ -794,4 +879,5 @@ def loaders() -> list[Loader]:
         Loader("CLI option values", cli_inputs, _run_cli),
         Loader("--set NS.KEY=VALUE", set_inputs, _run_set),
         Loader("ONNX model (external data)", onnx_inputs, _run_onnx),
+        Loader("route map (inconsistent tables)", route_map_inputs, _run_route_map),
     ]

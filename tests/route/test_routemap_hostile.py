@@ -155,3 +155,16 @@ def test_any_corrupted_cell_loads_or_is_a_data_error(good, tmp_path, cell, value
         assert "\n" not in str(exc) and str(path) in str(exc)
         return
     assert route.n_frames == 12
+
+
+def test_undecodable_schema_is_a_data_error(good, tmp_path) -> None:
+    """SQLite's message about a corrupt schema can hold the schema's own bytes (not UTF-8)."""
+    data = bytearray(good.read_bytes())
+    at = data.find(b"sqlite_autoindex_frames_1")
+    assert at > 0
+    data[at + len("sqlite_autoindex_f")] = 0xF2  # "f\xf2ames": invalid UTF-8 in the schema
+    path = tmp_path / "schema.tlmap"
+    path.write_bytes(bytes(data))
+    with pytest.raises(DataError) as info:
+        RouteMap.load(path)
+    assert "\n" not in str(info.value) and str(path) in str(info.value)

@@ -16,7 +16,7 @@ Why per-experience tracks and not one pooled reference set: the sequence matcher
 tubing, fmpr) need a reference set that is one traversal in order (a pooled set has no
 consistent slope), and FMPR's model (motion, key frames) is learned per traversal. The scores
 compared across tracks are each matcher's own confidence (a probability for fmpr's belief, a
-uniqueness ratio for nn). Measured (docs/results.md §11.1): a day map plus a dusk drive beats the
+uniqueness ratio for nn). Measured (docs/results.md §12.1): a day map plus a dusk drive beats the
 day map for a night query with every method but one; on GardensPoint day_left + day_right does
 not beat day_right alone for night_right (choosing one experience per frame is bounded there:
 day_left is right where day_right is wrong on one frame of 200 for fmpr). Fusing experiences'
@@ -64,7 +64,7 @@ def experience_maps(route: RouteMap) -> list[tuple[int, RouteMap, np.ndarray | N
 class ExperienceConfig:
     """How the answers of a map's experiences are combined (``--set experiences.KEY=VALUE``)."""
 
-    # recent: best mean score of the last `window` frames; frame: best this frame (results §11).
+    # recent: best mean score of the last `window` frames; frame: best this frame (results §12).
     select: Literal["recent", "frame"] = "recent"
     # Frames the mean of select=recent covers (a frame without a placed answer counts 0); ours.
     window: int = 10

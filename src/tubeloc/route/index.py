@@ -15,7 +15,7 @@ are looked at is approximate.
 * ``flat`` is exact search of the proxy; ``hnsw`` (graph) and ``ivfpq`` (inverted lists of
   product-quantized codes) are approximate; ``auto`` keeps the caller's linear search below
   ``threshold`` rows and takes ``ivfpq`` above (measured at 10^5: recall@10 1.000 against
-  HNSW's 0.969 at the same 0.17 ms, an index 19x smaller; docs/results.md §11.2).
+  HNSW's 0.969 at the same 0.17 ms, an index 19x smaller; docs/results.md §12.2).
 * The index is kept in the map's ``arrays`` (``index/<descriptor key>/<kind>/faiss``, a
   serialized faiss index, ``.../mean`` and ``.../projection`` of the PCA, and
   ``.../fingerprint``), so it is written in the same transaction as the map

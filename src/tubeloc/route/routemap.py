@@ -403,7 +403,8 @@ class RouteMap:
                 conn.execute("PRAGMA query_only = ON")
                 _refuse_code(conn, p)
                 meta_rows = conn.execute("SELECT key, value FROM meta").fetchall()
-            except sqlite3.DatabaseError:
+            except (sqlite3.DatabaseError, UnicodeDecodeError):
+                # SQLite's own message can hold undecodable bytes of a corrupt schema
                 raise DataError(f"{p}: not a tubeloc route map (no readable meta table)") from None
             meta = {str(k): _json(v, f"meta {k!r}") for k, v in meta_rows}
             version = meta.get("schema_version")
@@ -454,6 +455,8 @@ class RouteMap:
                 route.experiences.append(exp)
         except sqlite3.DatabaseError as exc:
             raise DataError(f"{p}: corrupt route map ({exc})") from None
+        except UnicodeDecodeError:  # SQLite's message about a corrupt schema, undecodable
+            raise DataError(f"{p}: corrupt route map (malformed database schema)") from None
         finally:
             conn.close()
         return route

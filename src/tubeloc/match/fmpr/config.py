@@ -60,7 +60,7 @@ class FmprConfig:
     belief_reversion_ramp: int = 0
     # belief: mass past the last row goes off-route ("off", ours) or stays ("wall")
     belief_end: Literal["off", "wall"] = "off"
-    # belief: answer refined by a local constant-pace sequence of this many frames (0 = off)
+    # belief: answer refined along a constant-pace line of this many frames (0 = off); §9.7
     belief_refine: int = 0
     # belief: rows either side of the belief's answer that the refinement may move it
     belief_refine_reach: int = 4
