@@ -169,12 +169,17 @@ def score_video(records: list[dict], plan: dict, tolerance: int) -> dict:
     before = [correct(r) for r in clean if r["query"] < plan["burst_start"]]
     after = sorted((r for r in clean if r["query"] >= plan["burst_end"]), key=lambda r: r["query"])
     recovery = next((r["query"] - plan["burst_end"] for r in after if correct(r)), None)
+    return _summary(records, wrong_index, lost, before, [correct(r) for r in after], recovery)
+
+
+def _summary(records: list, wrong: list, lost: list, before: list, after: list, recovery) -> dict:
+    """One matcher's row: counts, the correct share before and after the burst, the recovery."""
     return {
         "records": len(records),
-        "wrong_index": len(wrong_index),
+        "wrong_index": len(wrong),
         "lost_frames": len(lost),
         "correct_before": round(float(np.mean(before)), 3) if before else None,
-        "correct_after": round(float(np.mean([correct(r) for r in after])), 3) if after else None,
+        "correct_after": round(float(np.mean(after)), 3) if after else None,
         "recovery_frames": recovery,
         "frames_after_burst": len(after),
     }
@@ -225,15 +230,7 @@ def score(records: list[dict], query: Path, plan: dict, tolerance: int) -> dict:
     after = [r for r in clean if truth(r["name"]) >= end]
     after.sort(key=lambda r: truth(r["name"]))
     recovery = next((truth(r["name"]) - end for r in after if correct(r)), None)
-    return {
-        "records": len(records),
-        "wrong_index": len(wrong_index),
-        "lost_frames": len(lost),
-        "correct_before": round(float(np.mean(before)), 3) if before else None,
-        "correct_after": round(float(np.mean([correct(r) for r in after])), 3) if after else None,
-        "recovery_frames": recovery,
-        "frames_after_burst": len(after),
-    }
+    return _summary(records, wrong_index, lost, before, [correct(r) for r in after], recovery)
 
 
 def run(root: Path, length: float | None, burst: int, tolerance: int) -> dict[str, dict]:
