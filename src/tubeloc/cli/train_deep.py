@@ -5,6 +5,8 @@
     tubeloc train pairs --data SPEC [--data SPEC ...] --show N --out DIR [--augment full|warp]
     tubeloc train descriptor --data SPEC [...] --out DIR [--epochs E --batch B --lr LR
                              --optimizer adam|sgd --augment full|warp --input-norm none|lcn
+                             --objective hog|metric --hog-weight W --temperature T
+                             --exclude-radius R
                              --resume --threads T
                              --max-steps S --max-minutes M --device auto|cpu|cuda]
     tubeloc train export WEIGHTS.pt --out MODEL.onnx [--int8 --calibration DATA]
@@ -49,8 +51,9 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         "descriptor",
         parents=[common],
         help="train the CALC-style descriptor network",
-        description="Self-supervised training of the CALC-style autoencoder against HOG "
-        "(deep.md §1-2): checkpoints with resume, validation recall@1 per epoch.",
+        description="Self-supervised training of the CALC-style encoder (deep.md §1-2): "
+        "against HOG (objective hog, the source's) or with InfoNCE on its own descriptor "
+        "(objective metric, §2b); checkpoints with resume, validation recall@1 per epoch.",
     )
     d.add_argument("--data", action="append", required=True, help=data_help)
     d.add_argument("--out", "-o", type=Path, required=True, help="run folder")
@@ -64,6 +67,18 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     d.add_argument(
         "--input-norm", choices=["none", "lcn"], help="network input: plain (default) or lcn"
+    )
+    d.add_argument(
+        "--objective",
+        choices=["hog", "metric"],
+        help="loss: hog (deep.md §1, default) or metric (InfoNCE on the descriptor, §2b)",
+    )
+    d.add_argument("--hog-weight", type=float, help="metric: weight of the HOG term (default 0)")
+    d.add_argument("--temperature", type=float, help="metric: InfoNCE temperature (default 0.07)")
+    d.add_argument(
+        "--exclude-radius",
+        type=int,
+        help="metric: batch places this close to the anchor are not negatives (default 10)",
     )
     d.add_argument("--threads", type=int, help="torch CPU threads (default 1)")
     d.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default auto")
@@ -157,6 +172,10 @@ def run_descriptor(args: argparse.Namespace) -> int:
         "max_minutes": args.max_minutes,
         "val_fraction": args.val_fraction,
         "checkpoint_every": args.checkpoint_every,
+        "objective": args.objective,
+        "hog_weight": args.hog_weight,
+        "temperature": args.temperature,
+        "exclude_radius": args.exclude_radius,
     }
     overrides: dict[str, Any] = {k: v for k, v in fields.items() if v is not None}
     if args.optimizer == "sgd" and args.lr is None:

@@ -12,7 +12,10 @@ A source *spec* is one of
   in memory; a place is one reference frame plus, for every other traversal (other light,
   season, offset), its first frame whose exact ground truth is that reference frame. The default
   world seed (1000) differs from the synthetic datasets' defaults (0), so these streets are not
-  the ones evaluated on.
+  the ones evaluated on. Besides the presets of :mod:`tubeloc.synth.route`, one training-only
+  preset lives here: ``conditions`` (:func:`conditions_preset`: one street under day, dusk,
+  night, winter, fog, a busy street and a winter night, each with its own lateral offset:
+  seven recordings of every place, for the metric objective's cross-condition positives).
 
 Every image is stored as ``uint8`` luma at ``store_size`` (320 × 240: room for the zoom-in warp
 before the 160 × 120 network input). Unreadable images and images smaller than 32 × 32 are
@@ -205,10 +208,60 @@ def _manifest(
     return parts
 
 
+def conditions_preset(length: float = 240.0, size: tuple[int, int] = (320, 240)) -> Any:
+    """The training-only synthetic preset ``conditions``: a ``SynthConfig`` (synth.route).
+
+    One street, a day reference and six other recordings at constant speed (constant, so every
+    rendered frame is a new place and none is wasted on stops): dusk, night, winter overcast,
+    fog (haze over 25 m, overcast), a busy day street (many parked and oncoming cars, a car
+    ahead, pedestrians) and a winter night; lateral offsets from -0.6 to +0.9 m.
+    """
+    from tubeloc.synth.conditions import ConditionConfig
+    from tubeloc.synth.occluders import OccluderConfig
+    from tubeloc.synth.profiles import ProfileConfig
+    from tubeloc.synth.route import SynthConfig, TraversalConfig
+
+    busy = OccluderConfig(
+        parked_per_100m=10.0, oncoming_per_minute=12.0, ahead=True, pedestrians_per_100m=8.0
+    )
+    quiet = OccluderConfig(parked_per_100m=2.0, oncoming_per_minute=2.0, pedestrians_per_100m=1.0)
+
+    def drive(name: str, cond: Any, offset: float, seed: int, occ: Any = None) -> Any:
+        return TraversalConfig(
+            name,
+            cond,
+            ProfileConfig("constant", speed=8.0),
+            occ or OccluderConfig(),
+            lateral_offset=offset,
+            seed=seed,
+        )
+
+    return SynthConfig(
+        name="synthetic street (training conditions)",
+        length=length,
+        size=size,
+        traversals=(
+            TraversalConfig(
+                "reference", ConditionConfig(time="day"), ProfileConfig("constant"), quiet
+            ),
+            drive("dusk", ConditionConfig(time="dusk"), -0.3, 1),
+            drive("night", ConditionConfig(time="night"), 0.3, 2),
+            drive("winter", ConditionConfig(season="winter", overcast=0.8), 0.9, 3),
+            drive("fog", ConditionConfig(overcast=1.0, haze_distance=25.0), -0.6, 4),
+            drive("busy", ConditionConfig(sun_azimuth_deg=-50.0), 0.5, 5, busy),
+            drive("winter_night", ConditionConfig(time="night", season="winter"), -0.4, 6),
+        ),
+    )
+
+
+TRAIN_PRESETS = {"conditions": conditions_preset}  # training-only synthetic presets (above)
+
+
 def _synth(name: str, seed: int, size: tuple[int, int]) -> _Part:
     from tubeloc.synth.route import apply_overrides, generate_route, preset
 
-    config = apply_overrides(preset(name), {"size": [size[0], size[1]]})
+    base = TRAIN_PRESETS[name]() if name in TRAIN_PRESETS else preset(name)
+    config = apply_overrides(base, {"size": [size[0], size[1]]})
     route = generate_route(config, seed=seed)
     part = _Part([], [], [], 0)
     n_ref = route.reference.n_frames

@@ -1,9 +1,15 @@
 """Self-supervised training of the CALC-style autoencoder (``deep.md`` §1–2).
 
-Loop: every step draws a batch of pairs (:mod:`tubeloc.nn.pairs`), computes the HOG targets of
-the partners (:mod:`tubeloc.nn.hog_target`), and minimizes CALC's Euclidean loss
-``1/(2n) Σ ‖decoder(encoder(x)) − hog(y)‖²`` (Caffe's ``EuclideanLoss``). Each epoch ends with
-the validation recall@1 of the encoder on held-out places (:func:`validation_recall`).
+Loop: every step draws a batch of pairs (:mod:`tubeloc.nn.pairs`). With ``objective="hog"``
+(the source's) it computes the HOG targets of the partners (:mod:`tubeloc.nn.hog_target`) and
+minimizes CALC's Euclidean loss ``1/(2n) Σ ‖decoder(encoder(x)) − hog(y)‖²`` (Caffe's
+``EuclideanLoss``). With ``objective="metric"`` (ours, ``deep.md`` §2b) both images of every
+pair go through the encoder and the loss is a symmetric InfoNCE (:func:`info_nce`) on the
+L2-normalized descriptors: the partner is the positive, the other partners of the batch the
+negatives, except those within ``exclude_radius`` positions of the anchor's place along the same
+source (:func:`negative_mask`: neighbours on the route are not "other places"); ``hog_weight``
+adds the HOG reconstruction as an auxiliary term. Each epoch ends with the validation recall@1
+of the encoder on held-out places (:func:`validation_recall`).
 
 Reproducibility: the weights start from ``torch.manual_seed(seed)``; the image order of epoch
 ``e`` comes from ``default_rng([seed, e])`` and the pairs of step ``s`` of it from
@@ -39,7 +45,15 @@ from tubeloc.nn.pairs import PairConfig, PairSampler, make_pair
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TrainConfig", "TrainResult", "encode", "train", "validation_recall"]
+__all__ = [
+    "TrainConfig",
+    "TrainResult",
+    "encode",
+    "info_nce",
+    "negative_mask",
+    "train",
+    "validation_recall",
+]
 
 
 @dataclass(frozen=True)
@@ -82,6 +96,14 @@ class TrainConfig:
     input_norm: Literal["none", "lcn"] = "none"
     # HOG target backend: "opencv" (measured faster) or "numpy".
     hog_backend: Literal["opencv", "numpy"] = "opencv"
+    # loss: "hog" = deep.md §1's HOG reconstruction (source); "metric" = InfoNCE on the descriptor.
+    objective: Literal["hog", "metric"] = "hog"
+    # weight of the HOG reconstruction term added to the metric loss (0 = metric loss alone).
+    hog_weight: float = 0.0
+    # InfoNCE temperature of the metric objective (cosine logits / temperature; our choice).
+    temperature: float = 0.07
+    # metric negatives exclude batch images this close (positions, same source) to the anchor.
+    exclude_radius: int = 10
     # random seed of weights, order, pairs.
     seed: int = 0
 
@@ -98,6 +120,16 @@ class TrainConfig:
             raise ConfigError(f"input_norm must be 'none' or 'lcn', got {self.input_norm!r}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ConfigError(f"device must be auto, cpu or cuda, got {self.device!r}")
+        if self.objective not in ("hog", "metric"):
+            raise ConfigError(f"objective must be 'hog' or 'metric', got {self.objective!r}")
+        if not self.hog_weight >= 0:
+            raise ConfigError(f"hog_weight must be >= 0, got {self.hog_weight}")
+        if not self.temperature > 0:
+            raise ConfigError(f"temperature must be > 0, got {self.temperature}")
+        if self.exclude_radius < 0:
+            raise ConfigError(f"exclude_radius must be >= 0, got {self.exclude_radius}")
+        if self.objective == "metric" and self.batch < 2:
+            raise ConfigError("the metric objective needs batch >= 2 (in-batch negatives)")
         self.pairs  # noqa: B018  # builds (and so validates) the pair settings
 
     @property
@@ -175,6 +207,52 @@ def validation_recall(
         np.abs(vset["ref_position"][best] - vset["query_position"]) <= tolerance
     )
     return float(right.mean()), float((ref > 0).mean())
+
+
+# config fields added after the first runs, with the value those runs had (resume compares them)
+_ADDED_LATER: dict[str, Any] = {
+    "input_norm": "none",
+    "objective": "hog",
+    "hog_weight": 0.0,
+    "temperature": 0.07,
+    "exclude_radius": 10,
+}
+
+
+def negative_mask(source: np.ndarray, position: np.ndarray, radius: int) -> np.ndarray:
+    """Which in-batch pairs may serve as negatives: ``(n, n) bool``, ``[i, j]`` True when image
+    ``j``'s place is not within ``radius`` positions of anchor ``i``'s along the same source (the
+    anchor's route neighbourhood, its own place included, is never a negative; the diagonal,
+    the positive, is False too)."""
+    same = source[:, None] == source[None, :]
+    near = np.abs(position[:, None] - position[None, :]) <= radius
+    return ~(same & near)
+
+
+def info_nce(anchor: Any, positive: Any, negatives: Any, temperature: float) -> Any:
+    """Symmetric InfoNCE over L2-normalized descriptors (the metric objective).
+
+    Args:
+        anchor: ``(n, d)`` descriptors of the network inputs (not yet normalized).
+        positive: ``(n, d)`` descriptors of their partners; row ``i`` is anchor ``i``'s positive.
+        negatives: ``(n, n) bool`` tensor, :func:`negative_mask` (True = usable negative).
+        temperature: logits = cosine / temperature.
+
+    Returns:
+        the scalar loss: the mean over both directions (anchor → partners, partner → anchors)
+        of the cross-entropy of the positive among the positive and the usable negatives.
+    """
+    import torch
+
+    a = torch.nn.functional.normalize(anchor, dim=1, eps=1e-12)
+    p = torch.nn.functional.normalize(positive, dim=1, eps=1e-12)
+    logits = (a @ p.T) / temperature
+    keep = negatives | torch.eye(len(a), dtype=torch.bool, device=a.device)
+    logits = logits.masked_fill(~keep, float("-inf"))
+    target = torch.arange(len(a), device=a.device)
+    forward = torch.nn.functional.cross_entropy(logits, target)
+    backward = torch.nn.functional.cross_entropy(logits.T, target)
+    return 0.5 * (forward + backward)
 
 
 def _versions() -> dict[str, str]:
@@ -304,11 +382,13 @@ def _train(
             momentum=config.momentum,
             weight_decay=config.weight_decay,
         )
-    # the decoder starts at the mean HOG of a fixed sample of pairs (CalcDecoder.init_output)
-    init_rng = np.random.default_rng([config.seed, 104729])
-    sample = init_rng.choice(len(train_set), size=min(len(train_set), 256), replace=False)
-    mean_hog = hog_targets(sampler.batch(sample, init_rng)[1], config.hog_backend).mean(axis=0)
-    model.decoder.init_output(torch.from_numpy(mean_hog).to(device))
+    use_hog = config.objective == "hog" or config.hog_weight > 0
+    if use_hog:
+        # the decoder starts at the mean HOG of a fixed sample of pairs (CalcDecoder.init_output)
+        init_rng = np.random.default_rng([config.seed, 104729])
+        sample = init_rng.choice(len(train_set), size=min(len(train_set), 256), replace=False)
+        mean_hog = hog_targets(sampler.batch(sample, init_rng)[1], config.hog_backend).mean(axis=0)
+        model.decoder.init_output(torch.from_numpy(mean_hog).to(device))
     cfg_dict = dataclasses.asdict(config)
     # what a resume may change: the stop limits, the hardware, and the learning rate (to continue
     # a plateaued run with a lower one; the change is logged in history["lr_changes"])
@@ -321,7 +401,8 @@ def _train(
 
         ckpt = torch_load(ckpt_path, "checkpoint")
         old = dict(ckpt["config"])
-        old.setdefault("input_norm", "none")  # runs from before the option
+        for key, value in _ADDED_LATER.items():  # runs from before these options
+            old.setdefault(key, value)
         diff = sorted(
             k
             for k in cfg_dict
@@ -369,6 +450,11 @@ def _train(
 
     def checkpoint() -> None:
         history["wall_s"] = wall_before + time.perf_counter() - t_start
+        if history["loss"]:
+            last = history["loss"][-1]
+            log.info(
+                "step %d: loss %.4f (%.0f s), checkpoint", step, last["loss"], history["wall_s"]
+            )
         _save_checkpoint(
             ckpt_path,
             {
@@ -398,12 +484,29 @@ def _train(
         index = order[in_epoch * config.batch : (in_epoch + 1) * config.batch]
         rng = np.random.default_rng([config.seed, epoch, in_epoch])
         inputs, partners = sampler.batch(index, rng)
-        targets = hog_targets(partners, config.hog_backend)
         x = torch.from_numpy(inputs).to(device).float().div_(255.0)[:, None]
         x = x.contiguous(memory_format=torch.channels_last)
-        y = torch.from_numpy(targets).to(device)
         model.train()
-        loss = 0.5 * ((model(x) - y) ** 2).sum(dim=1).mean()
+        if config.objective == "hog":
+            y = torch.from_numpy(hog_targets(partners, config.hog_backend)).to(device)
+            loss = 0.5 * ((model(x) - y) ** 2).sum(dim=1).mean()
+        else:
+            xp = torch.from_numpy(partners).to(device).float().div_(255.0)[:, None]
+            both = torch.cat([x, xp.contiguous(memory_format=torch.channels_last)])
+            codes = model.encoder(both)
+            mask = negative_mask(
+                train_set.source[index], train_set.position[index], config.exclude_radius
+            )
+            loss = info_nce(
+                codes[: len(index)],
+                codes[len(index) :],
+                torch.from_numpy(mask).to(device),
+                config.temperature,
+            )
+            if config.hog_weight > 0:
+                y = torch.from_numpy(hog_targets(partners, config.hog_backend)).to(device)
+                rec = model.decoder(codes[: len(index)])
+                loss = loss + config.hog_weight * 0.5 * ((rec - y) ** 2).sum(dim=1).mean()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
