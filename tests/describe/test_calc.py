@@ -89,7 +89,7 @@ def test_bad_frames_and_config() -> None:
         DESCRIPTORS.create("calc", weight="ours")
 
 
-@pytest.mark.parametrize("name", ["ours", "warp"])
+@pytest.mark.parametrize("name", ["ours", "warp", "random"])
 def test_shipped_models_load_and_separate_places(name: str, rng: np.random.Generator) -> None:
     from tubeloc.nn.weights import weights_dir
 
@@ -174,7 +174,7 @@ def test_int8_precision_is_for_shipped_models_only(encoder_file: Path) -> None:
         DESCRIPTORS.create("calc", precision="fp16")
 
 
-@pytest.mark.parametrize("name", ["ours", "warp"])
+@pytest.mark.parametrize("name", ["ours", "warp", "random"])
 def test_shipped_int8_models_agree_with_fp32(name: str, rng: np.random.Generator) -> None:
     import cv2
 
@@ -187,3 +187,27 @@ def test_shipped_int8_models_agree_with_fp32(name: str, rng: np.random.Generator
     cos = (fp32 * int8).sum(axis=1)
     assert cos.min() > 0.99, cos
     assert not np.array_equal(fp32, int8)  # really the other model
+
+
+def test_calc_random_is_the_untrained_seed0_lcn_network_of_a_training_run(
+    rng: np.random.Generator,
+) -> None:
+    import torch
+
+    from tubeloc.nn.calc import CalcAutoencoder
+    from tubeloc.nn.weights import load_encoder, weights_dir
+
+    encoder, meta = load_encoder(weights_dir() / "calc_random.pt")
+    assert meta["untrained"] is True and meta["seed"] == 0
+    assert encoder.input_norm == "lcn"
+    torch.manual_seed(0)  # what tubeloc.nn.train does before building the model (seed 0)
+    fresh = CalcAutoencoder(input_norm="lcn").encoder.state_dict()
+    shipped = encoder.state_dict()
+    assert shipped.keys() == fresh.keys()
+    for key in fresh:
+        assert torch.equal(shipped[key], fresh[key]), key
+    frames = [rng.integers(0, 256, (120, 160), dtype=np.uint8) for _ in range(3)]
+    named = DESCRIPTORS.create("calc_random").describe_batch(frames)
+    by_weights = DESCRIPTORS.create("calc", weights="random").describe_batch(frames)
+    assert np.array_equal(named, by_weights)
+    assert not np.allclose(named, DESCRIPTORS.create("calc").describe_batch(frames), atol=1e-3)

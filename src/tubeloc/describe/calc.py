@@ -6,7 +6,9 @@ scaled to [0, 1] and run through the trained encoder (:class:`tubeloc.nn.calc.Ca
 ``"cosine"`` metric; ``deep.md`` §1's similarity is ``C(a, b) = a · b = 1 − distance``).
 
 Weights: a shipped model name (``"ours"``: trained with the full pairs of ``deep.md`` §2;
-``"warp"``: CALC-style perspective warps only; see ``docs/models/calc_*.md``) or a path to a
+``"warp"``: CALC-style perspective warps only; ``"random"``: the *untrained* network with the
+LCN input, seed 0 — a strong, cheap baseline, also registered as the descriptor
+``"calc_random"``; see ``docs/models/calc_*.md``) or a path to a
 ``.pt`` encoder file (:func:`tubeloc.nn.weights.save_encoder`, or a training checkpoint) or an
 ``.onnx`` export. Nothing is loaded in the constructor: the model loads on first use.
 
@@ -33,7 +35,14 @@ from tubeloc.describe.base import DescriptorBase, describe_in_chunks
 from tubeloc.describe.lowres import check_luma, resize_to
 from tubeloc.errors import ConfigError, DataError
 
-__all__ = ["CalcConfig", "CalcDescriptor", "check_onnx_input", "ort_session"]
+__all__ = [
+    "CalcConfig",
+    "CalcDescriptor",
+    "CalcRandomConfig",
+    "CalcRandomDescriptor",
+    "check_onnx_input",
+    "ort_session",
+]
 
 INPUT_SIZE = (160, 120)  # (width, height) of the encoder input (deep.md §1)
 DIM = 1064  # 4 x 14 x 19 (deep.md §1)
@@ -43,7 +52,7 @@ DIM = 1064  # 4 x 14 x 19 (deep.md §1)
 class CalcConfig:
     """The learned descriptor (``deep.md`` §1)."""
 
-    # shipped model ("ours": deep.md §2 pairs, "warp": CALC's warps) or a .pt / .onnx path.
+    # shipped model ("ours": §2 pairs, "warp": CALC's warps, "random": untrained) or a path.
     weights: str = "ours"
     # inference engine; default the faster one measured (benchmarks/calc_timing.py, results §7.1).
     backend: Literal["onnxruntime", "torch"] = "onnxruntime"
@@ -223,3 +232,22 @@ class CalcDescriptor(DescriptorBase):
     def describe_batch(self, frames: Any) -> np.ndarray:
         """Descriptors of many frames → ``(n, 1064) float32`` (``config.batch`` per call)."""
         return describe_in_chunks(frames, self.config.batch, self._describe, DIM)
+
+
+@dataclass(frozen=True)
+class CalcRandomConfig(CalcConfig):
+    """The untrained CALC network with the LCN input (issue 13's baseline)."""
+
+    # the shipped untrained encoder (seed 0, LCN input; docs/models/calc_random.md) or a path.
+    weights: str = "random"
+
+
+@DESCRIPTORS.register("calc_random", CalcRandomConfig)
+class CalcRandomDescriptor(CalcDescriptor):
+    """Untrained CALC encoder, LCN input, seed 0: 1 064 L2-normalized values, cosine distance.
+
+    The same network as ``calc`` with ``weights="random"``: He-normal initial weights of
+    ``torch.manual_seed(0)`` (equal to a training run's ``val_init`` network with seed 0 and
+    ``--input-norm lcn``), never trained. Shipped so that users can compare any trained model
+    against its own untrained network (docs/results.md §7.4, §10).
+    """

@@ -23,7 +23,9 @@ __all__ = [
 ]
 
 FORMAT = "tubeloc.calc-encoder"
-SHIPPED = ("ours", "warp")  # calc_ours: full §2 pairs; calc_warp: CALC-style warps only
+# calc_ours: full §2 pairs; calc_warp: CALC-style warps only; calc_random: the untrained LCN
+# network (seed 0, issue 13's baseline: docs/models/calc_random.md)
+SHIPPED = ("ours", "warp", "random")
 
 
 def weights_dir() -> Path:
@@ -32,7 +34,7 @@ def weights_dir() -> Path:
 
 
 def resolve_weights(name_or_path: str, suffix: str) -> Path:
-    """A shipped model name (``"ours"``, ``"warp"``) or a path → an existing file.
+    """A shipped model name (:data:`SHIPPED`) or a path → an existing file.
 
     Args:
         name_or_path: shipped name or a ``.pt`` / ``.onnx`` path.
