@@ -9,7 +9,11 @@ Runs ``tubeloc.eval.run.evaluate`` (the harness of ``tubeloc eval``) for these m
   is not ``calc``;
 * ``raw low-res``: ``nn`` over ``lowres`` (the source's "downsampled image"), and ``tubing`` over
   ``lowres`` (what the tubing adds to a hand-made descriptor);
-* ``SeqSLAM`` (its defaults), ``ABLE-M`` with ``l = 1`` and the longest ``l`` that fits
+* ``untrained``: ``nn`` and ``tubing`` over the untrained network of the learned descriptor
+  (``--untrained-set``, default ``calc.weights=random``: the shipped ``calc_random``, the seed-0
+  LCN network — issue 13's "beats its own untrained network"); skipped when not ``calc``;
+* ``SeqSLAM`` (its defaults) and ``SeqSLAM (peer settings)`` (``seqslam_peer``, the C++ peer's
+  settings), ``ABLE-M`` with ``l = 1`` and the longest ``l`` that fits
   (``min(300, n_query // 2)``: the source's longest, or half the query sequence);
 * the literal readings of the two ambiguous formulas (``tubing.ratio=literal``,
   ``tubing.fade=literal``), the plain cosine (``tubing.center=none``) and the centring on the
@@ -20,12 +24,17 @@ reference map from the same frames). Data: GardensPoint test half (frames 100–
 and query; the shipped ``calc`` models saw frames 0–99 only) for the three pairings, the same
 pairings in full, Corridor, and the synthetic ``demo`` street (day with varying speed, dusk and
 night with stops). Metrics: max F1 at tolerance 5 under convention (B) (the source's tables),
-initialization precision (10 seeded starts, tolerance 5) and mean frames needed, median ms per
-frame split into extraction and search. Run::
+precision at full recall at tolerance 2, initialization precision (10 seeded starts, tolerance
+5) and mean frames needed, median ms per frame split into extraction and search. Every figure
+carries its bootstrap 95 % interval (``benchmarks/_bootstrap.py``): over queries for max F1 and
+precision at full recall, over the starts for the initialization precision; a mean over data
+sets is the mean of the sets' draws. ``--variants`` runs a subset of the rows (e.g.
+``main,untrained``). Run::
 
     .venv/bin/python benchmarks/deep_quality.py [--descriptor calc] [--warp-set calc.weights=warp]
         [--data-root ../shared/data] [--cache benchmarks/.cache] [--skip-synthetic]
-        [--only gp_test] [--out out/deep_quality.md]   # also writes the .json beside
+        [--only gp_test] [--variants main,untrained] [--untrained-set calc.weights=random]
+        [--out out/deep_quality.md]   # also writes the .json beside
 
 ``--descriptor lowres`` (or ``hog_calc``) runs the same tables without the learned model.
 """
@@ -39,18 +48,24 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+import _bootstrap as bs
 from _common import REPO, command_line, header, machine, single_thread, table
 
 TOL = 5
+TOL_PFR = 2  # precision at full recall: VPR-Bench's GardensPoint tolerance
 
 
-def _variants(desc: str, warp_set: list[str], n_query: int) -> list[tuple[str, list[str], dict]]:
+def _variants(
+    desc: str, warp_set: list[str], n_query: int, untrained_set: list[str] | None = None
+) -> list[tuple[str, list[str], dict]]:
     """``(variant id, methods, overrides)`` of the evaluate calls for one dataset."""
     long_l = max(1, min(300, n_query // 2))
     out: list[tuple[str, list[str], dict]] = [
         (
             "main",
-            ["tubing", "nn", "seqslam", "ablem"],
+            ["tubing", "nn", "seqslam", "seqslam_peer", "ablem"],
             {"tubing": {"descriptor": desc}, "nn": {"descriptor": desc}, "ablem": {"length": 1}},
         ),
         (
@@ -77,6 +92,14 @@ def _variants(desc: str, warp_set: list[str], n_query: int) -> list[tuple[str, l
             ov["nn"] = {"descriptor": "calc"}
             ov["tubing"] = {"descriptor": "calc"}
             out.insert(1, ("warp", ["nn", "tubing"], ov))
+    if desc == "calc" and untrained_set:
+        from tubeloc.config import parse_overrides
+
+        ov = {k: dict(v) for k, v in parse_overrides(untrained_set).items()}
+        if _usable("calc", **ov.get("calc", {})):
+            ov["nn"] = {"descriptor": "calc"}
+            ov["tubing"] = {"descriptor": "calc"}
+            out.insert(1, ("untrained", ["nn", "tubing"], ov))
     return out
 
 
@@ -85,6 +108,9 @@ def _label(variant: str, method: str, desc: str) -> str | None:
         ("main", "tubing"): f"ours* (tubing + {desc})",
         ("main", "nn"): f"ours (nn + {desc})",
         ("main", "seqslam"): "SeqSLAM",
+        ("main", "seqslam_peer"): "SeqSLAM (peer settings)",
+        ("untrained", "nn"): "untrained (nn + calc untrained)",
+        ("untrained", "tubing"): "tubing + untrained (calc untrained)",
         ("main", "ablem"): "ABLE-M l=1",
         ("warp", "nn"): "CALC-style (nn + calc warp-only)",
         ("warp", "tubing"): "tubing + CALC-style (calc warp-only)",
@@ -179,6 +205,14 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="overrides selecting the CALC-style model (default calc.weights=warp)",
     )
+    ap.add_argument(
+        "--untrained-set",
+        action="append",
+        default=None,
+        help="overrides selecting the untrained network (default calc.weights=random)",
+    )
+    ap.add_argument("--variants", default="", help="only these rows: main,untrained,warp,...")
+    ap.add_argument("--boot", type=int, default=bs.N_BOOT, help="bootstrap draws")
     ap.add_argument("--data-root", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--cache", type=Path, default=REPO / "benchmarks" / ".cache")
     ap.add_argument("--skip-synthetic", action="store_true")
@@ -193,8 +227,13 @@ def main(argv: list[str] | None = None) -> int:
     from tubeloc.io.dataset import load_manifest
 
     warp_set = args.warp_set if args.warp_set is not None else ["calc.weights=warp"]
+    untrained_set = (
+        args.untrained_set if args.untrained_set is not None else ["calc.weights=random"]
+    )
+    only_variants = {v for v in args.variants.split(",") if v}
     extra = parse_overrides(args.overrides)
     results: dict[str, dict[str, Any]] = {}
+    boots: dict[str, dict[str, dict[str, Any]]] = {}  # data set -> row -> metric -> draws
     labels_order: list[str] = []
     t_start = time.time()
     for _gid, label, manifest, ref, query, root, kw in _jobs(args):
@@ -203,8 +242,16 @@ def main(argv: list[str] | None = None) -> int:
         r, q = ds.open(ref, **kw), ds.open(query, **kw)
         gt = ds.ground_truth(pair, r, q)
         n_query = len(q)
+        first = int(kw.get("start", 0))
+        gt_rows = gt.select_queries(np.arange(first, first + n_query))  # the frames run
+        counts = np.concatenate(
+            [np.ones((1, n_query), np.int64), bs.draws(n_query, args.boot, args.seed)]
+        )
+        start_counts = bs.start_draws(args.init_starts, args.boot, args.seed)
         results[label] = {}
-        for variant, methods, ov in _variants(args.descriptor, warp_set, n_query):
+        for variant, methods, ov in _variants(args.descriptor, warp_set, n_query, untrained_set):
+            if only_variants and variant not in only_variants:
+                continue
             merged = {k: dict(v) for k, v in ov.items()}
             for k, v in extra.items():
                 merged[k] = {**merged.get(k, {}), **v}
@@ -225,7 +272,21 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 if lab not in labels_order:
                     labels_order.append(lab)
+                res = run.results[name]
+                f1 = bs.weighted_metrics(res.reported, res.scores, gt_rows, TOL, counts)
+                pfr = bs.weighted_metrics(res.reported, res.scores, gt_rows, TOL_PFR, counts)
+                init_correct = (m.get("init") or {}).get("correct")
+                boot = {
+                    "f1_max": f1["f1_max"][1:],
+                    "pfr_2": pfr["precision_at_full_recall"][1:],
+                    "init_precision": None
+                    if not init_correct
+                    else bs.mean_over_runs(np.asarray(init_correct, float), start_counts),
+                }
+                boots.setdefault(label, {})[lab] = boot
                 results[label][lab] = {
+                    "pfr_2": float(pfr["precision_at_full_recall"][0]),
+                    "ci": {k: None if v is None else bs.interval(v) for k, v in boot.items()},
                     "f1_max": m["f1_max"][str(TOL)],
                     "f1_max_retrieval": m["f1_max_retrieval"][str(TOL)],
                     "precision_at_full_recall": m["precision_at_full_recall"][str(TOL)],
@@ -238,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
                 }
             print(f"done: {label} / {variant} ({time.time() - t_start:.0f} s)", file=sys.stderr)
     data = list(results)
-    text = _tables(results, data, labels_order, args, argv)
+    text = _tables(results, boots, data, labels_order, args, argv)
     print(text)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -260,8 +321,27 @@ def _mean(xs: list[float | None]) -> float | str:
     return sum(vals) / len(vals) if vals else "-"
 
 
+def _with_ci(value: Any, draws: Any) -> str:
+    """``value [lo, hi]`` (``-`` for a missing value)."""
+    if value is None or value == "-":
+        return "-"
+    return bs.fmt(float(value), draws)
+
+
+def _mean_ci(values: list[Any], draws: list[Any]) -> str:
+    """The mean over data sets with the mean of their draws' interval."""
+    ok = [(v, d) for v, d in zip(values, draws, strict=True) if v is not None and v != "-"]
+    if not ok:
+        return "-"
+    mean = float(np.mean([v for v, _ in ok]))
+    if any(d is None for _, d in ok):
+        return f"{mean:.3f}"
+    return bs.fmt(mean, np.mean([d for _, d in ok], axis=0))
+
+
 def _tables(
     results: dict[str, dict[str, Any]],
+    boots: dict[str, dict[str, dict[str, Any]]],
     data: list[str],
     labels: list[str],
     args: argparse.Namespace,
@@ -279,25 +359,36 @@ def _tables(
         v = results[d].get(lab, {}).get(key)
         return "-" if v is None else v
 
+    def draws(d: str, lab: str, key: str) -> Any:
+        return boots.get(d, {}).get(lab, {}).get(key)
+
     head = ["method", *data, "mean"]
-    rows = []
-    for lab in labels:
-        vals = [cell(d, lab, "f1_max") for d in data]
-        rows.append([lab, *vals, _mean([v if v != "-" else None for v in vals])])
-    text += "\n#### Max F1 (tolerance 5, convention B; source table 3.6)\n\n" + table(head, rows)
+    for key, title in (
+        ("f1_max", f"Max F1 (tolerance {TOL}, convention B; source table 3.6)"),
+        ("pfr_2", f"Precision at full recall (tolerance {TOL_PFR})"),
+    ):
+        rows = []
+        for lab in labels:
+            vals = [cell(d, lab, key) for d in data]
+            ds = [draws(d, lab, key) for d in data]
+            cells = [_with_ci(v, b) for v, b in zip(vals, ds, strict=True)]
+            rows.append([lab, *cells, _mean_ci(vals, ds)])
+        text += f"\n#### {title}, [95 % interval over queries]\n\n" + table(head, rows) + "\n"
     rows = []
     for lab in labels:
         vals = []
         for d in data:
             p, f = cell(d, lab, "init_precision"), cell(d, lab, "init_frames")
-            vals.append("-" if p == "-" else f"{p:.2f} / {f if f == '-' else f'{f:.1f}'}")
+            pc = _with_ci(p, draws(d, lab, "init_precision"))
+            vals.append("-" if p == "-" else f"{pc} / {f if f == '-' else f'{f:.1f}'}")
         ps = [results[d].get(lab, {}).get("init_precision") for d in data]
         fs = [results[d].get(lab, {}).get("init_frames") for d in data]
-        mp, mf = _mean(ps), _mean(fs)
-        mean = "-" if mp == "-" else f"{mp:.3f} / {mf if mf == '-' else f'{mf:.1f}'}"
+        mp, mf = _mean_ci(ps, [draws(d, lab, "init_precision") for d in data]), _mean(fs)
+        mean = "-" if mp == "-" else f"{mp} / {mf if mf == '-' else f'{mf:.1f}'}"
         rows.append([lab, *vals, mean])
     text += (
-        "\n\n#### Initialization precision / mean frames needed (tolerance 5; source table 3.5)"
+        "\n\n#### Initialization precision [95 % interval over the starts] / mean frames needed "
+        "(tolerance 5; source table 3.5)"
         "\n\n" + table(head, rows)
     )
     rows = []
