@@ -24,12 +24,17 @@ Run::
 
     .venv/bin/python benchmarks/night_check.py [--weights random,ours,X.pt] [--baseline random]
         [--pair day_left:night_right] [--data-root ../shared/data] [--out out/bench/nc.md]
-        # also writes the .json beside --out
+        [--cache out/cache/night_check | --no-cache]   # .json beside --out
+
+Each encoder's results are cached by its weights' hash and the settings, so a later run that
+adds one encoder computes only that one (and the paired differences stay paired: the bootstrap
+draws depend on the settings only).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 import tempfile
@@ -82,6 +87,46 @@ def _properties(weights: str, ref_frames: list, query_frames: list) -> tuple[flo
     return consecutive, separation, zeros
 
 
+def _state_hash(weights: str) -> str:
+    """SHA-1 of an encoder's weights (shipped name or file): the cache key of its results."""
+    from tubeloc.nn.weights import load_encoder, resolve_weights
+
+    encoder, _ = load_encoder(resolve_weights(weights, ".pt"))
+    h = hashlib.sha1(encoder.input_norm.encode())
+    for k, v in sorted(encoder.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.numpy().tobytes())
+    return h.hexdigest()
+
+
+def _write_cache(path: Path, runs: dict[str, list[dict[str, np.ndarray]]], props: Any) -> None:
+    """Per-start draws of every method (plain arrays, no pickle) for a later run to reuse."""
+    arrays = {}
+    for label, per_start in runs.items():
+        for key in ("f1", "pfr"):
+            arrays[f"{label}|{key}"] = np.stack([r[key] for r in per_start])
+    if props is not None:
+        arrays["|props"] = np.asarray(props, np.float64)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, **arrays)
+    tmp.replace(path)
+
+
+def _read_cache(path: Path) -> tuple[dict[str, list[dict[str, np.ndarray]]], Any]:
+    with np.load(path, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    props = tuple(float(x) for x in data.pop("|props")) if "|props" in data else None
+    runs: dict[str, list[dict[str, np.ndarray]]] = {}
+    for k in sorted(data):
+        label, key = k.rsplit("|", 1)
+        for i, row in enumerate(data[k]):
+            if len(runs.setdefault(label, [])) <= i:
+                runs[label].append({})
+            runs[label][i][key] = row
+    return runs, props
+
+
 Figure = dict[str, Any]  # {"f1": value, "f1_boot": draws, "pfr": value, "pfr_boot": draws}
 
 
@@ -119,6 +164,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--boot", type=int, default=bs.N_BOOT, help="bootstrap draws")
     ap.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument(
+        "--cache",
+        type=Path,
+        default=REPO / "out" / "cache" / "night_check",
+        help="per-encoder results by weights hash and settings (reused when they match)",
+    )
+    ap.add_argument("--no-cache", dest="cache", action="store_const", const=None)
     args = ap.parse_args(argv)
     lo, hi = (int(x) for x in args.range.split(":"))
     ref_name, query_name = args.pair.split(":")
@@ -155,6 +207,22 @@ def main(argv: list[str] | None = None) -> int:
         for name in ["(sequence baselines)", *names]:
             weights = _untrained(name, Path(tmp)) if name.startswith("untrained") else name
             runs: dict[str, list[dict[str, np.ndarray]]] = {}
+            cache = None
+            if args.cache is not None:
+                key = {
+                    "encoder": "" if name == "(sequence baselines)" else _state_hash(weights),
+                    "pair": args.pair, "range": args.range, "starts": list(starts),
+                    "boot": args.boot, "seed": args.seed, "centers": centers, "v": 1,
+                }  # fmt: skip
+                digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()
+                cache = args.cache / f"{digest[:16]}.npz"
+                if cache.is_file():
+                    runs, cached_props = _read_cache(cache)
+                    figures[name] = {label: _figures(r) for label, r in runs.items()}
+                    if cached_props is not None:
+                        props[name] = cached_props
+                    print(f"cached: {name} ({cache})", file=sys.stderr)
+                    continue
             for start in starts:
                 q = ds.open(query_name, start=start, stop=hi)
                 gt = ds.ground_truth(pair, ref, q)
@@ -181,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
             if name != "(sequence baselines)":
                 q_all = ds.open(query_name, start=lo, stop=hi)
                 props[name] = _properties(weights, ref_frames, [f.image for f in q_all])
+            if cache is not None:
+                _write_cache(cache, runs, props.get(name))
             print(f"done: {name}", file=sys.stderr)
 
     text = header(
