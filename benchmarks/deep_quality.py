@@ -252,8 +252,10 @@ def main(argv: list[str] | None = None) -> int:
         for variant, methods, ov in _variants(args.descriptor, warp_set, n_query, untrained_set):
             if only_variants and variant not in only_variants:
                 continue
-            merged = {k: dict(v) for k, v in ov.items()}
-            for k, v in extra.items():
+            # --set applies to every row, but a row's own settings (the warp-only and the
+            # untrained model's weights, a literal reading) win over it
+            merged = {k: dict(v) for k, v in extra.items()}
+            for k, v in ov.items():
                 merged[k] = {**merged.get(k, {}), **v}
             run = evaluate(
                 r,
