@@ -89,7 +89,7 @@ def test_bad_frames_and_config() -> None:
         DESCRIPTORS.create("calc", weight="ours")
 
 
-@pytest.mark.parametrize("name", ["ours", "warp", "random"])
+@pytest.mark.parametrize("name", ["ours", "warp", "random", "metric"])
 def test_shipped_models_load_and_separate_places(name: str, rng: np.random.Generator) -> None:
     from tubeloc.nn.weights import weights_dir
 
@@ -174,7 +174,7 @@ def test_int8_precision_is_for_shipped_models_only(encoder_file: Path) -> None:
         DESCRIPTORS.create("calc", precision="fp16")
 
 
-@pytest.mark.parametrize("name", ["ours", "warp", "random"])
+@pytest.mark.parametrize("name", ["ours", "warp", "random", "metric"])
 def test_shipped_int8_models_agree_with_fp32(name: str, rng: np.random.Generator) -> None:
     import cv2
 

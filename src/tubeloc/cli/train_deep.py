@@ -98,7 +98,10 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         description="Export a CALC encoder (.pt weights or a training checkpoint) to ONNX and "
         "check it against torch.",
     )
-    e.add_argument("weights", help="encoder .pt, checkpoint.pt, or a shipped name (ours, warp, random)")
+    e.add_argument(
+        "weights",
+        help="encoder .pt, checkpoint.pt, or a shipped name (ours, warp, random, metric)",
+    )
     e.add_argument("--out", "-o", type=Path, required=True, help="the .onnx file to write")
     e.add_argument(
         "--int8",

@@ -8,7 +8,8 @@ scaled to [0, 1] and run through the trained encoder (:class:`tubeloc.nn.calc.Ca
 Weights: a shipped model name (``"ours"``: trained with the full pairs of ``deep.md`` §2;
 ``"warp"``: CALC-style perspective warps only; ``"random"``: the *untrained* network with the
 LCN input, seed 0 — a strong, cheap baseline, also registered as the descriptor
-``"calc_random"``; see ``docs/models/calc_*.md``) or a path to a
+``"calc_random"``; ``"metric"``: that network trained with the metric objective of
+``deep.md`` §2b; see ``docs/models/calc_*.md``) or a path to a
 ``.pt`` encoder file (:func:`tubeloc.nn.weights.save_encoder`, or a training checkpoint) or an
 ``.onnx`` export. Nothing is loaded in the constructor: the model loads on first use.
 
@@ -52,7 +53,7 @@ DIM = 1064  # 4 x 14 x 19 (deep.md §1)
 class CalcConfig:
     """The learned descriptor (``deep.md`` §1)."""
 
-    # shipped model ("ours": §2 pairs, "warp": CALC's warps, "random": untrained) or a path.
+    # shipped model (ours, warp, random = untrained, metric; docs/models/calc_*.md) or a path.
     weights: str = "ours"
     # inference engine; default the faster one measured (benchmarks/calc_timing.py, results §7.1).
     backend: Literal["onnxruntime", "torch"] = "onnxruntime"

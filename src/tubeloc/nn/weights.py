@@ -24,8 +24,9 @@ __all__ = [
 
 FORMAT = "tubeloc.calc-encoder"
 # calc_ours: full §2 pairs; calc_warp: CALC-style warps only; calc_random: the untrained LCN
-# network (seed 0, issue 13's baseline: docs/models/calc_random.md)
-SHIPPED = ("ours", "warp", "random")
+# network (seed 0, issue 13's baseline: docs/models/calc_random.md); calc_metric: the LCN
+# network trained with the metric objective (docs/models/calc_metric.md)
+SHIPPED = ("ours", "warp", "random", "metric")
 
 
 def weights_dir() -> Path:
