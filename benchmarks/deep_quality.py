@@ -84,22 +84,17 @@ def _variants(
     ]
     if desc == "lowres":  # ours / ours* already run on lowres: only the long ABLE-M is new
         out[1] = ("lowres", ["ablem"], {"ablem": {"length": long_l}})
-    if desc == "calc" and warp_set:
+    # other calc models (nn and tubing over each): the warp-only one, the untrained network
+    for variant, sets in (("warp", warp_set), ("untrained", untrained_set or [])):
+        if desc != "calc" or not sets:
+            continue
         from tubeloc.config import parse_overrides
 
-        ov = {k: dict(v) for k, v in parse_overrides(warp_set).items()}
+        ov = {k: dict(v) for k, v in parse_overrides(sets).items()}
         if _usable("calc", **ov.get("calc", {})):
             ov["nn"] = {"descriptor": "calc"}
             ov["tubing"] = {"descriptor": "calc"}
-            out.insert(1, ("warp", ["nn", "tubing"], ov))
-    if desc == "calc" and untrained_set:
-        from tubeloc.config import parse_overrides
-
-        ov = {k: dict(v) for k, v in parse_overrides(untrained_set).items()}
-        if _usable("calc", **ov.get("calc", {})):
-            ov["nn"] = {"descriptor": "calc"}
-            ov["tubing"] = {"descriptor": "calc"}
-            out.insert(1, ("untrained", ["nn", "tubing"], ov))
+            out.insert(1, (variant, ["nn", "tubing"], ov))
     return out
 
 
