@@ -219,12 +219,11 @@ def conditions_preset(length: float = 240.0, size: tuple[int, int] = (320, 240))
     from tubeloc.synth.conditions import ConditionConfig
     from tubeloc.synth.occluders import OccluderConfig
     from tubeloc.synth.profiles import ProfileConfig
-    from tubeloc.synth.route import SynthConfig, TraversalConfig
+    from tubeloc.synth.route import SynthConfig, TraversalConfig, preset
 
     busy = OccluderConfig(
         parked_per_100m=10.0, oncoming_per_minute=12.0, ahead=True, pedestrians_per_100m=8.0
     )
-    quiet = OccluderConfig(parked_per_100m=2.0, oncoming_per_minute=2.0, pedestrians_per_100m=1.0)
 
     def drive(name: str, cond: Any, offset: float, seed: int, occ: Any = None) -> Any:
         return TraversalConfig(
@@ -241,9 +240,7 @@ def conditions_preset(length: float = 240.0, size: tuple[int, int] = (320, 240))
         length=length,
         size=size,
         traversals=(
-            TraversalConfig(
-                "reference", ConditionConfig(time="day"), ProfileConfig("constant"), quiet
-            ),
+            preset("demo").traversals[0],  # the demo street's reference: day, quiet street
             drive("dusk", ConditionConfig(time="dusk"), -0.3, 1),
             drive("night", ConditionConfig(time="night"), 0.3, 2),
             drive("winter", ConditionConfig(season="winter", overcast=0.8), 0.9, 3),
