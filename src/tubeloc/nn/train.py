@@ -330,27 +330,97 @@ def _train(
     progress: Callable[[int, int, float], None] | None,
     callback: Callable[[int, float], None] | None,
 ) -> TrainResult:
+    """The run, in named steps: check the output (:func:`_checkpoint_path`), pick the device
+    (:func:`_device`), split the data (:func:`_prepare_data`), make the model and optimizer
+    (:func:`_make_model`), restore a checkpoint (:func:`_restore`), write ``config.json``
+    (:func:`_write_run_info`), then the loop (:func:`_loop`: one step is :func:`_batch_loss`, an
+    epoch end is :func:`_end_epoch`)."""
     import torch
-
-    from tubeloc.fsutil import write_text
-    from tubeloc.nn.calc import CalcAutoencoder
-    from tubeloc.nn.hog_target import hog_targets
-    from tubeloc.nn.weights import save_encoder
 
     config = config or TrainConfig()
     out = Path(out)
+    ckpt_path = _checkpoint_path(out, resume, overwrite)
+    torch.set_num_threads(config.threads)
+    device = _device(config)
+    data_ = _prepare_data(data, config)
+    torch.manual_seed(config.seed)
+    run = _make_model(config, device, data_)
+    if resume:
+        _restore(ckpt_path, out, config, run, len(data_.train))
+    _write_run_info(out, config, device, data_)
+    _loop(out, ckpt_path, config, device, data_, run, progress, callback)
+    finished = run.step >= data_.steps_per_epoch * config.epochs
+    if not (out / "encoder.pt").exists() or not finished:
+        from tubeloc.nn.weights import save_encoder
+
+        meta = {**_meta_base(config, device, data_), "step": run.step}
+        save_encoder(out / "encoder.pt", run.model.encoder, meta, overwrite=True)
+    return TrainResult(
+        out,
+        run.step,
+        finished,
+        run.history,
+        out / "encoder.pt",
+        out / "encoder_best.pt" if (out / "encoder_best.pt").exists() else None,
+    )
+
+
+# ---- the steps of _train --------------------------------------------------------------------
+
+# what a resume may change: the stop limits, the hardware, and the learning rate (to continue a
+# plateaued run with a lower one; the change is logged in history["lr_changes"])
+_RESUME_MAY_CHANGE = frozenset({"epochs", "max_steps", "max_minutes", "threads", "device", "lr"})
+
+
+@dataclass
+class _Data:
+    """The data of a run: loaded sources, the split, the pair sampler, the validation set."""
+
+    loaded: TrainingData
+    train: TrainingData
+    val: TrainingData
+    sampler: PairSampler
+    vset: dict[str, np.ndarray] | None
+    steps_per_epoch: int
+    total_steps: int
+
+
+@dataclass
+class _Run:
+    """The mutable state of a run: what a checkpoint holds."""
+
+    model: Any
+    optimizer: Any
+    cfg_dict: dict[str, Any]
+    history: dict[str, Any] = dataclasses.field(default_factory=lambda: {"loss": [], "val": []})
+    step: int = 0
+    best: float = -1.0
+
+
+def _checkpoint_path(out: Path, resume: bool, overwrite: bool) -> Path:
+    """``out/checkpoint.pt``, after checking that a fresh run or a resume may start there."""
     ckpt_path = out / "checkpoint.pt"
     if not resume and ckpt_path.exists() and not overwrite:
         raise ConfigError(f"{out} already holds a training run (use --resume or --overwrite)")
     if resume and not ckpt_path.is_file():
         raise ConfigError(f"nothing to resume: {ckpt_path} does not exist")
-    torch.set_num_threads(config.threads)
+    return ckpt_path
+
+
+def _device(config: TrainConfig) -> str:
+    """``config.device`` resolved: ``"auto"`` = CUDA when torch sees one, else the CPU."""
+    import torch
+
     device = "cuda" if config.device == "auto" and torch.cuda.is_available() else config.device
     if device == "auto":
         device = "cpu"
     if device == "cuda" and not torch.cuda.is_available():
         raise ConfigError("device 'cuda' asked for but torch sees no CUDA device")
+    return device
 
+
+def _prepare_data(data: list[str] | TrainingData, config: TrainConfig) -> _Data:
+    """Load (unless given loaded), split by place, and size the run in steps."""
     loaded = data if isinstance(data, TrainingData) else load_sources(list(data), STORE_SIZE)
     train_set, val_set = loaded.split(config.val_fraction)
     if len(train_set) < config.batch:
@@ -358,15 +428,23 @@ def _train(
             f"only {len(train_set)} training images after the validation split; need at least "
             f"one batch ({config.batch})"
         )
-    groups = train_set.groups()
-    sampler = PairSampler(list(train_set.images), groups, config.pairs)
+    sampler = PairSampler(list(train_set.images), train_set.groups(), config.pairs)
     vset = _validation_set(val_set, config) if len(val_set) else None
     steps_per_epoch = len(train_set) // config.batch
     total_steps = steps_per_epoch * config.epochs
     if config.max_steps:
         total_steps = min(total_steps, config.max_steps)
+    return _Data(loaded, train_set, val_set, sampler, vset, steps_per_epoch, total_steps)
 
-    torch.manual_seed(config.seed)
+
+def _make_model(config: TrainConfig, device: str, data: _Data) -> _Run:
+    """The autoencoder (its decoder started at the mean HOG when HOG is a loss term) and the
+    optimizer; call after ``torch.manual_seed``."""
+    import torch
+
+    from tubeloc.nn.calc import CalcAutoencoder
+    from tubeloc.nn.hog_target import hog_targets
+
     # channels-last activations and the fused Adam kernel: same arithmetic, ~1.4x faster steps on
     # a CPU (measured with benchmarks/calc_train_step.py)
     model = CalcAutoencoder(input_norm=config.input_norm).to(device)
@@ -382,191 +460,221 @@ def _train(
             momentum=config.momentum,
             weight_decay=config.weight_decay,
         )
-    use_hog = config.objective == "hog" or config.hog_weight > 0
-    if use_hog:
+    if config.objective == "hog" or config.hog_weight > 0:
         # the decoder starts at the mean HOG of a fixed sample of pairs (CalcDecoder.init_output)
         init_rng = np.random.default_rng([config.seed, 104729])
-        sample = init_rng.choice(len(train_set), size=min(len(train_set), 256), replace=False)
-        mean_hog = hog_targets(sampler.batch(sample, init_rng)[1], config.hog_backend).mean(axis=0)
+        n = len(data.train)
+        sample = init_rng.choice(n, size=min(n, 256), replace=False)
+        partners = data.sampler.batch(sample, init_rng)[1]
+        mean_hog = hog_targets(partners, config.hog_backend).mean(axis=0)
         model.decoder.init_output(torch.from_numpy(mean_hog).to(device))
-    cfg_dict = dataclasses.asdict(config)
-    # what a resume may change: the stop limits, the hardware, and the learning rate (to continue
-    # a plateaued run with a lower one; the change is logged in history["lr_changes"])
-    limits = {"epochs", "max_steps", "max_minutes", "threads", "device", "lr"}
-    history: dict[str, Any] = {"loss": [], "val": []}
-    step = 0
-    best = -1.0
-    if resume:
-        from tubeloc.safeload import torch_load
+    return _Run(model, optimizer, dataclasses.asdict(config))
 
-        ckpt = torch_load(ckpt_path, "checkpoint")
-        old = dict(ckpt["config"])
-        for key, value in _ADDED_LATER.items():  # runs from before these options
-            old.setdefault(key, value)
-        diff = sorted(
-            k
-            for k in cfg_dict
-            if k not in limits and json.dumps(old.get(k)) != json.dumps(cfg_dict[k])
+
+def _restore(ckpt_path: Path, out: Path, config: TrainConfig, run: _Run, n_train: int) -> None:
+    """Load the checkpoint into ``run`` after checking that its settings and data match."""
+    from tubeloc.safeload import torch_load
+
+    ckpt = torch_load(ckpt_path, "checkpoint")
+    old = dict(ckpt["config"])
+    for key, value in _ADDED_LATER.items():  # runs from before these options
+        old.setdefault(key, value)
+    cfg_dict = run.cfg_dict
+    diff = sorted(
+        k
+        for k in cfg_dict
+        if k not in _RESUME_MAY_CHANGE and json.dumps(old.get(k)) != json.dumps(cfg_dict[k])
+    )
+    if diff:
+        raise ConfigError(
+            f"cannot resume {out} with other settings: {', '.join(diff)} differ "
+            f"(checkpoint {diff[0]}={old.get(diff[0])!r}, now {cfg_dict[diff[0]]!r})"
         )
-        if diff:
-            raise ConfigError(
-                f"cannot resume {out} with other settings: {', '.join(diff)} differ "
-                f"(checkpoint {diff[0]}={old.get(diff[0])!r}, now {cfg_dict[diff[0]]!r})"
-            )
-        if int(ckpt["n_train"]) != len(train_set):
-            raise ConfigError(
-                f"cannot resume {out}: the data changed ({ckpt['n_train']} training images in "
-                f"the checkpoint, {len(train_set)} now)"
-            )
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        step = int(ckpt["step"])
-        history = json.loads(ckpt["history"])
-        best = float(ckpt["best"])
-        old_lr = float(optimizer.param_groups[0]["lr"])
-        if old_lr != config.lr:
-            for group in optimizer.param_groups:
-                group["lr"] = config.lr
-            history.setdefault("lr_changes", []).append(
-                {"step": step, "from": old_lr, "to": config.lr}
-            )
-            log.info("resuming at step %d with lr %g (was %g)", step, config.lr, old_lr)
+    if int(ckpt["n_train"]) != n_train:
+        raise ConfigError(
+            f"cannot resume {out}: the data changed ({ckpt['n_train']} training images in "
+            f"the checkpoint, {n_train} now)"
+        )
+    run.model.load_state_dict(ckpt["model"])
+    run.optimizer.load_state_dict(ckpt["optimizer"])
+    run.step = int(ckpt["step"])
+    run.history = json.loads(ckpt["history"])
+    run.best = float(ckpt["best"])
+    old_lr = float(run.optimizer.param_groups[0]["lr"])
+    if old_lr != config.lr:
+        for group in run.optimizer.param_groups:
+            group["lr"] = config.lr
+        run.history.setdefault("lr_changes", []).append(
+            {"step": run.step, "from": old_lr, "to": config.lr}
+        )
+        log.info("resuming at step %d with lr %g (was %g)", run.step, config.lr, old_lr)
+
+
+def _write_run_info(out: Path, config: TrainConfig, device: str, data: _Data) -> None:
+    """``out/config.json``: the resolved config, seed, device, data summary and versions."""
+    from tubeloc.fsutil import write_text
+
     run_info = {
-        "config": cfg_dict,
+        "config": dataclasses.asdict(config),
         "seed": config.seed,
         "device": device,
-        "data": loaded.sources,
-        "skipped_images": loaded.skipped,
-        "train_images": len(train_set),
-        "train_places": len(np.unique(train_set.place)),
-        "val_images": len(val_set),
-        "steps_per_epoch": steps_per_epoch,
+        "data": data.loaded.sources,
+        "skipped_images": data.loaded.skipped,
+        "train_images": len(data.train),
+        "train_places": len(np.unique(data.train.place)),
+        "val_images": len(data.val),
+        "steps_per_epoch": data.steps_per_epoch,
         "versions": _versions(),
     }
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "config.json", json.dumps(run_info, indent=2) + "\n", overwrite=True)
 
-    wall_before = float(history.get("wall_s", 0.0))
+
+def _meta_base(config: TrainConfig, device: str, data: _Data) -> dict[str, Any]:
+    return {"data": data.loaded.sources, "config": dataclasses.asdict(config), "device": device}
+
+
+def _loop(
+    out: Path,
+    ckpt_path: Path,
+    config: TrainConfig,
+    device: str,
+    data: _Data,
+    run: _Run,
+    progress: Callable[[int, int, float], None] | None,
+    callback: Callable[[int, float], None] | None,
+) -> None:
+    """Steps until ``data.total_steps`` (or ``max_minutes``), with checkpoints, the validation
+    of the untrained encoder (``val_init``) and of every epoch end; writes ``history.json``."""
+    from tubeloc.fsutil import write_text
+
+    wall_before = float(run.history.get("wall_s", 0.0))
+    t_start = time.perf_counter()
 
     def checkpoint() -> None:
-        history["wall_s"] = wall_before + time.perf_counter() - t_start
-        if history["loss"]:
-            last = history["loss"][-1]
+        run.history["wall_s"] = wall_before + time.perf_counter() - t_start
+        if run.history["loss"]:
+            last = run.history["loss"][-1]
             log.info(
-                "step %d: loss %.4f (%.0f s), checkpoint", step, last["loss"], history["wall_s"]
+                "step %d: loss %.4f (%.0f s), checkpoint",
+                run.step,
+                last["loss"],
+                run.history["wall_s"],
             )
         _save_checkpoint(
             ckpt_path,
             {
-                "model": model.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "step": step,
-                "config": cfg_dict,
-                "n_train": len(train_set),
-                "history": json.dumps(history),
-                "best": best,
+                "model": run.model.state_dict(),
+                "optimizer": run.optimizer.state_dict(),
+                "step": run.step,
+                "config": run.cfg_dict,
+                "n_train": len(data.train),
+                "history": json.dumps(run.history),
+                "best": run.best,
             },
         )
 
-    meta_base = {"data": loaded.sources, "config": cfg_dict, "device": device}
-    if step == 0 and vset and "val_init" not in history:
+    if run.step == 0 and data.vset and "val_init" not in run.history:
         # the untrained encoder's validation: a reference line (does training help at all?),
         # not a candidate for encoder_best
-        recall, active = validation_recall(model.encoder, vset, config.val_tolerance, device)
-        history["val_init"] = {"recall_at_1": recall, "active": active}
+        recall, active = validation_recall(
+            run.model.encoder, data.vset, config.val_tolerance, device
+        )
+        run.history["val_init"] = {"recall_at_1": recall, "active": active}
         log.info("before training: val recall@1 %.3f, active %.3f", recall, active)
     t_start = time.perf_counter()
     window: list[float] = []
-    model.train()
-    while step < total_steps:
-        epoch, in_epoch = divmod(step, steps_per_epoch)
-        order = np.random.default_rng([config.seed, epoch]).permutation(len(train_set))
-        index = order[in_epoch * config.batch : (in_epoch + 1) * config.batch]
-        rng = np.random.default_rng([config.seed, epoch, in_epoch])
-        inputs, partners = sampler.batch(index, rng)
-        x = torch.from_numpy(inputs).to(device).float().div_(255.0)[:, None]
-        x = x.contiguous(memory_format=torch.channels_last)
-        model.train()
-        if config.objective == "hog":
-            y = torch.from_numpy(hog_targets(partners, config.hog_backend)).to(device)
-            loss = 0.5 * ((model(x) - y) ** 2).sum(dim=1).mean()
-        else:
-            xp = torch.from_numpy(partners).to(device).float().div_(255.0)[:, None]
-            both = torch.cat([x, xp.contiguous(memory_format=torch.channels_last)])
-            codes = model.encoder(both)
-            mask = negative_mask(
-                train_set.source[index], train_set.position[index], config.exclude_radius
-            )
-            loss = info_nce(
-                codes[: len(index)],
-                codes[len(index) :],
-                torch.from_numpy(mask).to(device),
-                config.temperature,
-            )
-            if config.hog_weight > 0:
-                y = torch.from_numpy(hog_targets(partners, config.hog_backend)).to(device)
-                rec = model.decoder(codes[: len(index)])
-                loss = loss + config.hog_weight * 0.5 * ((rec - y) ** 2).sum(dim=1).mean()
-        optimizer.zero_grad(set_to_none=True)
+    run.model.train()
+    while run.step < data.total_steps:
+        loss = _batch_loss(config, device, data, run)
+        run.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        optimizer.step()
-        step += 1
+        run.optimizer.step()
+        run.step += 1
+        step = run.step
         value = float(loss.detach())
         window.append(value)
-        if len(window) == 10 or step == total_steps:
-            history["loss"].append({"step": step, "loss": float(np.mean(window))})
+        if len(window) == 10 or step == data.total_steps:
+            run.history["loss"].append({"step": step, "loss": float(np.mean(window))})
             window = []
-        epoch_end = step % steps_per_epoch == 0
+        epoch_end = step % data.steps_per_epoch == 0
         if epoch_end:
-            recall, active = (
-                validation_recall(model.encoder, vset, config.val_tolerance, device)
-                if vset
-                else (math.nan, math.nan)
-            )
-            history["val"].append(
-                {
-                    "epoch": step // steps_per_epoch,
-                    "step": step,
-                    "recall_at_1": recall,
-                    "active": active,
-                    "wall_s": wall_before + time.perf_counter() - t_start,
-                }
-            )
-            log.info(
-                "epoch %d: loss %.4f, val recall@1 %.3f, active %.3f",
-                step // steps_per_epoch,
-                value,
-                recall,
-                active,
-            )
-            if active == 0:
-                log.warning("the encoder is dead (every descriptor value is 0): lower the lr")
-            meta = {**meta_base, "step": step, "val_recall_at_1": recall}
-            save_encoder(out / "encoder.pt", model.encoder, meta, overwrite=True)
-            if not math.isnan(recall) and recall > best:
-                best = recall
-                save_encoder(out / "encoder_best.pt", model.encoder, meta, overwrite=True)
-            model.train()
-        if epoch_end or step % config.checkpoint_every == 0 or step == total_steps:
+            wall = wall_before + time.perf_counter() - t_start
+            _end_epoch(out, config, device, data, run, value, wall)
+        if epoch_end or step % config.checkpoint_every == 0 or step == data.total_steps:
             checkpoint()
         if progress is not None:
-            progress(step, total_steps, value)
+            progress(step, data.total_steps, value)
         if callback is not None:
             callback(step, value)
         if config.max_minutes and (time.perf_counter() - t_start) > 60 * config.max_minutes:
             if step % config.checkpoint_every and not epoch_end:
                 checkpoint()
             break
-    history["wall_s"] = wall_before + time.perf_counter() - t_start
-    write_text(out / "history.json", json.dumps(history, indent=2) + "\n", overwrite=True)
-    finished = step >= steps_per_epoch * config.epochs
-    if not (out / "encoder.pt").exists() or not finished:
-        save_encoder(out / "encoder.pt", model.encoder, {**meta_base, "step": step}, overwrite=True)
-    return TrainResult(
-        out,
-        step,
-        finished,
-        history,
-        out / "encoder.pt",
-        out / "encoder_best.pt" if (out / "encoder_best.pt").exists() else None,
+    run.history["wall_s"] = wall_before + time.perf_counter() - t_start
+    write_text(out / "history.json", json.dumps(run.history, indent=2) + "\n", overwrite=True)
+
+
+def _batch_loss(config: TrainConfig, device: str, data: _Data, run: _Run) -> Any:
+    """The loss of step ``run.step``: its batch of pairs drawn from its own seeded generator."""
+    import torch
+
+    from tubeloc.nn.hog_target import hog_targets
+
+    model = run.model
+    epoch, in_epoch = divmod(run.step, data.steps_per_epoch)
+    order = np.random.default_rng([config.seed, epoch]).permutation(len(data.train))
+    index = order[in_epoch * config.batch : (in_epoch + 1) * config.batch]
+    rng = np.random.default_rng([config.seed, epoch, in_epoch])
+    inputs, partners = data.sampler.batch(index, rng)
+    x = torch.from_numpy(inputs).to(device).float().div_(255.0)[:, None]
+    x = x.contiguous(memory_format=torch.channels_last)
+    model.train()
+    if config.objective == "hog":
+        y = torch.from_numpy(hog_targets(partners, config.hog_backend)).to(device)
+        return 0.5 * ((model(x) - y) ** 2).sum(dim=1).mean()
+    xp = torch.from_numpy(partners).to(device).float().div_(255.0)[:, None]
+    both = torch.cat([x, xp.contiguous(memory_format=torch.channels_last)])
+    codes = model.encoder(both)
+    mask = negative_mask(
+        data.train.source[index], data.train.position[index], config.exclude_radius
     )
+    loss = info_nce(
+        codes[: len(index)],
+        codes[len(index) :],
+        torch.from_numpy(mask).to(device),
+        config.temperature,
+    )
+    if config.hog_weight > 0:
+        y = torch.from_numpy(hog_targets(partners, config.hog_backend)).to(device)
+        rec = model.decoder(codes[: len(index)])
+        loss = loss + config.hog_weight * 0.5 * ((rec - y) ** 2).sum(dim=1).mean()
+    return loss
+
+
+def _end_epoch(
+    out: Path, config: TrainConfig, device: str, data: _Data, run: _Run, value: float, wall: float
+) -> None:
+    """Validate the encoder, log the epoch, save ``encoder.pt`` and, when it is the best so
+    far on validation, ``encoder_best.pt``."""
+    from tubeloc.nn.weights import save_encoder
+
+    step = run.step
+    recall, active = (
+        validation_recall(run.model.encoder, data.vset, config.val_tolerance, device)
+        if data.vset
+        else (math.nan, math.nan)
+    )
+    epoch = step // data.steps_per_epoch
+    run.history["val"].append(
+        {"epoch": epoch, "step": step, "recall_at_1": recall, "active": active, "wall_s": wall}
+    )
+    log.info("epoch %d: loss %.4f, val recall@1 %.3f, active %.3f", epoch, value, recall, active)
+    if active == 0:
+        log.warning("the encoder is dead (every descriptor value is 0): lower the lr")
+    meta = {**_meta_base(config, device, data), "step": step, "val_recall_at_1": recall}
+    save_encoder(out / "encoder.pt", run.model.encoder, meta, overwrite=True)
+    if not math.isnan(recall) and recall > run.best:
+        run.best = recall
+        save_encoder(out / "encoder_best.pt", run.model.encoder, meta, overwrite=True)
+    run.model.train()
