@@ -74,6 +74,26 @@ def test_map_build_info_and_no_overwrite(traversals, tmp_path, capsys) -> None:
     assert "need different route maps" in capsys.readouterr().err
 
 
+def test_map_build_never_replaces_a_file_it_reads(traversals, tmp_path, capsys) -> None:
+    ref, _ = traversals
+    video = tmp_path / "drive.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))
+    for f in _scene(12, 3):
+        writer.write(cv2.cvtColor(cv2.resize(f, (64, 48)), cv2.COLOR_GRAY2BGR))
+    writer.release()
+    before = video.read_bytes()
+    code = main(["map", "build", str(video), "-o", str(video), "--overwrite", "-q", *PLAIN])
+    assert code == 2 and "drive.avi" in capsys.readouterr().err
+    assert video.read_bytes() == before
+    meta = tmp_path / "metadata.csv"
+    meta.write_text("frame,timestamp\n" + "".join(f"{i},{i}\n" for i in range(40)))
+    code = main(["map", "build", str(ref), "-o", str(meta), "--metadata", str(meta),
+                 "--overwrite", "-q", *PLAIN])  # fmt: skip
+    assert code == 2 and meta.read_text().startswith("frame,timestamp")
+    # a map written into the frames folder deletes nothing: allowed
+    assert main(["map", "build", str(ref), "-o", str(ref / "route.tlmap"), "-q", *PLAIN]) == 0
+
+
 @pytest.mark.parametrize("method", ["nn", "seqslam", "ablem", None])
 def test_localize_streams_json_lines(traversals, tmp_path, capsys, method) -> None:
     ref, qry = traversals

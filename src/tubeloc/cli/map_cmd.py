@@ -93,11 +93,15 @@ def run_build(args: argparse.Namespace) -> int:
     )
     from tubeloc.config import config_to_dict
     from tubeloc.errors import ConfigError
-    from tubeloc.fsutil import check_writable
+    from tubeloc.fsutil import check_not_input, check_writable
     from tubeloc.io.frames import open_source
     from tubeloc.route.build import build_route_map
 
     overrides = checked_overrides(args)
+    # the map must not replace a file it reads (a video source, the metadata); a map written
+    # into a frames folder deletes nothing and stays allowed
+    inputs = (args.source, getattr(args, "metadata", None))
+    check_not_input(args.out, [p for p in inputs if p is not None and not Path(p).is_dir()])
     check_writable(args.out, args.overwrite)  # fail before the work, not after
     source = open_source(args.source, source_options(args))
     method = args.method or _builder_for(split_list(args.methods), overrides)
