@@ -70,6 +70,23 @@ def test_frames_round_trip(route_data, tmp_path, mode):
         frames[10_000]
 
 
+def test_cut_stored_thumbnail_is_an_error(route_data, tmp_path):
+    """A stored JPEG cut short decodes as partly grey with OpenCV alone: it must be refused."""
+    route = _build(route_data / "reference", "thumbs", tmp_path / "r.tlmap")
+    jpeg = route.arrays["frame_store/jpeg"]
+    offsets = route.arrays["frame_store/offsets"]
+    a, b = int(offsets[5]), int(offsets[6])
+    keep = (b - a) // 2  # frame 5's file cut to its first half (its end marker lost)
+    route.arrays["frame_store/jpeg"] = np.concatenate([jpeg[: a + keep], jpeg[b:]])
+    shifted = offsets.copy()
+    shifted[6:] -= (b - a) - keep
+    route.arrays["frame_store/offsets"] = shifted
+    frames = ReferenceFrames(route)
+    assert frames[4].shape == frames[6].shape  # the neighbours are intact
+    with pytest.raises(DataError, match="thumbnail of reference frame 5 is damaged"):
+        frames[5]
+
+
 def test_changed_or_missing_source_is_an_error(route_data, tmp_path):
     import shutil
 

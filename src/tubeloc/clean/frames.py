@@ -38,6 +38,7 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
+from tubeloc import imagefile
 from tubeloc.errors import ConfigError, DataError
 from tubeloc.io.frames import Frame, FrameSource, SourceOptions
 
@@ -302,9 +303,12 @@ class ReferenceFrames:
             raise DataError(f"reference frame {index} is not in the route map")
         if self.mode == "thumbs":
             a, b = int(self._offsets[row]), int(self._offsets[row + 1])
-            image = cv2.imdecode(self._jpeg[a:b], cv2.IMREAD_COLOR)
-            if image is None:
-                raise DataError(f"route map thumbnail of reference frame {index} is damaged")
+            try:  # checked decode: a cut or damaged stored JPEG is an error, never grey
+                image = imagefile.decode(self._jpeg[a:b].tobytes(), cv2.IMREAD_COLOR)
+            except imagefile.ImageFault as exc:
+                raise DataError(
+                    f"route map thumbnail of reference frame {index} is damaged ({exc})"
+                ) from None
         else:
             frame = self._open().read(index)
             image = frame.image
@@ -331,9 +335,12 @@ class ReferenceFrames:
         a, b = int(self._mask_offsets[row]), int(self._mask_offsets[row + 1])
         if a == b:
             return None
-        m = cv2.imdecode(self._masks[a:b], cv2.IMREAD_GRAYSCALE)
-        if m is None:
-            raise DataError(f"route map mask of reference frame {index} is damaged")
+        try:
+            m = imagefile.decode(self._masks[a:b].tobytes(), cv2.IMREAD_GRAYSCALE)
+        except imagefile.ImageFault as exc:
+            raise DataError(
+                f"route map mask of reference frame {index} is damaged ({exc})"
+            ) from None
         if shape is not None and m.shape != shape:
             m = cv2.resize(m, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
         return m > 127
