@@ -37,18 +37,34 @@ def repo_root() -> Path:
 
 
 @contextlib.contextmanager
-def _plugin(path: Path, registry: Any, name: str) -> Iterator[ModuleType]:
+def _module_at(path: Path) -> Iterator[ModuleType]:
+    """The module in the file ``path`` (named by its stem), imported for the block."""
     spec = importlib.util.spec_from_file_location(path.stem, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses and type hints look their module up there
     try:
-        spec.loader.exec_module(module)  # its decorator registers ``name``
-        assert name in registry, f"{path.name} did not register {name!r}"
+        spec.loader.exec_module(module)
         yield module
     finally:
-        registry._entries.pop(name, None)  # the registry has no public unregister; tests only
         del sys.modules[spec.name]
+
+
+@contextlib.contextmanager
+def _plugin(path: Path, registry: Any, name: str) -> Iterator[ModuleType]:
+    with _module_at(path) as module:  # its decorator registers ``name``
+        try:
+            assert name in registry, f"{path.name} did not register {name!r}"
+            yield module
+        finally:
+            registry._entries.pop(name, None)  # the registry has no public unregister; tests only
+
+
+@pytest.fixture(scope="session")
+def module_at() -> Callable[[Path], contextlib.AbstractContextManager[ModuleType]]:
+    """``with module_at(path) as module:`` imports a file that is not a package module (a
+    benchmark script used as a test harness) for the block."""
+    return _module_at
 
 
 @pytest.fixture(scope="session")

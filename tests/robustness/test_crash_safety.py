@@ -5,8 +5,6 @@ strand the old folder as ``.old-*``), and the next run restores / removes every 
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -18,14 +16,9 @@ BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "crash_safety.py"
 
 
 @pytest.fixture(scope="module")
-def harness() -> Iterator[ModuleType]:
-    spec = importlib.util.spec_from_file_location("crash_safety", BENCH)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules[spec.name]
+def harness(module_at) -> Iterator[ModuleType]:
+    with module_at(BENCH) as module:
+        yield module
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,6 @@ frame index and name, no readable frame is lost, and after the burst every match
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -21,14 +19,9 @@ BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "stream_faults.py"
 
 
 @pytest.fixture(scope="module")
-def harness() -> Iterator[ModuleType]:
-    spec = importlib.util.spec_from_file_location("stream_faults", BENCH)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    yield module
-    del sys.modules[spec.name]
+def harness(module_at) -> Iterator[ModuleType]:
+    with module_at(BENCH) as module:
+        yield module
 
 
 @pytest.fixture(scope="module")
