@@ -242,25 +242,21 @@ def run(root: Path, length: float | None, burst: int, tolerance: int) -> dict[st
     plan = faulty_query(ref, root / "query", start, burst)
     video = root / "query.avi"
     vplan = faulty_video(ref, video, start, burst)
-    video_routes = routes
     results: dict[str, dict] = {}
     video_results: dict[str, dict] = {}
+
+    def one(method: str, query: Path, out: Path, scorer) -> dict:
+        t0 = time.perf_counter()
+        code, records, err = localize(routes[method], query, method, out)
+        res = {"exit_code": code, "traceback": "Traceback" in err, **scorer(records)}
+        res["seconds"] = round(time.perf_counter() - t0, 2)
+        return res
+
     for method in MATCHERS.names():
-        t0 = time.perf_counter()
-        code, records, err = localize(
-            routes[method], root / "query", method, root / f"{method}.jsonl"
-        )
-        res = {"exit_code": code, "traceback": "Traceback" in err}
-        res.update(score(records, root / "query", plan, tolerance))
-        res["seconds"] = round(time.perf_counter() - t0, 2)
-        results[method] = res
-        t0 = time.perf_counter()
-        out = root / f"{method}.video.jsonl"
-        code, records, err = localize(video_routes[method], video, method, out)
-        res = {"exit_code": code, "traceback": "Traceback" in err}
-        res.update(score_video(records, vplan, tolerance))
-        res["seconds"] = round(time.perf_counter() - t0, 2)
-        video_results[method] = res
+        results[method] = one(method, root / "query", root / f"{method}.jsonl",
+                              lambda r: score(r, root / "query", plan, tolerance))  # fmt: skip
+        video_results[method] = one(method, video, root / f"{method}.video.jsonl",
+                                    lambda r: score_video(r, vplan, tolerance))  # fmt: skip
     return {"frames": n, "plan": plan, "matchers": results, "video_plan": vplan,
             "video": video_results}  # type: ignore[dict-item]  # fmt: skip
 
