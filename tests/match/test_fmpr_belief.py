@@ -213,3 +213,95 @@ def test_fmpr_refinement_runs_end_to_end(tmp_path) -> None:
         assert len(answers) == len(query) and ((answers >= 0) & (answers < n_ref)).all()
     moved = reported[10] != reported[0]
     assert moved.any()  # the option reaches the answers
+
+
+def test_cruise_mode_doubles_the_state_and_keeps_one_mode_identical() -> None:
+    one = belief()
+    same = belief(cruise_drift=0.0, cruise_switch=0.3)  # off: the switch is unused
+    assert one.modes == same.modes == 1 and one.velocities.shape == SPEEDS.shape
+    two = belief(cruise_drift=0.005, cruise_switch=0.05)
+    assert two.modes == 2 and two.velocities.shape == (2 * SPEEDS.size,)
+    assert (two.speeds == SPEEDS).all() and (two.velocities[SPEEDS.size :] == SPEEDS).all()
+    for b in (one, same, two):
+        b.seed(20.0, 1.0, 0.3, row_sd=1.0)
+        for _ in range(5):
+            b.predict()
+            b.update(distances_at(b.rows(), b.map_row() + 1.0))
+        assert b.belief.sum() == pytest.approx(1.0)
+    assert one.map_row() == same.map_row()
+    assert np.allclose(one.belief, same.belief)
+    # each row of the two-mode transition is a distribution: mass is kept
+    t = two._transition(1.0)
+    assert t.shape == (2 * SPEEDS.size, 2 * SPEEDS.size)
+    assert np.allclose(t.sum(axis=0), 1.0)
+    with pytest.raises(ValueError, match="cruise_switch"):
+        belief(cruise_drift=0.01, cruise_switch=1.5)
+
+
+def test_cruise_mode_holds_a_constant_pace_through_flat_evidence() -> None:
+    """After a stretch at one pace, frames without evidence: the cruising mode keeps the pace
+    sharper than the maneuvering one alone (the mass it holds spreads less)."""
+    spread = {}
+    for drift in (0.0, 0.005):
+        b = belief(band=30, drift=0.05, cruise_drift=drift, cruise_switch=0.05)
+        b.seed(10.0, 1.0, 0.5, row_sd=2.0)
+        for t in range(40):
+            if t:
+                b.predict()
+            b.update(distances_at(b.rows(), 10.0 + 1.3 * t, depth=10.0))
+        for _ in range(20):
+            b.predict()
+            b.update(np.full(b.width, 50.0))
+        v = b.velocities
+        p = b.belief.sum(axis=1)
+        mean = float((p * v).sum())
+        spread[drift] = math.sqrt(float((p * (v - mean) ** 2).sum()))
+        assert mean == pytest.approx(1.3, abs=0.2)
+    assert spread[0.005] < spread[0.0]
+
+
+def test_update_offset_shifts_the_z_scores() -> None:
+    rows = np.arange(41, dtype=float)
+    a, b = belief(band=20), belief(band=20)
+    for x in (a, b):
+        x.seed(20.0, 1.0, 0.3, row_sd=5.0)
+    d = distances_at(a.rows(), 20.0, depth=3.0)
+    a.update(d)
+    b.update(d, offset=np.zeros(a.width))
+    assert np.allclose(a.belief, b.belief)
+    # a row whose correction says "it always scores this well" loses its pull
+    offset = np.where(np.abs(b.rows() - 20) <= 1, -5.0, 0.0)
+    c = belief(band=20)
+    c.seed(20.0, 1.0, 0.3, row_sd=5.0)
+    c.update(d, offset=offset)
+    assert c.marginal()[20 - c.lo] < a.marginal()[20 - a.lo]
+    with pytest.raises(ValueError):
+        c.update(d[:-1])
+    assert rows.size == a.width
+
+
+def test_fmpr_hub_correction_records_unrelated_rows_only() -> None:
+    """The look-alike correction: rows far from the answer accumulate their z-scores, rows
+    near it do not, a read (centre None) records nothing, and off means no offset."""
+    from types import SimpleNamespace
+
+    from tubeloc.match import create_matcher
+
+    m = create_matcher("fmpr", {"fmpr": {"belief_hub": 1.0, "belief_hub_gap": 3,
+                                         "belief_hub_min": 2}})  # fmt: skip
+    journey = SimpleNamespace(hub_sum=None, hub_n=None)  # the two fields reset() clears
+    m._journey_state = journey
+    m._route_state = SimpleNamespace(data=np.zeros((30, 4)))
+    rows = np.arange(5, 16)
+    window = np.linspace(10.0, 20.0, rows.size)
+    assert m._hub_offset(rows, window, None) is not None
+    assert journey.hub_n is not None and journey.hub_n.sum() == 0  # read only
+    m._hub_offset(rows, window, 10)
+    far = np.abs(rows - 10) > 3
+    assert (journey.hub_n[rows[far]] == 1).all() and (journey.hub_n[rows[~far]] == 0).all()
+    first = m._hub_offset(rows, window, 10)
+    assert first is not None and (first == 0).all()  # one recorded frame < min 2
+    off = m._hub_offset(rows, window, None)
+    z = robust_z(window)
+    assert off is not None and np.allclose(off[far], z[far]) and (off[~far] == 0).all()
+    assert create_matcher("fmpr", {})._hub_offset(rows, window, 10) is None  # off by default

@@ -115,14 +115,24 @@ class SequenceBelief:
         typical_prior: float = 0.0,
         end: str = "off",
         reversion_ramp: int = 0,
+        cruise_drift: float = 0.0,
+        cruise_switch: float = 0.05,
     ) -> None:
         if n_ref < 1:
             raise ValueError("the map has no reference rows")
         v = np.asarray(velocities, np.float64)
         if v.ndim != 1 or v.size < 1 or (v < 0).any() or np.any(np.diff(v) <= 0):
             raise ValueError("velocities must be a non-empty ascending grid of speeds >= 0")
+        if not 0.0 <= cruise_switch <= 1.0:
+            raise ValueError(f"cruise_switch must be in [0, 1], got {cruise_switch}")
         self.n_ref = int(n_ref)
-        self.velocities = v
+        self.speeds = v  # the speed grid
+        # a second, "cruise" mode (cruise_drift > 0): the state's first axis holds the grid
+        # twice, maneuvering speeds first, then cruising ones (see _transition)
+        self._cruise_drift, self._cruise_switch = float(cruise_drift), float(cruise_switch)
+        self.modes = 2 if self._cruise_drift > 0 else 1
+        v = np.tile(v, self.modes)
+        self.velocities = v  # the speed of every row of the state (mode-major)
         self.width = min(2 * int(band) + 1, self.n_ref)
         self.beta = float(beta)
         self._drift, self._mixing = max(drift, 1e-6), float(mixing)
@@ -155,18 +165,33 @@ class SequenceBelief:
 
     def _transition(self, typical: float) -> np.ndarray:
         """``(n_v, n_v)`` transposed speed transition: each speed moves ``reversion`` of the
-        way to ``typical``, then a Gaussian of ``drift`` (plus the tail and the mixing)."""
+        way to ``typical``, then a Gaussian of ``drift`` (plus the tail and the mixing).
+
+        With a cruise mode the state holds (mode, speed): a frame first switches mode with
+        ``cruise_switch``, then moves its speed by the new mode's law — maneuvering as above,
+        cruising by a Gaussian of ``cruise_drift`` (no tail, no mixing). A constant pace is then
+        a hypothesis of its own that keeps its mass through a stretch of look-alike frames,
+        instead of one that the maneuvering drift spreads a little every frame (an interacting
+        multiple-model filter on the grid)."""
         self._trans_for = typical
-        v = self.velocities
+        v = self.speeds
         target = v + self.reversion * (typical - v)
         diff = target[:, None] - v[None, :]
-        trans = np.exp(-0.5 * (diff / self._drift) ** 2)
-        trans /= np.maximum(trans.sum(axis=1, keepdims=True), 1e-300)
+
+        def gauss(sd: float) -> np.ndarray:
+            g = np.exp(-0.5 * (diff / sd) ** 2)
+            return g / np.maximum(g.sum(axis=1, keepdims=True), 1e-300)
+
+        trans = gauss(self._drift)
         if self._tail_weight > 0:
-            wide = np.exp(-0.5 * (diff / self._tail_drift) ** 2)
-            wide /= np.maximum(wide.sum(axis=1, keepdims=True), 1e-300)
-            trans = (1.0 - self._tail_weight) * trans + self._tail_weight * wide
-        return ((1.0 - self._mixing) * trans + self._mixing / v.size).T.copy()
+            trans = (1.0 - self._tail_weight) * trans + self._tail_weight * gauss(self._tail_drift)
+        trans = (1.0 - self._mixing) * trans + self._mixing / v.size
+        if self.modes == 1:
+            return trans.T.copy()
+        cruise = gauss(self._cruise_drift)
+        s = self._cruise_switch
+        full = np.block([[(1.0 - s) * trans, s * cruise], [s * trans, (1.0 - s) * cruise]])
+        return full.T.copy()
 
     def observe_moving(self, floor: float, factor: float) -> None:
         """A matched frame is a moving frame (the motion types hold stops): speeds below
@@ -224,6 +249,8 @@ class SequenceBelief:
         x = self.rows().astype(np.float64)
         px = np.exp(-0.5 * ((x - row) / max(row_sd, 1e-3)) ** 2)
         pv = np.exp(-0.5 * ((self.velocities - velocity) / max(velocity_sd, 1e-3)) ** 2)
+        if self.modes > 1:  # a seed starts maneuvering: its pace has yet to be learnt
+            pv[self.speeds.size :] *= self._cruise_switch
         if not px.sum() > 0:
             px[np.argmin(np.abs(x - row))] = 1.0
         if not pv.sum() > 0:
@@ -302,7 +329,11 @@ class SequenceBelief:
         return math.log(total) + top if total > 0 else -math.inf
 
     def update(
-        self, distances: np.ndarray, scale: tuple[float, float] | None = None, weight: float = 1.0
+        self,
+        distances: np.ndarray,
+        scale: tuple[float, float] | None = None,
+        weight: float = 1.0,
+        offset: np.ndarray | None = None,
     ) -> None:
         """Multiply by the likelihood of the query's ``(width,)`` distances to the band rows.
 
@@ -313,11 +344,15 @@ class SequenceBelief:
                 MAD (:func:`robust_z`).
             weight: factor on ``beta`` (a held frame's evidence counts less: it repeats the
                 frame before).
+            offset: ``(width,)`` subtracted from the z-scores (the look-alike correction of
+                the band rows, ``FmprMatcher._hub_offset``); ``None``: none.
         """
         d = np.asarray(distances, np.float64)
         if d.shape != (self.width,):
             raise ValueError(f"expected {self.width} distances (the band), got {d.shape}")
         z = robust_z(d) if scale is None else (d - scale[0]) / scale[1]
+        if offset is not None:
+            z = z - offset
         loglik = -(self.beta * weight) * z
         post = self.belief * np.exp(loglik - loglik.max())[None, :]
         total = float(post.sum())

@@ -46,6 +46,20 @@ class FmprConfig:
     belief_tail: float = 0.05
     # belief: sd of that heavy-tail speed change; ours
     belief_tail_drift: float = 0.3
+    # belief: sd of the speed change per frame in a second, cruising mode (0 = one mode); §9
+    belief_cruise_drift: float = 0.0
+    # belief: per-frame probability of switching between maneuvering and cruising; ours
+    belief_cruise_switch: float = 0.05
+    # belief: weight of the look-alike correction of reference rows (0 = off); results §9
+    belief_hub: float = 0.0
+    # belief: rows from the belief's answer beyond which a row's z-score counts as unrelated
+    belief_hub_gap: int = 10
+    # belief: unrelated frames a row needs before its correction applies; ours
+    belief_hub_min: int = 5
+    # belief: correct look-alikes only (a row's mean unrelated z below 0) or every row; §9
+    belief_hub_side: str = "both"
+    # belief: which unrelated rows are recorded: those behind the answer or both sides; §9
+    belief_hub_rows: str = "both"
     # belief: pull of each speed towards the journey's typical one per frame; results §9
     belief_reversion: float = 0.05
     # belief: weight per frame of the typical speed's running average; ours
@@ -232,6 +246,11 @@ class FmprConfig:
             belief_v_min=0,
             belief_v_step=1e-3,
             belief_drift=1e-6,
+            belief_cruise_drift=0,
+            belief_hub=0,
+            belief_hub_gap=0,
+            belief_hub_min=1,
+            belief_cruise_switch=0,
             belief_mixing=0,
             belief_beta=0,
             belief_stop_weight=0,
@@ -245,6 +264,16 @@ class FmprConfig:
                 "belief_refine_speed must be 'typical' or 'belief', "
                 f"got {self.belief_refine_speed!r}"
             )
+        if self.belief_hub_side not in ("both", "lookalike"):
+            raise ValueError(
+                f"belief_hub_side must be 'both' or 'lookalike', got {self.belief_hub_side!r}"
+            )
+        if self.belief_hub_rows not in ("both", "behind"):
+            raise ValueError(
+                f"belief_hub_rows must be 'both' or 'behind', got {self.belief_hub_rows!r}"
+            )
+        if self.belief_cruise_switch > 1:
+            raise ValueError(f"belief_cruise_switch must be <= 1, got {self.belief_cruise_switch}")
         if self.belief_stop_decay > 1:
             raise ValueError(f"belief_stop_decay must be <= 1, got {self.belief_stop_decay}")
         if not 0.0 <= self.min_confidence <= 1.0:

@@ -24,7 +24,7 @@ from tubeloc.describe.lowres import LowResDescriptor, check_luma, region_descrip
 from tubeloc.errors import ConfigError
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
-from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale
+from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
 from tubeloc.match.fmpr.config import FmprConfig, FmprNoKfConfig
 from tubeloc.match.fmpr.keyframes import (
     KeyFrameState,
@@ -144,6 +144,19 @@ class JourneyState:
     challenge: list[tuple[float, float]] = field(default_factory=list)
     held: int = 0
     seq: deque[tuple[int, np.ndarray]] = field(default_factory=deque)
+    hub_sum: np.ndarray | None = None  # per reference row: sum of its unrelated z-scores
+    hub_n: np.ndarray | None = None  # per reference row: how many
+
+
+def new_belief(cfg: FmprConfig, n_ref: int) -> SequenceBelief:
+    """An empty :class:`SequenceBelief` over ``n_ref`` rows with the ``belief_*`` settings."""
+    return SequenceBelief(
+        n_ref, cfg.belief_velocities, cfg.belief_band, cfg.belief_drift, cfg.belief_mixing,
+        cfg.belief_beta, cfg.belief_tail, cfg.belief_tail_drift, cfg.belief_off_enter,
+        cfg.belief_off_leave, cfg.belief_reversion, cfg.belief_typical, cfg.belief_typical_prior,
+        cfg.belief_end, cfg.belief_reversion_ramp, cfg.belief_cruise_drift,
+        cfg.belief_cruise_switch,
+    )  # fmt: skip
 
 
 @MATCHERS.register("fmpr", config=FmprConfig)
@@ -303,23 +316,7 @@ class FmprMatcher(MatcherBase):
             expected=int(np.searchsorted(route.kf_rows, start)),
         )
         if cfg.tracker == "belief":
-            belief = SequenceBelief(
-                len(route.data),
-                cfg.belief_velocities,
-                cfg.belief_band,
-                cfg.belief_drift,
-                cfg.belief_mixing,
-                cfg.belief_beta,
-                cfg.belief_tail,
-                cfg.belief_tail_drift,
-                cfg.belief_off_enter,
-                cfg.belief_off_leave,
-                cfg.belief_reversion,
-                cfg.belief_typical,
-                cfg.belief_typical_prior,
-                cfg.belief_end,
-                cfg.belief_reversion_ramp,
-            )
+            belief = new_belief(cfg, len(route.data))
             belief.typical = cfg.slope_prior
             belief.seed(start, cfg.slope_prior, cfg.belief_speed_sd, cfg.belief_row_sd)
             self._journey_state.belief = belief
@@ -420,7 +417,8 @@ class FmprMatcher(MatcherBase):
         apd = self._dist(query, route.data[np.concatenate([belief.rows(), route.sample_rows])])
         window, sample = apd[: belief.width], apd[belief.width :]
         common = robust_scale(sample)
-        belief.update(window, None if cfg.belief_scale == "band" else common, weight)
+        offset = self._hub_offset(belief.rows(), window, None)
+        belief.update(window, None if cfg.belief_scale == "band" else common, weight, offset)
         previous = journey.finals[-1][1] if journey.finals else None
         final = belief.answer(previous, cfg.belief_reach, cfg.belief_switch, cfg.score_tolerance)
         lo = belief.lo
@@ -614,7 +612,7 @@ class FmprMatcher(MatcherBase):
         own = None if cfg.belief_scale == "band" else common
         lo = belief.lo
         evidence = belief.predictive(window, common) - null
-        belief.update(window, own)
+        belief.update(window, own, offset=self._hub_offset(belief.rows(), window, i_est))
         belief.observe_moving(cfg.belief_moving_floor, cfg.belief_moving_factor)
         belief.observe_route(evidence)
         belief.observe_speed()
@@ -622,7 +620,8 @@ class FmprMatcher(MatcherBase):
         state = STATE_START if clock == 0 and not journey.tube else STATE_TRACKING
         if challenger is not None and c_window is not None:
             c_evidence = challenger.predictive(c_window, common) - null
-            challenger.update(c_window, own)
+            c_offset = self._hub_offset(challenger.rows(), c_window, None)
+            challenger.update(c_window, own, offset=c_offset)
             challenger.observe_moving(cfg.belief_moving_floor, cfg.belief_moving_factor)
             challenger.observe_route(c_evidence)
             challenger.observe_speed()
@@ -698,13 +697,7 @@ class FmprMatcher(MatcherBase):
             if abs(best - final) > cfg.belief_reach:
                 off = offsets[line[best]]
                 speed = float((off[-1] - off[0]) / (len(off) - 1)) if len(off) > 1 else 1.0
-                challenger = SequenceBelief(
-                    n_ref, cfg.belief_velocities, cfg.belief_band, cfg.belief_drift,
-                    cfg.belief_mixing, cfg.belief_beta, cfg.belief_tail, cfg.belief_tail_drift,
-                    cfg.belief_off_enter, cfg.belief_off_leave,
-                    cfg.belief_reversion, cfg.belief_typical, cfg.belief_typical_prior,
-                    cfg.belief_end, cfg.belief_reversion_ramp,
-                )  # fmt: skip
+                challenger = new_belief(cfg, n_ref)
                 challenger.typical = belief.typical
                 challenger.seed(best, speed, cfg.belief_speed_sd, cfg.belief_row_sd)
                 challenger.p_off = belief.p_off  # it has to earn its confidence
@@ -720,6 +713,48 @@ class FmprMatcher(MatcherBase):
             else self._score(apd_final)
         )
         return Match(int(route.frames[final]), score, state, query_index, cands, apd_final)
+
+    def _hub_offset(
+        self, rows: np.ndarray, window: np.ndarray, centre: int | None
+    ) -> np.ndarray | None:
+        """The look-alike correction of the band rows' z-scores (``belief_hub`` > 0).
+
+        Some reference frames resemble many places (a blank wall, a blurred frame): their
+        APD is low against most queries, so a belief that passes them is pulled back onto
+        them, and the answer lags by several rows until the evidence of the true rows wins
+        (GardensPoint by day, results §9). Every row's z-score is recorded while the row is
+        *unrelated* to the query — more than ``belief_hub_gap`` rows from the belief's answer
+        (rows ahead are seen long before the vehicle reaches them: the band reaches 40 rows
+        ahead) — and, once a row has ``belief_hub_min`` such frames, ``belief_hub`` times its
+        mean unrelated z-score is subtracted from its z-score: a row is judged by how much it
+        stands out against what it usually scores. Online, from the journey's own frames (no
+        ground truth, nothing learnt from the map). ``belief_hub_side`` ``"lookalike"`` keeps
+        only negative means (rows that usually look alike are pushed down; rows that usually
+        look different are not lifted); ``belief_hub_rows`` ``"behind"`` records only rows
+        behind the answer (rows ahead may be the true place when the query outruns the
+        belief, so penalizing them would hold the lag; Nordland winter, results §9).
+        ``centre`` ``None``: read the correction only (held frames, a challenger's band),
+        record nothing."""
+        cfg: FmprConfig = self.config
+        if cfg.belief_hub <= 0:
+            return None
+        journey = self._journey
+        if journey.hub_sum is None or journey.hub_n is None:
+            n_ref = len(self._route.data)
+            journey.hub_sum = np.zeros(n_ref, np.float32)
+            journey.hub_n = np.zeros(n_ref, np.int32)
+        total, count = journey.hub_sum[rows], journey.hub_n[rows]
+        offset = np.where(count >= cfg.belief_hub_min, total / np.maximum(count, 1), 0.0)
+        if cfg.belief_hub_side == "lookalike":
+            offset = np.minimum(offset, 0.0)
+        if centre is not None:
+            gap = rows - centre
+            far = gap < -cfg.belief_hub_gap
+            if cfg.belief_hub_rows == "both":
+                far |= gap > cfg.belief_hub_gap
+            journey.hub_sum[rows[far]] += robust_z(window)[far]
+            journey.hub_n[rows[far]] += 1
+        return cfg.belief_hub * offset
 
     def _answer_first(self, answer: int, ranked: np.ndarray) -> np.ndarray:
         """``top_k`` candidates (original frame indices): the reported row first (so recall@1
