@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import inspect
 import logging
@@ -269,6 +270,37 @@ def add_source_options(p: argparse.ArgumentParser, prefix: str = "") -> None:
         action="store_true",
         help="skip unreadable frames (reported) instead of failing",
     )
+
+
+def add_fleet_option(p: argparse.ArgumentParser) -> None:
+    """``--ray [ADDRESS]``: the command's work in Ray tasks (:mod:`tubeloc.fleet`)."""
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="split the work into Ray tasks (same results): without ADDRESS a local Ray started "
+        "here, else the cluster whose head is ADDRESS (HOST:PORT); needs tubeloc[ray]; put it "
+        "after the positional arguments or write --ray=ADDRESS",
+    )
+
+
+@contextlib.contextmanager
+def fleet(args: argparse.Namespace) -> Iterator[Any]:
+    """The executor ``--ray`` asks for, started (a ConfigError before any work when Ray is
+    missing or ADDRESS unreachable), closed at the end; ``None`` without ``--ray``."""
+    if getattr(args, "ray", None) is None:
+        yield None
+        return
+    from tubeloc.fleet import create_executor, parse_ray_address
+
+    executor = create_executor("ray", address=parse_ray_address(args.ray))
+    try:
+        executor.start()
+        yield executor
+    finally:
+        executor.close()
 
 
 def source_options(args: argparse.Namespace, prefix: str = "") -> Any:

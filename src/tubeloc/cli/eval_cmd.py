@@ -16,7 +16,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tubeloc.cli.common import add_source_options, default_of, show_default, split_list
+from tubeloc.cli.common import (
+    add_fleet_option,
+    add_source_options,
+    default_of,
+    show_default,
+    split_list,
+)
 from tubeloc.match import RECOMMENDED
 
 
@@ -72,6 +78,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--progress", action="store_true", help="progress bars even without a terminal")
     add_source_options(p, prefix="query")
+    add_fleet_option(p)
     p.set_defaults(func=run)
 
 
@@ -95,6 +102,7 @@ def parse_tolerances(text: str) -> list[int]:
 def run(args: argparse.Namespace) -> int:
     from tubeloc.cli.common import (
         checked_overrides,
+        fleet,
         source_options,
         want_progress,
     )
@@ -148,23 +156,25 @@ def run(args: argparse.Namespace) -> int:
 
         return tick
 
-    run_ = evaluate(
-        reference,
-        query,
-        gt,
-        methods,
-        overrides=overrides,
-        tolerances=tolerances,
-        out_dir=args.out,
-        overwrite=args.overwrite,
-        dataset=info,
-        progress=progress,
-        plots=not args.no_plots,
-        n_examples=args.examples,
-        seed=args.seed,
-        command=["tubeloc", *sys.argv[1:]],
-        route_map=route_map,
-    )
+    with fleet(args) as executor:
+        run_ = evaluate(
+            reference,
+            query,
+            gt,
+            methods,
+            overrides=overrides,
+            tolerances=tolerances,
+            out_dir=args.out,
+            overwrite=args.overwrite,
+            dataset=info,
+            progress=progress,
+            plots=not args.no_plots,
+            n_examples=args.examples,
+            seed=args.seed,
+            command=["tubeloc", *sys.argv[1:]],
+            route_map=route_map,
+            executor=executor,
+        )
     print_table(run_.metrics)
     skipped = sorted({i for i, _ in query.skipped})  # each method streams the query again
     if skipped:

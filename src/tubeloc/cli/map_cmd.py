@@ -8,7 +8,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from tubeloc.cli.common import MAX_DILATE, add_source_options, number_in, split_list
+from tubeloc.cli.common import (
+    MAX_DILATE,
+    add_fleet_option,
+    add_source_options,
+    number_in,
+    split_list,
+)
 from tubeloc.match import RECOMMENDED
 
 DEFAULT_METHODS = RECOMMENDED
@@ -47,6 +53,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     add_source_options(b)
     _add_clean_options(b)
+    add_fleet_option(b)
     b.set_defaults(func=run_build)
     _register_experiences(msub, common)
     i = msub.add_parser("info", parents=[common], help="print what a route map holds (JSON)")
@@ -88,6 +95,7 @@ def run_build(args: argparse.Namespace) -> int:
     from tubeloc.cli.common import (
         Progress,
         checked_overrides,
+        fleet,
         source_options,
         want_progress,
     )
@@ -109,29 +117,31 @@ def run_build(args: argparse.Namespace) -> int:
     bar = Progress(
         len(source), "learning" if method == "fmpr" else "describing", want_progress(args)
     )
-    if method != "descriptors":
-        if args.descriptor:
-            raise ConfigError(
-                f"--descriptor applies to the plain map only; the {method} map stores what its "
-                f"--methods need (e.g. --set fmpr.descriptor=NAME)"
+    if method != "descriptors" and args.descriptor:
+        raise ConfigError(
+            f"--descriptor applies to the plain map only; the {method} map stores what its "
+            f"--methods need (e.g. --set fmpr.descriptor=NAME)"
+        )
+    with fleet(args) as executor:
+        if method != "descriptors":
+            route, descs = _build_with(method, source, args, overrides, bar, executor)
+        else:
+            descs = descriptors_for(
+                split_list(args.methods),
+                split_list(args.descriptor) if args.descriptor else None,
+                overrides,
             )
-        route, descs = _build_with(method, source, args, overrides, bar)
-    else:
-        descs = descriptors_for(
-            split_list(args.methods),
-            split_list(args.descriptor) if args.descriptor else None,
-            overrides,
-        )
-        route = build_route_map(
-            source,
-            descs,
-            on_frame=lambda _f: bar.update(),
-            build_config={
-                "descriptors": {d.name: config_to_dict(d.config) for d in descs},
-                "overrides": overrides,
-                "source": str(args.source),
-            },
-        )
+            route = build_route_map(
+                source,
+                descs,
+                on_frame=lambda _f: bar.update(),
+                build_config={
+                    "descriptors": {d.name: config_to_dict(d.config) for d in descs},
+                    "overrides": overrides,
+                    "source": str(args.source),
+                },
+                executor=executor,
+            )
     bar.close()
     extra = _store_and_clean(route, source, args)
     route.save(args.out, overwrite=args.overwrite)
@@ -236,7 +246,12 @@ def _store_and_clean(route: Any, source: Any, args: argparse.Namespace) -> dict[
 
 
 def _build_with(
-    builder_name: str, source: Any, args: argparse.Namespace, overrides: dict[str, Any], bar: Any
+    builder_name: str,
+    source: Any,
+    args: argparse.Namespace,
+    overrides: dict[str, Any],
+    bar: Any,
+    executor: Any = None,
 ) -> tuple[Any, list[Any]]:
     """The map of another registered builder, for the ``--methods`` that declare it."""
     from tubeloc.errors import ConfigError
@@ -250,8 +265,9 @@ def _build_with(
         raise ConfigError(
             f"--method {builder_name}: none of --methods {args.methods} uses that route map"
         )
+    fleet = {} if executor is None else {"executor": executor}
     maps = create_builder(builder_name, overrides).build(
-        source, matchers, on_frame=lambda _f: bar.update()
+        source, matchers, on_frame=lambda _f: bar.update(), **fleet
     )
     route = maps[next(iter(matchers))]
     route.meta.setdefault("build_config", {}).update(
@@ -375,6 +391,7 @@ def _register_experiences(msub: Any, common: argparse.ArgumentParser) -> None:
         "-o", "--out", type=Path, default=None, help="write the result here instead of ROUTE"
     )
     add_source_options(a)
+    add_fleet_option(a)
     a.set_defaults(func=run_add)
     r = msub.add_parser(
         "remove-experience",
@@ -403,7 +420,13 @@ def parse_conditions(items: list[str]) -> dict[str, str]:
 
 
 def run_add(args: argparse.Namespace) -> int:
-    from tubeloc.cli.common import Progress, checked_overrides, source_options, want_progress
+    from tubeloc.cli.common import (
+        Progress,
+        checked_overrides,
+        fleet,
+        source_options,
+        want_progress,
+    )
     from tubeloc.errors import ConfigError
     from tubeloc.io.frames import open_source
     from tubeloc.route.routemap import RouteMap
@@ -417,19 +440,21 @@ def run_add(args: argparse.Namespace) -> int:
     bar = Progress(len(source), "describing", want_progress(args))
     from tubeloc.match.experiences import add_traversal
 
-    _exp, summary = add_traversal(
-        route,
-        source,
-        gt=args.gt,
-        gt_kind=args.gt_kind,
-        align_method=args.align_method,
-        min_confidence=args.min_confidence,
-        new_places=args.new_places,
-        name=args.name,
-        conditions=conditions,
-        overrides=overrides,
-        on_frame=lambda _f: bar.update(),
-    )
+    with fleet(args) as executor:
+        _exp, summary = add_traversal(
+            route,
+            source,
+            gt=args.gt,
+            gt_kind=args.gt_kind,
+            align_method=args.align_method,
+            min_confidence=args.min_confidence,
+            new_places=args.new_places,
+            name=args.name,
+            conditions=conditions,
+            overrides=overrides,
+            on_frame=lambda _f: bar.update(),
+            executor=executor,
+        )
     bar.close()
     out = args.out or args.route
     route.save(out, overwrite=args.out is None or args.overwrite)

@@ -125,6 +125,7 @@ def evaluate(
     init_tolerance: int = 5,
     init_max_frames: int | None = None,
     route_map: Any = None,
+    executor: Any = None,
 ) -> EvalRun:
     """Run ``methods`` on ``query`` against a map of ``reference``; metrics, plots, report.
 
@@ -154,6 +155,10 @@ def evaluate(
             several experiences are used as :mod:`tubeloc.match.experiences` describes); the
             ground truth then indexes its places, ``reference`` is its experience 0 (frames
             for the report). ``None``: a map of ``reference`` is built per builder.
+        executor: a :mod:`tubeloc.fleet` executor: the reference maps are described in its
+            tasks (chunks of frames), and each method streams the query and runs its
+            initialization starts in a task of its own (:func:`_method_task`); the metrics are
+            those of the run in this process (timing fields aside). ``None``: all here.
 
     Raises:
         ConfigError: unknown method/key, empty method list, bad tolerances.
@@ -165,7 +170,7 @@ def evaluate(
     matchers = {name: create_matcher(name, overrides) for name in methods}
     tick_factory = _tick_factory(progress)
     if route_map is None:
-        maps, ref_timings = _build_reference(reference, matchers, overrides, tick_factory)
+        maps, ref_timings = _build_reference(reference, matchers, overrides, tick_factory, executor)
     else:
         maps, ref_timings = {name: route_map for name in matchers}, {}
     exp_cfg = experience_config(overrides)
@@ -177,15 +182,22 @@ def evaluate(
         and matrix.refs is not None
         and len(query) * len(matrix.refs) <= SIMILARITY_MATRIX_MAX
     )
-    passed = _query_pass(
-        query,
-        matchers,
-        maps,
-        matrix,
-        keep_matrix,
-        init_starts > 0,
-        tick_factory("query", len(query)),
-    )
+    init_entries: dict[str, dict[str, Any]] | None = None
+    if executor is None:
+        passed = _query_pass(
+            query,
+            matchers,
+            maps,
+            matrix,
+            keep_matrix,
+            init_starts > 0,
+            tick_factory("query", len(query)),
+        )
+    else:
+        init = (init_starts, init_tolerance, init_max_frames, seed)
+        passed, init_entries = _fleet_pass(
+            executor, query, gt, matchers, maps, overrides, matrix, keep_matrix, init
+        )
     gt_sel = _select_ground_truth(gt, passed.q_indices)
     results, method_metrics = _score_methods(
         matchers,
@@ -200,6 +212,7 @@ def evaluate(
         init_starts,
         init_tolerance,
         init_max_frames,
+        init_entries,
     )
     metrics: dict[str, Any] = {
         "dataset": dict(dataset or {}),
@@ -284,13 +297,19 @@ def _build_reference(
     matchers: Mapping[str, Any],
     overrides: Mapping[str, Mapping[str, Any]],
     tick_factory: Ticker,
+    executor: Any = None,
 ) -> tuple[dict[str, Any], dict[str, list[float]]]:
     """Step 1: the route map of every matcher (each kind built once), and ms per reference frame
     per descriptor key (the caller resets every matcher to its map: :func:`bind`)."""
     ref_timings: dict[str, list[float]] = {}
     tick = tick_factory("reference", len(reference))
     maps = build_maps(
-        reference, matchers, overrides, on_frame=lambda _f: tick(), timings=ref_timings
+        reference,
+        matchers,
+        overrides,
+        on_frame=lambda _f: tick(),
+        timings=ref_timings,
+        executor=executor,
     )
     return maps, ref_timings
 
@@ -380,6 +399,103 @@ def _query_pass(
     return out
 
 
+def _fleet_pass(
+    executor: Any,
+    query: FrameSource,
+    gt: GroundTruth,
+    matchers: Mapping[str, Any],
+    maps: Mapping[str, Any],
+    overrides: Mapping[str, Mapping[str, Any]],
+    matrix: _MatrixSource,
+    keep_matrix: bool,
+    init: tuple[int, int, int | None, int],
+) -> tuple[_QueryPass, dict[str, dict[str, Any]]]:
+    """Step 2 (and the initialization runs of step 4) as one :func:`_method_task` per method on
+    ``executor``, merged into what :func:`_query_pass` returns; each task reads the query itself."""
+    shared_query, shared_gt = executor.share(query), executor.share(gt)
+    shared_maps: dict[int, Any] = {}
+    for route in maps.values():
+        if id(route) not in shared_maps:
+            shared_maps[id(route)] = executor.share(route)
+    sim_key = matrix.descriptor.key if keep_matrix and matrix.descriptor is not None else None
+    sim_owner = next((n for n, m in matchers.items() if sim_key in [d.key for d in m.descriptors]),
+                     None)  # fmt: skip
+    names = list(matchers)
+    tasks = (
+        (n, overrides, shared_maps[id(maps[n])], shared_query, shared_gt,
+         sim_key if n == sim_owner else None, init)
+        for n in names
+    )  # fmt: skip
+    parts = dict(zip(names, executor.map(_method_task, tasks), strict=True))
+    first = parts[names[0]]
+    out = _QueryPass(first["q_indices"], first["q_names"], {}, {}, {}, {}, [])
+    for name in names:
+        part = parts[name]
+        out.answers[name] = part["answers"]
+        out.match_ms[name] = part["match_ms"]
+        for key, ms in part["extract_ms"].items():
+            out.extract_ms.setdefault(key, ms)
+    if not out.q_indices:
+        raise DataError(f"{query.name}: no query frames")
+    query.skipped.extend(first["skipped"])
+    if sim_owner is not None and matrix.descriptor is not None and matrix.refs is not None:
+        out.sim_rows = [
+            matrix.descriptor.distances(q, matrix.refs) for q in parts[sim_owner]["sim"]
+        ]
+    return out, {name: parts[name]["init"] for name in names}
+
+
+def _method_task(
+    name: str,
+    overrides: Mapping[str, Mapping[str, Any]],
+    route_map: Any,
+    query: FrameSource,
+    gt: GroundTruth,
+    sim_key: str | None,
+    init: tuple[int, int, int | None, int],
+) -> dict[str, Any]:
+    """One method on the query, as :func:`_query_pass` runs it (its descriptors, its answers,
+    timed), then its initialization starts (:func:`_initialization`); a fleet task."""
+    init_starts, init_tolerance, init_max_frames, seed = init
+    matcher = bind(create_matcher(name, overrides), route_map, experience_config(overrides))
+    descs = unique_descriptors(matcher.descriptors)
+    out: dict[str, Any] = {
+        "q_indices": [], "q_names": [], "answers": [], "match_ms": [], "sim": [],
+        "extract_ms": {d.key: [] for d in descs}, "init": {},
+    }  # fmt: skip
+    stored: dict[str, list[np.ndarray]] = {d.key: [] for d in descs}
+    for frame in query:
+        out["q_indices"].append(frame.index)
+        out["q_names"].append(frame.name)
+        described: dict[str, np.ndarray] = {}
+        for d in descs:
+            t0 = time.perf_counter()
+            described[d.key] = d.describe_query(frame.image)
+            out["extract_ms"][d.key].append((time.perf_counter() - t0) * 1e3)
+            if init_starts > 0:
+                stored[d.key].append(described[d.key])
+        t0 = time.perf_counter()
+        ans = (
+            matcher.step_described(described[matcher.descriptors[0].key], frame.image)
+            if len(matcher.descriptors) == 1
+            else matcher.step(frame.image)
+        )
+        out["match_ms"].append((time.perf_counter() - t0) * 1e3)
+        if ans.state != "pending":
+            out["answers"].append(ans)
+        if sim_key is not None:
+            out["sim"].append(described[sim_key])
+    out["answers"].extend(matcher.flush())
+    out["skipped"] = list(query.skipped)
+    if init_starts > 0 and out["q_indices"]:
+        out["init"] = _initialization(
+            name, overrides, route_map, stored, query, out["q_indices"],
+            _select_ground_truth(gt, out["q_indices"]), init_starts, init_tolerance,
+            init_max_frames, seed,
+        )  # fmt: skip
+    return out
+
+
 def _select_ground_truth(gt: GroundTruth, q_indices: list[int]) -> GroundTruth:
     """Step 3: the ground-truth rows of the query frames that were run."""
     if max(q_indices) >= gt.n_query:
@@ -403,9 +519,11 @@ def _score_methods(
     init_starts: int,
     init_tolerance: int,
     init_max_frames: int | None,
+    init_entries: Mapping[str, dict[str, Any]] | None = None,
 ) -> tuple[dict[str, MethodResult], dict[str, Any]]:
     """Step 4: per method, its answers as arrays and its ``metrics.json`` entry (metrics,
-    timing, config, states and, with ``init_starts``, the initialization precision)."""
+    timing, config, states and, with ``init_starts``, the initialization precision; taken from
+    ``init_entries`` when the fleet tasks computed it)."""
     from tubeloc.eval.metrics import evaluate_method
 
     n_query = len(passed.q_indices)
@@ -436,7 +554,9 @@ def _score_methods(
             "descriptors": {d.name: config_to_dict(d.config) for d in m.descriptors},
         }
         entry["states"] = {s: states.count(s) for s in sorted(set(states))}
-        if init_starts > 0:
+        if init_entries is not None:
+            entry.update(init_entries.get(name, {}))
+        elif init_starts > 0:
             entry.update(
                 _initialization(
                     name,

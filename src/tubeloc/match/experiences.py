@@ -317,13 +317,15 @@ def add_traversal(
     overrides: dict[str, Any] | None = None,
     answers: dict[int, tuple[int, float]] | None = None,
     on_frame: Any = None,
+    executor: Any = None,
 ) -> tuple[Any, dict[str, Any]]:
     """Build ``source`` like ``route`` and append it as an experience (in memory).
 
     The places come from ``gt`` (``synchronized`` or a file), else from ``answers`` (a
     localization already run: frame index → (place, score), what ``localize --update-map``
     has), else from localizing ``source`` with ``align_method``. Returns the experience and a
-    JSON-friendly summary.
+    JSON-friendly summary. ``executor`` (:mod:`tubeloc.fleet`) describes ``source`` in its
+    tasks (same descriptors); the alignment runs here.
     """
     from tubeloc.errors import ConfigError
     from tubeloc.io.groundtruth import read_ground_truth
@@ -332,7 +334,7 @@ def add_traversal(
 
     if gt is not None and new_places:
         raise ConfigError("--new-places applies to a traversal aligned by localizing (no --gt)")
-    sub = build_like(route, source, on_frame=on_frame)
+    sub = build_like(route, source, on_frame=on_frame, executor=executor)
     info: dict[str, Any] = {"source": source.describe()}
     stats: dict[str, Any]
     if gt == "synchronized":

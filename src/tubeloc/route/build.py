@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -39,6 +40,7 @@ def build_route_map(
     on_frame: Callable[[Frame], None] | None = None,
     build_config: dict[str, Any] | None = None,
     timings: dict[str, list[float]] | None = None,
+    executor: Any = None,
 ) -> RouteMap:
     """Describe every frame of a reference traversal and return the in-memory route map.
 
@@ -48,6 +50,8 @@ def build_route_map(
         on_frame: called after each frame (progress bars).
         build_config: stored in the map's metadata (with the descriptor configs).
         timings: if given, per-descriptor lists of ms per frame are appended here.
+        executor: a :mod:`tubeloc.fleet` executor: frames are described in its tasks, in chunks
+            of ``executor.chunk`` frames read here, with the same descriptors; ``None``: here.
 
     Raises:
         DataError: the source yields no frame.
@@ -64,12 +68,11 @@ def build_route_map(
     if timings is not None:
         for d in descs:
             timings.setdefault(d.key, [])
-    for frame in frames:
+    for frame, described, ms in _described(frames, descs, executor):
         for d in descs:
-            t0 = time.perf_counter()
-            rows[d.key].append(d.describe(frame.image))
+            rows[d.key].append(described[d.key])
             if timings is not None:
-                timings[d.key].append((time.perf_counter() - t0) * 1e3)
+                timings[d.key].append(ms[d.key])
         index.append(frame.index)
         names.append(frame.name)
         ts.append(frame.timestamp)
@@ -102,6 +105,68 @@ def build_route_map(
     return route
 
 
+def _described(
+    frames: Iterable[Frame], descs: Sequence[DescriptorBase], executor: Any
+) -> Iterator[tuple[Frame, dict[str, np.ndarray], dict[str, float]]]:
+    """``(frame, {key: descriptor}, {key: ms})`` per frame, in order: described here, or in
+    ``executor``'s tasks (:func:`describe_chunk`) when one is given."""
+    if executor is None:
+        for frame in frames:
+            described, ms = {}, {}
+            for d in descs:
+                t0 = time.perf_counter()
+                described[d.key] = d.describe(frame.image)
+                ms[d.key] = (time.perf_counter() - t0) * 1e3
+            yield frame, described, ms
+        return
+    from tubeloc.fleet import chunks
+
+    shared = executor.share(descriptor_specs(descs))
+    sent: deque[list[Frame]] = deque()
+
+    def tasks() -> Iterator[tuple[Any, ...]]:
+        for batch in chunks(frames, executor.chunk):
+            sent.append(batch)
+            yield shared, [f.image for f in batch]
+
+    for stacked, ms_rows in executor.map(describe_chunk, tasks()):
+        for j, frame in enumerate(sent.popleft()):
+            yield (
+                frame,
+                {key: rows[j] for key, rows in stacked.items()},
+                {key: ms[j] for key, ms in ms_rows.items()},
+            )
+
+
+def descriptor_specs(descs: Iterable[DescriptorBase]) -> tuple[tuple[str, Any], ...]:
+    """``((name, config), ...)``: what a task rebuilds the descriptors from
+    (:func:`from_specs`; descriptors hold OpenCV objects, which do not travel)."""
+    return tuple((d.name, d.config) for d in descs)
+
+
+def from_specs(specs: Iterable[tuple[str, Any]]) -> list[DescriptorBase]:
+    """The descriptors of :func:`descriptor_specs`, made as ``DESCRIPTORS.create`` makes them."""
+    from tubeloc.describe import DESCRIPTORS
+
+    return [DESCRIPTORS.create(name, config) for name, config in specs]
+
+
+def describe_chunk(
+    specs: Sequence[tuple[str, Any]], images: Sequence[np.ndarray]
+) -> tuple[dict[str, np.ndarray], dict[str, list[float]]]:
+    """One describing task: ``({key: (n, dim) rows}, {key: ms per frame})`` of ``images`` by
+    the descriptors of ``specs`` (:func:`descriptor_specs`)."""
+    descs = from_specs(specs)
+    rows: dict[str, list[np.ndarray]] = {d.key: [] for d in descs}
+    ms: dict[str, list[float]] = {d.key: [] for d in descs}
+    for image in images:
+        for d in descs:
+            t0 = time.perf_counter()
+            rows[d.key].append(d.describe(image))
+            ms[d.key].append((time.perf_counter() - t0) * 1e3)
+    return {k: np.stack(v) for k, v in rows.items()}, ms
+
+
 # ---- experiences (issue 14): a later traversal built like the map ---------------------------
 
 
@@ -110,11 +175,13 @@ def build_like(
     source: FrameSource,
     *,
     on_frame: Callable[[Frame], None] | None = None,
+    executor: Any = None,
 ) -> RouteMap:
     """A map of ``source`` built by the builder and settings that built ``route`` (its
     ``meta["builder"]``): the same descriptor sets, for FMPR the same learning settings.
 
-    Cleaned twins (``map build --clean``) and stored frames are not rebuilt.
+    Cleaned twins (``map build --clean``) and stored frames are not rebuilt. ``executor``
+    (:mod:`tubeloc.fleet`) runs the describing in its tasks, with the same result.
 
     Raises:
         DataError: the map names a builder or descriptor this tubeloc does not have.
@@ -137,7 +204,11 @@ def build_like(
         descs.append(desc)
     if builder == "descriptors":
         sub = build_route_map(
-            source, descs, on_frame=on_frame, build_config=route.meta.get("build_config")
+            source,
+            descs,
+            on_frame=on_frame,
+            build_config=route.meta.get("build_config"),
+            executor=executor,
         )
     elif builder == "fmpr":
         from tubeloc.route.fmpr.build import FmprBuildConfig, build_fmpr_map
@@ -154,6 +225,7 @@ def build_like(
             lowres=lowres,  # type: ignore[arg-type]
             on_frame=on_frame,
             tracking=[d for d in descs if d.key != lowres.key],
+            executor=executor,
         )
     else:
         raise DataError(f"route map was built by builder {builder!r}; 'map add' knows "

@@ -8,6 +8,9 @@ class with a frozen config dataclass, a ``namespace`` for its settings (``--set 
 
     build(reference, matchers, *, on_frame=None, timings=None) -> {matcher name: RouteMap}
 
+A builder may also take ``executor=`` (a :mod:`tubeloc.fleet` executor that runs its per-frame
+work in tasks, with the same maps); :func:`build_maps` passes it only when one is given.
+
 Built in:
 
 * ``"descriptors"`` — the *plain* map: every frame described by the union of the matchers'
@@ -114,13 +117,15 @@ def build_maps(
     *,
     on_frame: Callable[[Frame], None] | None = None,
     timings: dict[str, list[float]] | None = None,
+    executor: Any = None,
 ) -> dict[str, RouteMap]:
     """One route map per matcher name, each kind built once from ``reference``.
 
     Matchers sharing a builder share its maps: all plain matchers one map holding the union of
     their descriptors; FMPR matchers with the same descriptor one FMPR map. Builders run in
     name order; ``on_frame`` goes to the first one that runs (one progress bar per pass over
-    the reference), ``timings`` to every one.
+    the reference), ``timings`` to every one, ``executor`` (:mod:`tubeloc.fleet`; ``None``: all
+    in this process) to every one.
 
     Raises:
         ConfigError: a matcher declaring an unregistered builder, a bad builder setting.
@@ -130,8 +135,11 @@ def build_maps(
         groups.setdefault(builder_of(m), {})[n] = m
     builders = {name: create_builder(name, overrides) for name in sorted(groups)}
     out: dict[str, RouteMap] = {}
+    fleet = {} if executor is None else {"executor": executor}
     for name, builder in builders.items():
-        out.update(builder.build(reference, groups[name], on_frame=on_frame, timings=timings))
+        out.update(
+            builder.build(reference, groups[name], on_frame=on_frame, timings=timings, **fleet)
+        )
         on_frame = None
     return {n: out[n] for n in matchers}
 
@@ -160,9 +168,12 @@ class DescriptorsMapBuilder:
         *,
         on_frame: Callable[[Frame], None] | None = None,
         timings: dict[str, list[float]] | None = None,
+        executor: Any = None,
     ) -> dict[str, RouteMap]:
         descs = unique_descriptors(d for m in matchers.values() for d in m.descriptors)
-        route = build_route_map(reference, descs, on_frame=on_frame, timings=timings)
+        route = build_route_map(
+            reference, descs, on_frame=on_frame, timings=timings, executor=executor
+        )
         return {n: route for n in matchers}
 
 

@@ -34,6 +34,7 @@ import logging
 import math
 import tempfile
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -214,6 +215,66 @@ def _same_size(lowres: LowResDescriptor, config: FmprBuildConfig) -> bool:
     return tuple(lowres.config.working_size) == tuple(config.working_size)
 
 
+class _PerFrame:
+    """The per-frame work of the pass: ``d_i`` and the mean intensity (§2), the ``lowres`` and
+    tracking descriptors, the cell grid on every ``global_stride``-th position. One instance per
+    run of consecutive frames (the motion meter keeps the previous frame)."""
+
+    def __init__(
+        self, config: FmprBuildConfig, lowres: LowResDescriptor, tracking: Sequence[DescriptorBase]
+    ) -> None:
+        self.config = config
+        self.lowres = lowres
+        self.tracking = tracking
+        self.meter = MotionMeter(
+            config.motion_region, config.motion_max_shift, config.motion_shift_step
+        )
+        self.same_size = _same_size(lowres, config)
+        self.histogrammer = CellHistogrammer()
+
+    def __call__(
+        self, image: np.ndarray, work: np.ndarray, position: int, timer: _Timer
+    ) -> tuple[float, float, np.ndarray, dict[str, np.ndarray], np.ndarray | None]:
+        """``(d_i, mean intensity, lowres row, {key: tracking row}, cell grid or None)``."""
+        with timer.stage("motion"):
+            d = self.meter(work)
+            mean = float(cv2.mean(work)[0])
+        with timer.stage("descriptors"):
+            row = self.lowres.describe(work if self.same_size else _luma(image))
+            extra = {t.key: t.describe(_luma(image)) for t in self.tracking}
+        cells = None
+        if position % self.config.global_stride == 0:
+            with timer.stage("hog_statistics"):
+                cells = self.histogrammer(work)
+        return d, mean, row, extra, cells
+
+
+def _keep(
+    out: _Pass,
+    store: _CellStore,
+    frame: Frame,
+    result: tuple[float, float, np.ndarray, dict[str, np.ndarray], np.ndarray | None],
+) -> None:
+    """Append one frame's :class:`_PerFrame` result (and its metadata) to the pass."""
+    d, mean, row, extra, cells = result
+    position = len(out.index)
+    out.d.append(d)
+    out.mean_intensity.append(mean)
+    out.lowres.append(row)
+    for key, value in extra.items():
+        out.extra[key].append(value)
+    if cells is not None:
+        store.append(cells)
+        out.cell_rows.append(position)
+    if out.frame_size is None:
+        out.frame_size = (int(frame.image.shape[1]), int(frame.image.shape[0]))
+    out.index.append(int(frame.index))
+    out.name.append(frame.name)
+    out.timestamp.append(float(frame.timestamp))
+    out.lat.append(float(frame.lat))
+    out.lon.append(float(frame.lon))
+
+
 def _single_pass(
     source: FrameSource,
     config: FmprBuildConfig,
@@ -222,12 +283,13 @@ def _single_pass(
     timer: _Timer,
     on_frame: Callable[[Frame], None] | None,
     tracking: Sequence[DescriptorBase] = (),
+    executor: Any = None,
 ) -> _Pass:
-    meter = MotionMeter(config.motion_region, config.motion_max_shift, config.motion_shift_step)
-    same_size = _same_size(lowres, config)
+    if executor is not None:
+        return _chunked_pass(source, config, lowres, store, timer, on_frame, tracking, executor)
+    per_frame = _PerFrame(config, lowres, tracking)
     out = _Pass()
     out.extra = {d.key: [] for d in tracking}
-    histogrammer = CellHistogrammer()
     frames = iter(source)
     while True:
         with timer.stage("decode"):
@@ -235,28 +297,84 @@ def _single_pass(
             if frame is None:
                 break
             work = _working(frame, config.working_size)
-            if out.frame_size is None:
-                out.frame_size = (int(frame.image.shape[1]), int(frame.image.shape[0]))
-        with timer.stage("motion"):
-            out.d.append(meter(work))
-            out.mean_intensity.append(float(cv2.mean(work)[0]))
-        with timer.stage("descriptors"):
-            out.lowres.append(lowres.describe(work if same_size else _luma(frame.image)))
-            for d in tracking:
-                out.extra[d.key].append(d.describe(_luma(frame.image)))
-        position = len(out.index)
-        if position % config.global_stride == 0:
-            with timer.stage("hog_statistics"):
-                store.append(histogrammer(work))
-                out.cell_rows.append(position)
-        out.index.append(int(frame.index))
-        out.name.append(frame.name)
-        out.timestamp.append(float(frame.timestamp))
-        out.lat.append(float(frame.lat))
-        out.lon.append(float(frame.lon))
+        _keep(out, store, frame, per_frame(frame.image, work, len(out.index), timer))
         if on_frame is not None:
             on_frame(frame)
     return out
+
+
+def _pass_chunk(
+    shared: tuple[FmprBuildConfig, tuple[tuple[str, Any], ...]],
+    previous: np.ndarray | None,
+    images: list[np.ndarray],
+    first_position: int,
+) -> tuple[list[Any], dict[str, float]]:
+    """One task of the chunked pass: :class:`_PerFrame` over ``images`` (pass positions from
+    ``first_position``), its motion meter first shown ``previous`` (the frame before the chunk),
+    so every ``d_i`` is the one of the single pass; with the seconds per stage. ``shared``:
+    the config and the specs of ``lowres`` and the tracking descriptors."""
+    from tubeloc.route.build import from_specs
+
+    config, specs = shared
+    lowres, *tracking = from_specs(specs)
+    assert isinstance(lowres, LowResDescriptor)
+    timer = _Timer()
+    per_frame = _PerFrame(config, lowres, tracking)
+    if previous is not None:
+        per_frame.meter(resize_to(_luma(previous), config.working_size))
+    results = []
+    for j, image in enumerate(images):
+        with timer.stage("decode"):
+            work = resize_to(_luma(image), config.working_size)
+        results.append(per_frame(image, work, first_position + j, timer))
+    return results, timer.seconds
+
+
+def _chunked_pass(
+    source: FrameSource,
+    config: FmprBuildConfig,
+    lowres: LowResDescriptor,
+    store: _CellStore,
+    timer: _Timer,
+    on_frame: Callable[[Frame], None] | None,
+    tracking: Sequence[DescriptorBase],
+    executor: Any,
+) -> _Pass:
+    """The pass with the per-frame work in tasks of ``executor.chunk`` frames
+    (:mod:`tubeloc.fleet`); frames are decoded here, results merged in order."""
+    from tubeloc.fleet import chunks
+    from tubeloc.route.build import descriptor_specs
+
+    out = _Pass()
+    out.extra = {d.key: [] for d in tracking}
+    shared = executor.share((config, descriptor_specs([lowres, *tracking])))
+    sent: deque[list[Frame]] = deque()
+
+    def tasks() -> Iterator[tuple[Any, ...]]:
+        previous, position = None, 0
+        for batch in chunks(_timed(iter(source), timer), executor.chunk):
+            sent.append(batch)
+            yield shared, previous, [f.image for f in batch], position
+            previous, position = batch[-1].image, position + len(batch)
+
+    for results, seconds in executor.map(_pass_chunk, tasks()):
+        for stage, value in seconds.items():
+            timer.seconds[stage] += value
+        for frame, result in zip(sent.popleft(), results, strict=True):
+            _keep(out, store, frame, result)
+            if on_frame is not None:
+                on_frame(frame)
+    return out
+
+
+def _timed(frames: Iterator[Frame], timer: _Timer) -> Iterator[Frame]:
+    """``frames`` with the time of reading each one added to the ``decode`` stage."""
+    while True:
+        with timer.stage("decode"):
+            frame = next(frames, None)
+        if frame is None:
+            return
+        yield frame
 
 
 def _frame_rate(timestamps: np.ndarray, config: FmprBuildConfig, source: FrameSource) -> float:
@@ -282,6 +400,7 @@ def learn_route(
     lowres: LowResDescriptor | None = None,
     on_frame: Callable[[Frame], None] | None = None,
     tracking: Sequence[DescriptorBase] = (),
+    executor: Any = None,
 ) -> LearnedRoute:
     """FMPR offline learning (§2–§6) of one reference traversal; see the module docstring.
 
@@ -293,6 +412,8 @@ def learn_route(
         tracking: other descriptors the online tracker may run on (issue 11: FMPR's tracker
             over any descriptor); each describes every frame in the same pass and is kept for
             the reference rows (``LearnedRoute.tracking``).
+        executor: a :mod:`tubeloc.fleet` executor: the per-frame work of the pass runs in its
+            tasks (chunks of frames), with the same result; ``None``: in this process.
 
     Returns:
         :class:`LearnedRoute`.
@@ -315,7 +436,7 @@ def learn_route(
     w, h = config.working_size
     store = _CellStore((h // 8, w // 8, 9), config.cell_memory_mb)
     try:
-        seen = _single_pass(source, config, lowres, store, timer, on_frame, tracking)
+        seen = _single_pass(source, config, lowres, store, timer, on_frame, tracking, executor)
         learned = _learn(source, config, lowres, seen, store, timer)
         learned.tracking = {
             d.key: (d, np.stack([seen.extra[d.key][i] for i in learned.reference_rows.tolist()]))
@@ -582,6 +703,7 @@ def build_fmpr_map(
     on_frame: Callable[[Frame], None] | None = None,
     timings: dict[str, float] | None = None,
     tracking: Sequence[DescriptorBase] = (),
+    executor: Any = None,
 ) -> RouteMap:
     """Learn a route with FMPR (§2–§6) and return the in-memory route map (the caller saves it).
 
@@ -598,6 +720,7 @@ def build_fmpr_map(
         timings: if given, filled with seconds per stage (:data:`STAGES`).
         tracking: other descriptors to store for the reference rows (the tracker over another
             descriptor, ``fmpr.descriptor``); the key frames and motion types stay ``lowres``'s.
+        executor: a :mod:`tubeloc.fleet` executor for the decoding pass (see :func:`learn_route`).
 
     Raises:
         DataError: no frames, or no frame of normal motion (all static or all dark).
@@ -608,7 +731,9 @@ def build_fmpr_map(
     if lowres is None:
         lowres = DESCRIPTORS.create("lowres")
     tracking = [d for d in tracking if d.key != lowres.key]
-    learned = learn_route(source, config, lowres=lowres, on_frame=on_frame, tracking=tracking)
+    learned = learn_route(
+        source, config, lowres=lowres, on_frame=on_frame, tracking=tracking, executor=executor
+    )
     if timings is not None:
         timings.update(learned.timings)
     ref_index = learned.frames.frame_index[learned.reference_rows]
@@ -662,6 +787,7 @@ class FmprMapBuilder:
         *,
         on_frame: Callable[[Frame], None] | None = None,
         timings: dict[str, list[float]] | None = None,
+        executor: Any = None,
     ) -> dict[str, RouteMap]:
         # one map per whole-frame lowres descriptor; it also stores every other descriptor the
         # matchers sharing it track on (FMPR's tracker over any descriptor)
@@ -676,7 +802,7 @@ class FmprMapBuilder:
             tracking = [d for n in names for d in matchers[n].descriptors if d.key != key]
             route = build_fmpr_map(
                 reference, self.config, lowres=lowres_of[key], on_frame=on_frame,
-                tracking=list({d.key: d for d in tracking}.values()),
+                tracking=list({d.key: d for d in tracking}.values()), executor=executor,
             )  # fmt: skip
             out.update({n: route for n in names})
             on_frame = None
