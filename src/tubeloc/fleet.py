@@ -202,7 +202,8 @@ class RayExecutor:
         if address is not None and address != "auto":
             _check_reachable(address, self.config.connect_timeout_s)
         if not ray.is_initialized():  # else: the Ray this process already runs (tests, notebooks)
-            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+            # log_to_driver: a task's warnings (e.g. FMPR's frame-size one) reach this stderr
+            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True}
             if address is None and self.config.num_cpus > 0:
                 kwargs["num_cpus"] = self.config.num_cpus
             try:

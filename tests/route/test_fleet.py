@@ -168,6 +168,16 @@ def test_ray_builds_and_adds_the_same_maps(local_ray: Any, street: Path, tmp_pat
             maps[bool(fleet)] = RouteMap.load(out)
         _same_maps(maps[False], maps[True])
         assert maps[True].n_experiences == 2
+    # eval --map (two experiences) with --ray: the plain run's metrics
+    metrics = []
+    for fleet in ([], ["--ray"]):
+        dest = tmp_path / f"eval{len(fleet)}"
+        two = tmp_path / "nn_ablem_tubing0.tlmap"
+        assert main(["eval", "--map", str(two), "--query", str(night), "--gt", str(gt),
+                     "--methods", "nn", "--out", str(dest), "--no-plots", "-q",
+                     *fleet]) == 0  # fmt: skip
+        metrics.append(_without_timing(json.loads((dest / "metrics.json").read_text())))
+    assert metrics[0] == metrics[1]
     # a chunk of 5 frames: many tasks, borders everywhere
     with RayExecutor(RayConfig(chunk=5)) as ex:
         descs = create_matcher("nn").descriptors
