@@ -11,9 +11,10 @@ check that ``--ray`` gives the plain run's metrics.json on GardensPoint.
    ``--repeats`` rounds, each round the three settings in turn (a fresh Ray for each, started
    and warmed on one traversal outside the timing); medians over rounds and their ratios. Every
    Ray-built map is compared with the plain one (descriptors and arrays equal).
-2. **Identity.** GardensPoint's three pairings (day_left -> day_right, day_right -> night_right,
-   day_left -> night_right), every method of ``tubeloc.match.MATCHERS``, ``tubeloc eval`` at its
-   defaults (``--no-plots``) once plainly and once with ``--ray`` (a local Ray the command
+2. **Identity.** Every pairing ``datasets/gardens_point.toml`` declares (day_left -> day_right,
+   day_right -> night_right, day_left -> night_right, synchronized; day_right -> day_left with
+   VPR-Bench's tolerance list), every method of ``tubeloc.match.MATCHERS``, ``tubeloc eval`` at
+   its defaults (``--no-plots``) once plainly and once with ``--ray`` (a local Ray the command
    starts): metrics.json equal up to the timing fields (``ms_per_frame``,
    ``reference_extract_ms``) and every ``matches/*.csv`` byte-equal.
 
@@ -129,13 +130,16 @@ def _without_timing(x: Any) -> Any:
 
 def identity(data_root: Path) -> dict[str, Any]:
     from tubeloc.cli import main
+    from tubeloc.io.dataset import load_manifest
     from tubeloc.match import MATCHERS
 
-    methods = ",".join(sorted(MATCHERS.names()))
+    every = sorted(MATCHERS.names())
+    methods = ",".join(every)
     manifest = REPO / "datasets" / "gardens_point.toml"
+    pairs = [f"{p.reference}:{p.query}" for p in load_manifest(manifest, data_root).pairs]
     out: dict[str, Any] = {"methods": methods, "pairings": {}}
     with tempfile.TemporaryDirectory(prefix="ray_scale_") as tmp:
-        for pair in ("day_left:day_right", "day_right:night_right", "day_left:night_right"):
+        for pair in pairs:  # every pairing the manifest declares
             runs, seconds = {}, {}
             for fleet in ([], ["--ray"]):
                 dest = Path(tmp) / f"{pair.replace(':', '_')}{'_ray' if fleet else ''}"
@@ -157,6 +161,7 @@ def identity(data_root: Path) -> dict[str, Any]:
                 "metrics_identical": _without_timing(a) == _without_timing(b),
                 "methods_differing": diff,
                 "matches_identical": same_csv,
+                "all_methods": sorted(a["methods"]) == sorted(b["methods"]) == every,
                 "n_methods": len(a["methods"]),
                 "n_query": a["n_query"],
                 "p_at_full_recall_2": {
@@ -167,6 +172,10 @@ def identity(data_root: Path) -> dict[str, Any]:
             print(f"{pair}: {out['pairings'][pair]['metrics_identical']} "
                   f"({seconds['plain']:.0f} s / {seconds['ray']:.0f} s)", file=sys.stderr,
                   flush=True)  # fmt: skip
+    out["all_identical"] = all(
+        r["metrics_identical"] and r["matches_identical"] and r["all_methods"]
+        for r in out["pairings"].values()
+    )
     return out
 
 
