@@ -11,6 +11,10 @@ check that ``--ray`` gives the plain run's metrics.json on GardensPoint.
    ``--repeats`` rounds, each round the three settings in turn (a fresh Ray for each, started
    and warmed on one traversal outside the timing); medians over rounds and their ratios. Every
    Ray-built map is compared with the plain one (descriptors and arrays equal).
+   ``--breakdown`` adds where the plain build's time goes (one more plain build of the 8,
+   stages timed): the share that fleet tasks take (the plain map's describing; FMPR's motion,
+   descriptors and HOG statistics) and the rest, which stays in this process (decoding the
+   files, FMPR's key frames and patches, assembling the maps) and bounds any speed-up.
 2. **Identity.** Every pairing ``datasets/gardens_point.toml`` declares (day_left -> day_right,
    day_right -> night_right, day_left -> night_right, synchronized; day_right -> day_left with
    VPR-Bench's tolerance list), every method of ``tubeloc.match.MATCHERS``, ``tubeloc eval`` at
@@ -22,6 +26,7 @@ Run (at nice 10 on a shared machine)::
 
     PYTHONPATH=src nice -n 10 python benchmarks/ray_scale.py [--repeats 3] [--length 150]
         [--data-root ../shared/data] [--cache benchmarks/.cache] [--skip-speed] [--skip-gp]
+        [--breakdown]
         [--out out/ray_scale.json]
 """
 
@@ -122,6 +127,66 @@ def speed(folders: list[Path], repeats: int) -> dict[str, Any]:
     }
 
 
+def breakdown(folders: list[Path]) -> dict[str, Any]:
+    """Seconds of one plain build of ``folders`` by stage: what fleet tasks would take, the rest."""
+    import logging
+    import re
+
+    from tubeloc.io.frames import open_source
+    from tubeloc.match import create_matcher
+    from tubeloc.route.builders import build_maps
+
+    stages: dict[str, float] = {}
+
+    class _Stages(logging.Handler):  # FMPR logs its stage seconds at INFO after each learning
+        def emit(self, record: logging.LogRecord) -> None:
+            msg = record.getMessage()
+            if msg.startswith("FMPR learning of"):
+                for key, value in re.findall(r"(\w+) ([\d.]+) s", msg.split(":", 1)[1]):
+                    stages[key] = stages.get(key, 0.0) + float(value)
+
+    logger, handler = logging.getLogger("tubeloc.route.fmpr.build"), _Stages()
+    level = logger.level
+    logger.setLevel(logging.INFO)
+    logger.addHandler(handler)
+    try:
+        t0 = time.perf_counter()
+        for folder in folders:
+            sum(1 for _ in open_source(folder))
+        decode = time.perf_counter() - t0
+        plain = {n: create_matcher(n) for n in PLAIN_METHODS}
+        timings: dict[str, list[float]] = {}
+        t0 = time.perf_counter()
+        for folder in folders:
+            build_maps(open_source(folder), plain, timings=timings)
+        plain_s = time.perf_counter() - t0
+        fmpr = {"fmpr": create_matcher("fmpr")}
+        t0 = time.perf_counter()
+        for folder in folders:
+            build_maps(open_source(folder), fmpr)
+        fmpr_s = time.perf_counter() - t0
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+    describe = sum(sum(v) for v in timings.values()) / 1e3
+    # FMPR's "decode" (file, luma, resize) counted as this process's: the files are read here
+    in_tasks = describe + sum(
+        stages.get(k, 0.0) for k in ("motion", "descriptors", "hog_statistics")
+    )
+    total = plain_s + fmpr_s
+    return {
+        "decode_one_pass_s": decode,
+        "plain_map_s": plain_s,
+        "plain_map_describing_s": describe,
+        "fmpr_map_s": fmpr_s,
+        "fmpr_stages_s": stages,
+        "total_s": total,
+        "in_tasks_s": in_tasks,
+        "in_tasks_share": in_tasks / total,
+        "amdahl_bound_2_workers": 1.0 / ((1.0 - in_tasks / total) + in_tasks / total / 2.0),
+    }
+
+
 def _without_timing(x: Any) -> Any:
     if isinstance(x, dict):
         return {k: _without_timing(v) for k, v in x.items() if k not in TIMING}
@@ -187,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=REPO / "benchmarks" / ".cache")
     ap.add_argument("--skip-speed", action="store_true")
     ap.add_argument("--skip-gp", action="store_true")
+    ap.add_argument("--breakdown", action="store_true", help="also time the plain build by stage")
     ap.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     args = ap.parse_args(argv)
     try:
@@ -204,6 +270,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.skip_speed:
         args.cache.mkdir(parents=True, exist_ok=True)
         result["speed"] = speed(_traversals(args.cache, args.length), args.repeats)
+    if args.breakdown:
+        args.cache.mkdir(parents=True, exist_ok=True)
+        result["breakdown"] = breakdown(_traversals(args.cache, args.length))
     if not args.skip_gp:
         if not (args.data_root / "vpr" / "gardens_point").is_dir():
             print(f"ray_scale: GardensPoint not found under {args.data_root}", file=sys.stderr)
