@@ -97,3 +97,19 @@ def test_person_segmenter_config_and_missing_mediapipe(monkeypatch) -> None:
     monkeypatch.setattr(builtins, "__import__", no_mediapipe)
     with pytest.raises(DataError, match=r"mediapipe 0\.10\.14"):
         segmenter(np.zeros((4, 4, 3), np.uint8))
+
+
+@pytest.mark.parametrize(
+    ("kind", "rel"),
+    [
+        ("objects_coco", "objects/coco128/images/train2017/a.jpg"),
+        ("objects_camvid", "train/camvid/trainannot/x.png"),
+        ("objects_davis", "train/davis2016/Annotations/seq/00000.png"),
+    ],
+)
+def test_a_cut_source_file_is_a_data_error_naming_it(kind: str, rel: str, tree: Path) -> None:
+    path = tree / rel
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])  # cut in the middle: OpenCV may decode it grey
+    with pytest.raises(DataError, match=r"a\.jpg|x\.png|00000\.png"):
+        object_mask_set(kind, 1, 32, seed=0, root=tree, config=ObjectMaskConfig(tries=2))

@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from tubeloc.errors import DataError
+from tubeloc.imageops import read_image
 from tubeloc.inpaint.data import _center_crop, inpaint_root, list_images
 from tubeloc.inpaint.mask_io import dilate
 
@@ -116,17 +117,14 @@ def _fit(label: np.ndarray, size: int) -> np.ndarray:
 def _silhouette(kind: str, source: _Source, size: int, rng: np.random.Generator) -> np.ndarray:
     if kind == "objects_coco":
         assert source.image is not None
-        image = cv2.imread(str(source.image), cv2.IMREAD_REDUCED_COLOR_2)
-        if image is None:
-            raise DataError(f"image {source.image} is not readable")
-        h, w = image.shape[0] * 2, image.shape[1] * 2
+        # only the image's size is needed (the polygon is in its relative coordinates); read
+        # through the checked reader, so a cut or corrupt file is a DataError naming it
+        h, w = read_image(source.image, "gray", what="image").shape[:2]
         points = np.asarray(source.selector, np.float64).reshape(-1, 2) * [w, h]
         full = np.zeros((h, w), np.uint8)
         cv2.fillPoly(full, [np.rint(points).astype(np.int32)], 1)
         return _fit(full, size)
-    label = cv2.imread(str(source.path), cv2.IMREAD_GRAYSCALE)
-    if label is None:
-        raise DataError(f"label {source.path} is not readable")
+    label = read_image(source.path, "gray", what="label")
     if kind == "objects_davis":
         return _fit(label > 127, size)
     objects = np.isin(label, CAMVID_CLASSES).astype(np.uint8)
