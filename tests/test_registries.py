@@ -48,6 +48,7 @@ import pytest
 import tubeloc
 from tubeloc.describe import DESCRIPTORS
 from tubeloc.errors import ConfigError, DataError
+from tubeloc.fleet import EXECUTORS
 from tubeloc.inpaint.api import inpaint
 from tubeloc.inpaint.classical import CLASSICAL
 from tubeloc.inpaint.generators import GENERATORS
@@ -62,7 +63,9 @@ from tubeloc.route.routemap import RouteMap
 #: Every registry, by its kind (the registry's own ``kind`` string).
 KINDS: dict[str, Registry[Any]] = {
     reg.kind: reg
-    for reg in (MATCHERS, DESCRIPTORS, GENERATORS, MASKS, CLASSICAL, STRATEGIES, BUILDERS)
+    for reg in (
+        MATCHERS, DESCRIPTORS, GENERATORS, MASKS, CLASSICAL, STRATEGIES, BUILDERS, EXECUTORS
+    )
 }
 ENTRIES = [
     pytest.param(kind, name, id=f"{kind}:{name}")
@@ -629,6 +632,31 @@ def test_builder_rejects_bad_input(name: str) -> None:
     broken = open_source([np.zeros(64, np.uint8)] * 3)  # frames that are no images
     with pytest.raises(DataError, match="expected a 2-D or 3-D image"):
         create_builder(name).build(broken, _matchers_of(name))
+
+
+# ---- executors: ordered map, config checks (Ray itself: tests/route/test_fleet.py) ---------------
+
+
+def _square(x: int, y: int) -> int:
+    return x * x + y
+
+
+@pytest.mark.parametrize("name", [n for n in EXECUTORS.names() if n != "ray"])
+def test_executor_maps_in_order(name: str) -> None:
+    """The in-process executors here; Ray's is run against one local Ray in test_fleet.py (it
+    starts a cluster, too slow for one test per entry)."""
+    ex = EXECUTORS.create(name)
+    ex.start()
+    items = ((i, j) for i, j in zip(range(7), range(7, 0, -1), strict=True))  # lazy input
+    assert list(ex.map(_square, items)) == [i * i + 7 - i for i in range(7)]
+    assert ex.share("big") == "big" and isinstance(ex.chunk, int) and ex.chunk >= 1
+    ex.close()
+
+
+@pytest.mark.parametrize("name", EXECUTORS.names())
+def test_executor_rejects_bad_input(name: str) -> None:
+    with pytest.raises(ConfigError, match="chunk"):
+        EXECUTORS.create(name, chunk="many")
 
 
 def test_the_tables_name_registered_entries() -> None:
