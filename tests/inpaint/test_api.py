@@ -93,3 +93,42 @@ def test_errors(rng, tmp_path: Path) -> None:
         make_inpainter("telea", weights="w.pt")
     with pytest.raises((DataError, ConfigError)):
         inpaint(image, mask, model="deepgin", weights=tmp_path / "missing.pt")
+
+
+def test_a_strategy_registered_later_is_listed_and_used(make_fake, rng) -> None:
+    """The valid strategies are read from the registry at call time (a plug-in needs no edit of
+    a name list)."""
+    from dataclasses import dataclass
+
+    from tubeloc.inpaint.api import check_strategy, strategy_names
+    from tubeloc.inpaint.large import STRATEGIES
+
+    @dataclass(frozen=True)
+    class KeepConfig:
+        """No settings."""
+
+    calls: list[tuple[int, int]] = []
+
+    class Keep:
+        """Returns the image unchanged (the test sees it was called)."""
+
+        def __init__(self, config: KeepConfig) -> None:
+            self.config = config
+
+        def __call__(self, inpainter, image, hole):
+            calls.append(hole.shape)
+            return image
+
+    STRATEGIES.register("keep_test", KeepConfig)(Keep)
+    try:
+        assert strategy_names()[-1] == "keep_test" and "keep_test" not in STRATEGY_NAMES
+        check_strategy("keep_test")
+        image = (rng.random((20, 30, 3)) * 255).astype(np.uint8)
+        mask = generate("rect", 20, 30, rng)
+        fake = make_fake(native_size=64, multiple=8)
+        out = inpaint(image, mask, model=fake, strategy="keep_test")
+        assert calls == [(20, 30)] and np.array_equal(out, image)
+    finally:
+        STRATEGIES._entries.pop("keep_test", None)  # the registry has no public unregister
+    with pytest.raises(ConfigError, match="unknown strategy 'keep_test'"):
+        check_strategy("keep_test")

@@ -176,14 +176,14 @@ def add_mask_options(p: argparse.ArgumentParser, required: bool) -> None:
 
 def add_model_options(p: argparse.ArgumentParser) -> None:
     """Model flags of ``inpaint run`` and ``clean`` (checked by :func:`check_model_options`)."""
-    from tubeloc.inpaint.api import STRATEGY_NAMES, inpaint, model_names
+    from tubeloc.inpaint.api import inpaint, model_names, strategy_names
 
     g = p.add_argument_group("model options")
     g.add_argument("--model", default=default_of(inpaint, "model"), help=" | ".join(model_names()))
     g.add_argument(
         "--strategy",
         default=default_of(inpaint, "strategy"),
-        help=f"{' | '.join(STRATEGY_NAMES)} (large images)",
+        help=f"{' | '.join(strategy_names())} (large images)",
     )
     g.add_argument("--weights", type=Path, default=None, help="deep model weights file")
     g.add_argument("--device", **library_default(inpaint, "device", "torch device of deep models"))

@@ -32,13 +32,15 @@ __all__ = [
     "inpaint",
     "make_inpainter",
     "model_names",
+    "strategy_names",
 ]
 
 log = logging.getLogger(__name__)
 
 # CLASSICAL's names in the order of the docs' tables (the registry itself sorts them)
 _CLASSICAL_ORDER = ("telea", "ns", "biharmonic")
-STRATEGY_NAMES = ("auto", "direct", "resize", "crop", "tile", "subsample")
+# STRATEGIES' names in the order of the docs' tables; "auto" picks one of them per image
+_STRATEGY_ORDER = ("direct", "resize", "crop", "tile", "subsample")
 
 _DEEP_CACHE: dict[tuple[str, str, str], Any] = {}
 
@@ -56,10 +58,23 @@ def check_model(name: str, what: str = "inpainting model") -> None:
         raise ConfigError(f"unknown {what} {name!r} (valid: {', '.join(valid)})")
 
 
+def strategy_names() -> tuple[str, ...]:
+    """Every large-image strategy: ``auto``, the built-in ones, then any registered later (a
+    plug-in), read from the ``STRATEGIES`` registry at call time."""
+    registered = STRATEGIES.names()
+    others = [n for n in registered if n not in _STRATEGY_ORDER]
+    return ("auto", *(n for n in _STRATEGY_ORDER if n in registered), *others)
+
+
+#: The strategies registered when this module was imported (see :func:`strategy_names`).
+STRATEGY_NAMES = strategy_names()
+
+
 def check_strategy(name: str) -> None:
     """:class:`ConfigError` naming the valid ones unless ``name`` is a large-image strategy."""
-    if name not in STRATEGY_NAMES:
-        raise ConfigError(f"unknown strategy {name!r} (valid: {', '.join(STRATEGY_NAMES)})")
+    valid = strategy_names()
+    if name not in valid:
+        raise ConfigError(f"unknown strategy {name!r} (valid: {', '.join(valid)})")
 
 
 def make_inpainter(
