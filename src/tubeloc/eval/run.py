@@ -39,6 +39,7 @@ from tubeloc.provenance import git_hash as git_hash
 from tubeloc.provenance import versions, write_run_record
 from tubeloc.route.build import unique_descriptors
 from tubeloc.route.builders import build_maps, builder_of
+from tubeloc.route.rows import distances as row_distances
 
 log = logging.getLogger(__name__)
 
@@ -371,7 +372,7 @@ def _query_pass(
             if ans.state != "pending":
                 out.answers[name].append(ans)
         if keep_matrix and sim_desc is not None and sim_refs is not None:
-            out.sim_rows.append(sim_desc.distances(described[sim_desc.key], sim_refs))
+            out.sim_rows.append(row_distances(sim_desc, described[sim_desc.key], sim_refs))
         tick()
     if not out.q_indices:
         raise DataError(f"{query.name}: no query frames")

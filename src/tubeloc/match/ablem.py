@@ -53,6 +53,7 @@ from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
 from tubeloc.match.scores import rank
 from tubeloc.route.routemap import DescriptorSet
+from tubeloc.route.rows import as_rows, distances
 
 
 @dataclass(frozen=True)
@@ -87,7 +88,7 @@ class ABLEMMatcher(MatcherBase):
 
     def _prepare(self, references: DescriptorSet) -> None:
         n_ref = len(references)
-        self._data = np.ascontiguousarray(references.data)
+        self._data = as_rows(references.data)  # a large map's rows stay on disk
         # Diagonal running sums of the last l + 1 steps (float64: exact enough forever, since
         # A[i] sums at most i + 1 distances).
         self._diag = np.zeros((self.config.length + 1, n_ref), np.float64)
@@ -121,7 +122,7 @@ class ABLEMMatcher(MatcherBase):
     def _match(self, query: np.ndarray, query_index: int, frame: Any = None) -> Match:
         refs = self.references  # raises before reset()
         cfg = self.config
-        column = self.descriptor.distances(query, self._data).astype(np.float64)
+        column = distances(self.descriptor, query, self._data).astype(np.float64)
         seq = self.sequence_distances(column, query_index)
         cand, best, d_best, score = rank(seq, cfg, self.descriptor.metric)
         frames = refs.frame_index

@@ -41,6 +41,7 @@ from tubeloc.match.base import Match, MatcherBase
 from tubeloc.match.scores import rank
 from tubeloc.route.index import IndexConfig, IndexKind, index_for, shortlist_distances
 from tubeloc.route.routemap import DescriptorSet
+from tubeloc.route.rows import as_rows, distances
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,7 @@ class NNMatcher(MatcherBase):
         super().__init__(config or NNConfig(), descriptor)
 
     def _prepare(self, references: DescriptorSet) -> None:
-        self._data = np.ascontiguousarray(references.data)
+        self._data = as_rows(references.data)  # a large map's rows stay on disk
         cfg = self.config
         self._index = index_for(
             self._route_map,
@@ -87,7 +88,7 @@ class NNMatcher(MatcherBase):
         frames = self.references.frame_index  # raises before reset()
         if self._index is not None:
             return self._match_indexed(query, query_index)
-        d = self.descriptor.distances(query, self._data)
+        d = distances(self.descriptor, query, self._data)
         cand, best, d_best, score = rank(d, self.config, self.descriptor.metric)
         return Match(int(frames[best]), score, "matched", query_index, frames[cand], d_best)
 

@@ -62,6 +62,7 @@ from tubeloc.match.base import Match, MatcherBase, top_k
 from tubeloc.match.scores import uniqueness
 from tubeloc.match.sequence import enhance_column, line_offsets, round_half_away
 from tubeloc.route.routemap import DescriptorSet
+from tubeloc.route.rows import as_rows, distances
 
 #: ``--set`` overrides (namespace → settings) that reproduce the public C++ SeqSLAM peer of
 #: issue 11 (run with its own code and defaults): 64 x 32 thumbnails (linear resize), CLAHE with
@@ -176,7 +177,7 @@ class SeqSLAMMatcher(MatcherBase):
     # ---- streaming ----------------------------------------------------------------------
     def _prepare(self, references: DescriptorSet) -> None:
         n_ref = len(references)
-        self._data = np.ascontiguousarray(references.data)
+        self._data = as_rows(references.data)  # a large map's rows stay on disk
         # Ring buffer of enhanced columns, padded on both sides with the neutral value 0.
         self._enhanced = np.zeros((self.config.ds, n_ref + 2 * self._pad), np.float32)
         self._raw = np.zeros((self.config.ds, n_ref), np.float32)
@@ -189,7 +190,7 @@ class SeqSLAMMatcher(MatcherBase):
         cfg = self.config
         n_ref = len(refs)
         slot = query_index % cfg.ds
-        column = self.descriptor.distances(query, self._data)
+        column = distances(self.descriptor, query, self._data)
         self._raw[slot] = column
         self._enhanced[slot, self._pad : self._pad + n_ref] = enhance_column(
             column, self._half, cfg.sigma_floor, self._above

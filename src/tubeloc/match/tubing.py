@@ -88,6 +88,7 @@ from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
 from tubeloc.route.index import IndexConfig, IndexKind, index_for
 from tubeloc.route.routemap import DescriptorSet
+from tubeloc.route.rows import MappedRows, column_mean, is_lazy, matmul_rows
 
 __all__ = [
     "STATE_INITIALIZING",
@@ -299,11 +300,20 @@ class TubingMatcher(MatcherBase):
         self._qmean: np.ndarray | None = None
         self._qweight = float(self.config.domain_prior)
         if self.config.center in ("mean", "domain"):
-            mean = as_float(references.data, metric).mean(axis=0).astype(np.float32)
+            mean = column_mean(references.data, lambda b: as_float(b, metric))
+            mean = mean.astype(np.float32)
             self._mean = mean
             if self.config.center == "domain":
                 self._qmean = mean.copy()
-        self._P = np.ascontiguousarray(embed(references.data, metric, self._mean))
+        self._P: Any
+        if is_lazy(references.data):  # a large map: embedded rows on demand, never all of them
+            dim = references.data.shape[1] * (8 if metric == "hamming" else 1)
+            center = self._mean
+            self._P = MappedRows(
+                references.data, lambda b: embed(b, metric, center), dim, np.float32
+            )
+        else:
+            self._P = np.ascontiguousarray(embed(references.data, metric, self._mean))
         self._n = self._P.shape[0]
         cfg = self.config
         self._index = index_for(
@@ -352,8 +362,8 @@ class TubingMatcher(MatcherBase):
     def _sims_full(self, qs: np.ndarray) -> np.ndarray:
         """Full search: ``(D,) float32`` = max over shifts of ``P @ q`` (one product)."""
         if qs.shape[0] == 1:
-            return self._P @ qs[0]
-        return (self._P @ qs.T).max(axis=1)
+            return matmul_rows(self._P, qs[0])
+        return matmul_rows(self._P, qs.T).max(axis=1)
 
     def _sims_rows(self, qs: np.ndarray, rows: np.ndarray) -> np.ndarray:
         """``(R,) float32`` similarities of the query to the references ``rows`` only."""

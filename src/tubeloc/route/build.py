@@ -20,6 +20,7 @@ from tubeloc.describe.base import DescriptorBase
 from tubeloc.errors import DataError
 from tubeloc.io.frames import Frame, FrameSource
 from tubeloc.route.routemap import DescriptorSet, FrameTable, RouteMap
+from tubeloc.route.rows import RowSpool
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +56,9 @@ def build_route_map(
     descs = unique_descriptors(descriptors)
     if not descs:
         raise ValueError("build_route_map needs at least one descriptor")
-    rows: dict[str, list[np.ndarray]] = {d.key: [] for d in descs}
+    # each descriptor's rows: in memory up to rows.SPOOL_BYTES, then in an anonymous temp file
+    # (10^6 frames never need 10^6 descriptors in RAM; RouteMap.save copies them in chunks)
+    rows = {d.key: RowSpool(d.dtype) for d in descs}
     index: list[int] = []
     names: list[str] = []
     ts: list[float] = []
@@ -93,7 +96,7 @@ def build_route_map(
             meta["skipped_frames"] = [[i, r] for i, r in frames.skipped]
     route = RouteMap(table, meta=meta)
     for d in descs:
-        data = np.stack(rows[d.key]).astype(d.dtype, copy=False)
+        data = rows[d.key].result()
         route.add_descriptors(
             DescriptorSet(
                 d.key, d.name, config_to_dict(d.config), d.metric, data, table.frame_index

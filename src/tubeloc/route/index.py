@@ -37,6 +37,7 @@ import numpy as np
 
 from tubeloc.config import require_at_least
 from tubeloc.errors import ConfigError
+from tubeloc.route.rows import iter_bytes
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +95,9 @@ class IndexConfig:
 def fingerprint(data: np.ndarray) -> np.ndarray:
     """``(3,) int64``: rows, columns and CRC-32 of the descriptor bytes (which set an index
     was built from)."""
-    crc = zlib.crc32(np.ascontiguousarray(data).reshape(-1).view(np.uint8).data)  # no copy
+    crc = 0
+    for part in iter_bytes(data, 64 << 20):  # no copy of an array; a row source in pieces
+        crc = zlib.crc32(part.data, crc)
     return np.array([data.shape[0], data.shape[1], crc], np.int64)
 
 

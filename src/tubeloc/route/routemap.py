@@ -51,6 +51,7 @@ import numpy as np
 from tubeloc import __version__
 from tubeloc.errors import ConfigError, DataError
 from tubeloc.fsutil import atomic_path
+from tubeloc.route.rows import MapFile, StoredRows, is_lazy, iter_bytes
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +61,9 @@ CHUNK_BYTES = 64 << 20
 # Bounds on what reading one field of a map file may allocate (a map may come from elsewhere).
 MAX_ARRAY_BYTES = 64 << 30  # one stored array (a 10^6-frame map's descriptors are ~1-4 GB)
 MAX_TEXT_BYTES = 64 << 20  # one JSON text field
+# Descriptor bytes above which RouteMap.load reads the rows on demand (issue 14: a 10^6-frame
+# lowres map holds 3 GB; below this the eager arrays are faster to search linearly).
+LAZY_BYTES = 256 << 20
 MOTION_TYPES = ("normal", "stop", "dead_slow", "tunnel", "unknown")
 
 
@@ -118,7 +122,9 @@ class DescriptorSet:
         name: registered descriptor name.
         config: the descriptor's config as a dict (rebuilds the same descriptor).
         metric: ``"l1"``, ``"cosine"`` or ``"hamming"``.
-        data: ``(n_ref, dim)`` array.
+        data: ``(n_ref, dim)`` array, or for a large map a
+            :class:`~tubeloc.route.rows.RowSource` whose rows are read on demand (indexing it
+            gives arrays; :mod:`tubeloc.route.rows` has the block-wise helpers).
         frame_index: ``(n_ref,) int64`` original frame index of each row.
     """
 
@@ -126,7 +132,7 @@ class DescriptorSet:
     name: str
     config: dict[str, Any]
     metric: str
-    data: np.ndarray
+    data: Any  # np.ndarray | RowSource
     frame_index: np.ndarray
 
     def __post_init__(self) -> None:
@@ -385,8 +391,13 @@ class RouteMap:
         return Path(path)
 
     @classmethod
-    def load(cls, path: str | Path) -> RouteMap:
+    def load(cls, path: str | Path, lazy: bool | None = None) -> RouteMap:
         """Read a map written by :meth:`save` (a version-1 map is migrated in memory).
+
+        Args:
+            lazy: read the descriptor sets' rows on demand (:mod:`tubeloc.route.rows`) instead
+                of loading them: ``None`` (default) does so when they hold more than
+                :data:`LAZY_BYTES`; the answers are the same either way.
 
         Raises:
             DataError: missing/unreadable file, not a route map, or another schema version.
@@ -395,9 +406,10 @@ class RouteMap:
         if not p.is_file():
             raise DataError(f"route map not found: {p}")
         try:
-            conn = sqlite3.connect(f"file:{p}?mode=ro", uri=True)
+            conn = sqlite3.connect(f"file:{p}?mode=ro", uri=True, check_same_thread=False)
         except sqlite3.Error as exc:
             raise DataError(f"{p}: cannot open route map ({exc})") from None
+        keep_open = False
         try:
             try:
                 conn.execute("PRAGMA query_only = ON")
@@ -413,7 +425,8 @@ class RouteMap:
                     f"{p}: route map schema version {version} is not supported by tubeloc "
                     f"{__version__} (expects {SCHEMA_VERSION}); rebuild it with 'tubeloc map build'"
                 )
-            arrays = _read_all_arrays(conn)
+            arrays = _read_arrays(conn, p, version, lazy)
+            keep_open = any(is_lazy(a) for a in arrays.values())
             if version == 1:  # migration: the whole file is experience 0
                 route = _read_route(conn, None, arrays, meta)
                 route.meta["migrated_from_schema"] = 1
@@ -458,7 +471,8 @@ class RouteMap:
         except UnicodeDecodeError:  # SQLite's message about a corrupt schema, undecodable
             raise DataError(f"{p}: corrupt route map (malformed database schema)") from None
         finally:
-            conn.close()
+            if not keep_open:  # else the rows read on demand hold it (closed with them)
+                conn.close()
         return route
 
     def summary(self) -> dict[str, Any]:
@@ -682,7 +696,18 @@ def _create_schema(conn: sqlite3.Connection) -> None:
     )
 
 
-def _write_array(conn: sqlite3.Connection, name: str, arr: np.ndarray) -> None:
+def _write_array(conn: sqlite3.Connection, name: str, arr: Any) -> None:
+    if is_lazy(arr):  # rows read on demand: copied chunk by chunk, never whole
+        shape = json.dumps(list(arr.shape))
+        for c, part in enumerate(iter_bytes(arr, CHUNK_BYTES)):
+            conn.execute(
+                "INSERT INTO arrays VALUES (?, ?, ?, ?, ?)",
+                (name, c, arr.dtype.str, shape, part.tobytes()),
+            )
+        if arr.nbytes == 0:
+            conn.execute("INSERT INTO arrays VALUES (?, 0, ?, ?, ?)",
+                         (name, arr.dtype.str, shape, b""))  # fmt: skip
+        return
     a = np.ascontiguousarray(arr)
     if a.dtype.byteorder == ">":
         a = a.astype(a.dtype.newbyteorder("<"))
@@ -777,13 +802,45 @@ def _check_array_sizes(conn: sqlite3.Connection) -> dict[str, tuple[np.dtype, li
     return out
 
 
-def _read_all_arrays(conn: sqlite3.Connection) -> dict[str, np.ndarray]:
-    """Every stored array; each chunk is copied into its array's buffer as it is fetched (the
-    peak is the arrays plus one chunk, not twice the arrays)."""
+def _descriptor_arrays(conn: sqlite3.Connection, version: Any) -> list[str]:
+    """Names (in ``arrays``) of the descriptor sets' row-aligned data."""
+    if version == 1:
+        return [str(r[0]) for r in conn.execute("SELECT array FROM descriptor_sets")]
+    return [
+        (f"experience/{e}/arrays/" if e else "") + str(a)
+        for e, a in conn.execute("SELECT experience, array FROM descriptor_sets")
+    ]
+
+
+def _read_arrays(
+    conn: sqlite3.Connection, path: Path, version: Any, lazy: bool | None
+) -> dict[str, Any]:
+    """Every stored array; the descriptor sets' data as :class:`~tubeloc.route.rows.StoredRows`
+    when ``lazy`` (``None``: when they hold more than :data:`LAZY_BYTES`)."""
     info = _check_array_sizes(conn)
+    names = [n for n in _descriptor_arrays(conn, version) if n in info and len(info[n][1]) == 2]
+    if lazy is None:
+        lazy = sum(info[n][2] for n in names) > LAZY_BYTES
+    out: dict[str, Any] = {}
+    if lazy and names:
+        file = MapFile(conn, path)
+        for n in names:
+            dt, dims, _size = info.pop(n)
+            out[n] = StoredRows(file, n, dt, dims)
+    out.update(_read_all_arrays(conn, info))
+    return out
+
+
+def _read_all_arrays(
+    conn: sqlite3.Connection, info: dict[str, tuple[np.dtype, list[int], int]]
+) -> dict[str, np.ndarray]:
+    """The arrays ``info`` names; each chunk is copied into its array's buffer as it is fetched
+    (the peak is the arrays plus one chunk, not twice the arrays)."""
     bufs = {name: np.empty(size, np.uint8) for name, (_dt, _shape, size) in info.items()}
     filled = dict.fromkeys(info, 0)
     for name, data in conn.execute("SELECT name, data FROM arrays ORDER BY name, chunk"):
+        if name not in bufs:  # read on demand
+            continue
         at = filled[name]
         if at + len(data) > bufs[name].size:
             raise sqlite3.DatabaseError(f"array {name!r} changed while it was read")

@@ -50,6 +50,7 @@ from tubeloc.route.fmpr.model import (
 )
 from tubeloc.route.index import IndexConfig, index_for
 from tubeloc.route.routemap import RouteMap
+from tubeloc.route.rows import MappedRows, as_rows, is_lazy, materialize
 
 __all__ = ["FmprMatcher", "FmprNoKfMatcher", "JourneyState", "RouteState", "WorkingFrame"]
 
@@ -88,7 +89,7 @@ class RouteState:
     """
 
     model: FmprModel
-    data: np.ndarray
+    data: Any  # np.ndarray, or a RowSource (rows read on demand)
     frames: np.ndarray
     working_size: tuple[int, int]
     reference_size: tuple[int, int] | None
@@ -97,7 +98,7 @@ class RouteState:
     keyframes: list[KeyFrameState]
     kf_rows: np.ndarray
     start_row: int | None
-    pooled: np.ndarray | None
+    pooled: Any  # np.ndarray | RowSource | None
     sample_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
 
@@ -229,7 +230,7 @@ class FmprMatcher(MatcherBase):
             )
         super().reset(route_map)  # the reference set (the tracking key) and the query counter
         refs = self.references
-        data = np.ascontiguousarray(refs.data)
+        data = as_rows(refs.data)  # a large map's rows stay on disk
         # large maps (issue 14): the sequence search's candidate rows from a faiss index
         self._index = index_for(
             route_map, refs.key, self.descriptor.metric,
@@ -910,15 +911,19 @@ class FmprMatcher(MatcherBase):
             and sum(evidence) / len(evidence) < cfg.lost_margin
         )
 
-    def _pooled_references(self) -> np.ndarray:
+    def _pooled_references(self) -> Any:
         if self._route.pooled is None:
             self._route.pooled = self._pool_rows(self._route.data)
         return self._route.pooled
 
-    def _pool_rows(self, data: np.ndarray) -> np.ndarray:
+    def _pool_rows(self, data: Any) -> Any:
         if self.generic:
             return data
-        return pool_rows(data, self.lowres.config.out_size, self.config.reloc_pool)
+        size, pool = self.lowres.config.out_size, self.config.reloc_pool
+        if is_lazy(data):  # a large map: pooled rows on demand (windows of the indexed search)
+            dim = pool_rows(data[:1], size, pool).shape[1]
+            return MappedRows(data, lambda b: pool_rows(b, size, pool), dim, np.uint8)
+        return pool_rows(data, size, pool)
 
     def _sequence_search(
         self, keep: int | None = None
@@ -935,9 +940,8 @@ class FmprMatcher(MatcherBase):
             def distances(q: np.ndarray, refs: np.ndarray) -> np.ndarray:
                 return np.stack([desc.distances(row[None], refs) for row in q])
 
-        return sequence_scores(
-            queries, self._pooled_references(), self._velocities, distances=distances
-        )
+        pooled = self._route.pooled = materialize(self._pooled_references())  # once, if lazy
+        return sequence_scores(queries, pooled, self._velocities, distances=distances)
 
     def _sequence_search_indexed(
         self, keep: int | None
@@ -1077,4 +1081,3 @@ def refine_answer(
         return final
     d = int(np.unravel_index(int(np.argmin(score)), score.shape)[0])
     return int(min(max(final + ds[d], 0), n_ref - 1))
-
