@@ -185,3 +185,53 @@ def test_every_matcher_answers_the_same_on_the_lazy_map(street_maps, name, monke
                 assert (x.candidates is None) == (y.candidates is None)
                 if x.candidates is not None:
                     assert np.array_equal(x.candidates, y.candidates)
+
+
+def test_tubing_index_is_fingerprinted_by_the_stored_rows(street_maps, caplog) -> None:
+    """Tubing's index is fingerprinted by the stored descriptors and its centring mean (not by
+    its float32 embedding, which a large map never holds whole): an index stored by an eager
+    build is used as it is when the map is opened with its rows on demand."""
+    pytest.importorskip("faiss", reason="faiss-cpu is the 'maps' extra")
+    import logging
+
+    paths, _frames = street_maps
+    settings = {"tubing": {"index": "flat"}}
+    eager = RouteMap.load(paths["tubing"], lazy=False)
+    create_matcher("tubing", settings).reset(eager)
+    stored = eager.save(paths["tubing"].with_name("tubing_indexed.tlmap"), overwrite=True)
+    lazy = RouteMap.load(stored, lazy=True)
+    with caplog.at_level(logging.INFO, logger="tubeloc.route.index"):
+        m = create_matcher("tubing", settings)
+        m.reset(lazy)
+    assert not [r for r in caplog.records if "does not match" in r.getMessage()]
+    names = [n for n in lazy.arrays if n.endswith("/fingerprint") and "tubing" in n]
+    assert names and np.array_equal(lazy.arrays[names[0]], eager.arrays[names[0]])
+    # another centring mean is another fingerprint: that index is not reused
+    from tubeloc.match.tubing import _embedding_salt
+
+    data = eager.descriptors(m.descriptor.key).data
+    assert not np.array_equal(
+        fingerprint(data, _embedding_salt("l1", np.zeros(data.shape[1], np.float32))),
+        eager.arrays[names[0]],
+    )
+
+
+def test_index_trains_in_blocks_on_large_training_sets(tmp_path, monkeypatch) -> None:
+    """Above _TRAIN_ONE_CALL training rows the proxy is transformed in blocks: the same index
+    from the loaded array and from rows read on demand, and it still finds the rows."""
+    pytest.importorskip("faiss", reason="faiss-cpu is the 'maps' extra")
+    from tubeloc.route import index as ix
+
+    monkeypatch.setattr(ix, "_TRAIN_ONE_CALL", 100)
+    monkeypatch.setattr(ix, "_ADD_ROWS", 300)
+    rng = np.random.default_rng(5)
+    data = np.cumsum(rng.integers(-3, 4, (2000, 32)), axis=0).clip(0, 255).astype(np.uint8)
+    lazy = RouteMap.load(_route(data).save(tmp_path / "m.tlmap"), lazy=True)
+    cfg = ix.IndexConfig("ivfpq", reduce=16, shortlist=8)
+    a = ix.CandidateIndex.build(data, "l1", cfg)
+    b = ix.CandidateIndex.build(lazy.descriptors("lowres:x").data, "l1", cfg)
+    import faiss
+
+    assert bytes(faiss.serialize_index(a.index)) == bytes(faiss.serialize_index(b.index))
+    hits = a.search(data[::100])
+    assert np.mean([r in h for r, h in zip(range(0, 2000, 100), hits, strict=True)]) >= 0.9

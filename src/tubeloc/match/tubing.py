@@ -282,6 +282,13 @@ class _Sparse:
         return idx[k, a], vals[k, a]
 
 
+def _embedding_salt(metric: str, mean: np.ndarray | None) -> bytes:
+    """What the embedded references depend on besides the stored descriptors (the index's
+    fingerprint: :func:`tubeloc.route.index.fingerprint`)."""
+    centre = b"" if mean is None else np.ascontiguousarray(mean, "<f4").tobytes()
+    return b"tubing-embed-1/" + metric.encode() + b"/" + centre
+
+
 @MATCHERS.register("tubing", config=TubingConfig)
 class TubingMatcher(MatcherBase):
     """Dynamic tubing: initialization from an unknown start, local recognition, re-init."""
@@ -320,6 +327,7 @@ class TubingMatcher(MatcherBase):
             self._route_map, references.key, "cosine",
             IndexConfig(cfg.index, cfg.index_threshold, shortlist=cfg.index_shortlist),
             data=self._P, tag=f"tubing-{cfg.center}",
+            basis=(references.data, _embedding_salt(metric, self._mean)),
         )  # fmt: skip
         self._k = max(1, min(self._n, math.ceil(self.config.top_percent / 100.0 * self._n)))
         self._offsets = np.arange(-self.config.alpha, self.config.beta + 1)

@@ -43,6 +43,11 @@ log = logging.getLogger(__name__)
 
 IndexKind = Literal["off", "auto", "flat", "hnsw", "ivfpq"]
 _PCA_SAMPLE = 20_000
+# Rows transformed at a time while adding (bounded temporaries), and while training on more
+# than _TRAIN_ONE_CALL rows (BLAS may round a row's projection differently in another block
+# size, so smaller training sets are still transformed in one call, bit for bit as before).
+_ADD_ROWS = 65536
+_TRAIN_ONE_CALL = 131072
 
 
 def available() -> bool:
@@ -92,12 +97,16 @@ class IndexConfig:
         return self.kind
 
 
-def fingerprint(data: np.ndarray) -> np.ndarray:
+def fingerprint(data: np.ndarray, salt: bytes = b"") -> np.ndarray:
     """``(3,) int64``: rows, columns and CRC-32 of the descriptor bytes (which set an index
-    was built from)."""
+    was built from), continued over ``salt`` when given (what else the indexed rows depend
+    on, e.g. tubing's centring mean: its index is fingerprinted by the stored descriptors and
+    that, not by the float32 embedding, which a large map never holds whole)."""
     crc = 0
     for part in iter_bytes(data, 64 << 20):  # no copy of an array; a row source in pieces
         crc = zlib.crc32(part.data, crc)
+    if salt:
+        crc = zlib.crc32(salt, crc)
     return np.array([data.shape[0], data.shape[1], crc], np.int64)
 
 
@@ -173,9 +182,16 @@ class CandidateIndex:
         if not inner.is_trained:
             lists_used = int(getattr(inner, "nlist", 0))  # k-means wants ~39+ points per list
             m_train = min(n, max(_PCA_SAMPLE, 64 * lists_used))
-            inner.train(out.transform(data[np.sort(rng.choice(n, m_train, False))]))
-        for lo in range(0, n, 65536):  # bounded temporaries while adding
-            inner.add(out.transform(data[lo : lo + 65536]))
+            train = np.sort(rng.choice(n, m_train, False))
+            if m_train <= _TRAIN_ONE_CALL:  # as it always was (maps up to ~2.6 * 10^5 rows)
+                inner.train(out.transform(data[train]))
+            else:  # the proxy in blocks (10^6 lowres rows: 256 000 training rows, 3 GB whole)
+                inner.train(np.concatenate([
+                    out.transform(data[train[lo : lo + _ADD_ROWS]])
+                    for lo in range(0, m_train, _ADD_ROWS)
+                ]))  # fmt: skip
+        for lo in range(0, n, _ADD_ROWS):  # bounded temporaries while adding
+            inner.add(out.transform(data[lo : lo + _ADD_ROWS]))
         out._tune()
         return out
 
@@ -248,12 +264,15 @@ def index_for(
     config: IndexConfig,
     data: np.ndarray | None = None,
     tag: str = "",
+    basis: tuple[Any, bytes] | None = None,
 ) -> CandidateIndex | None:
     """The candidate index of descriptor set ``key`` of ``route``: the one stored in the map
     when it was built from these descriptors with this kind, else one built now and kept in
     ``route.arrays`` (so that the next :meth:`RouteMap.save` stores it); ``None`` when the
     config resolves to the linear search. ``data`` (with a ``tag`` naming it): index these rows
-    instead of the set's descriptors (tubing indexes its embedded references)."""
+    instead of the set's descriptors (tubing indexes its embedded references); ``basis``
+    ``(rows, salt)``: what the index's fingerprint is taken of instead of the indexed rows
+    (tubing: its stored descriptors and its centring mean)."""
     dset = route.descriptors(key)
     rows = dset.data if data is None else data
     kind = config.resolved(len(rows))
@@ -268,7 +287,7 @@ def index_for(
     cache: dict[str, CandidateIndex] = route.__dict__.setdefault("_candidate_indexes", {})
     if base in cache:
         return cache[base]
-    fp = fingerprint(rows)
+    fp = fingerprint(rows) if basis is None else fingerprint(*basis)
     stored = {n[len(base) + 1 :]: a for n, a in route.arrays.items() if n.startswith(base + "/")}
     if "faiss" in stored and np.array_equal(stored.get("fingerprint", np.zeros(0)), fp):
         index = CandidateIndex.from_arrays(stored, kind, metric, config)

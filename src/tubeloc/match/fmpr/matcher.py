@@ -100,6 +100,8 @@ class RouteState:
     start_row: int | None
     pooled: Any  # np.ndarray | RowSource | None
     sample_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    # a large map (rows read on demand): the sample rows, read once (every frame compares them)
+    sample_data: np.ndarray | None = None
 
 
 @dataclass
@@ -286,6 +288,8 @@ class FmprMatcher(MatcherBase):
                 np.random.default_rng(0).choice(n_ref, min(cfg.belief_sample, n_ref), False)
             ),
         )
+        if is_lazy(data):
+            self._route_state.sample_data = data[self._route_state.sample_rows]
         self._restart()
 
     def _restart(self) -> None:
@@ -418,7 +422,7 @@ class FmprMatcher(MatcherBase):
                          last.distance)  # fmt: skip
         route = self._route
         query = np.ascontiguousarray(query, None if self.generic else np.uint8)
-        apd = self._dist(query, route.data[np.concatenate([belief.rows(), route.sample_rows])])
+        apd = self._dist(query, self._gather([belief.rows(), route.sample_rows]))
         window, sample = apd[: belief.width], apd[belief.width :]
         common = robust_scale(sample)
         belief.update(window, None if cfg.belief_scale == "band" else common, weight)
@@ -601,7 +605,7 @@ class FmprMatcher(MatcherBase):
         parts.append(route.sample_rows)
         if tested:
             parts.append(np.array([k.row for k in tested], np.int64))
-        apd = self._dist(query, route.data[np.concatenate(parts)])
+        apd = self._dist(query, self._gather(parts))
         window = apd[:width]
         at = width
         c_window = None
@@ -909,6 +913,16 @@ class FmprMatcher(MatcherBase):
             clock >= self._journey.next_search
             and len(evidence) == cfg.lost_window
             and sum(evidence) / len(evidence) < cfg.lost_margin
+        )
+
+    def _gather(self, parts: list[np.ndarray]) -> np.ndarray:
+        """``data[np.concatenate(parts)]``; on a large map the same rows with the sample rows
+        from memory (the band is one run of the file, the sample would be 64 reads)."""
+        route = self._route
+        if route.sample_data is None:
+            return route.data[np.concatenate(parts)]
+        return np.concatenate(
+            [route.sample_data if p is route.sample_rows else route.data[p] for p in parts]
         )
 
     def _pooled_references(self) -> Any:
