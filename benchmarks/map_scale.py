@@ -178,7 +178,7 @@ def build_fmpr(n: int, tmp: Path) -> dict:
             rows = np.clip(rows.astype(np.int16) + noise, 0, 255).astype(np.uint8)
         spool.extend(rows)
     data = spool.result()
-    keyframes = []
+    keyframes: list = []
     for c in range(max(0, mid - KF_COPIES), min(reps, mid + KF_COPIES + 1)):
         for kf in model.keyframes:
             row = kf.ref_row + c * n0
@@ -219,7 +219,8 @@ def build_fmpr(n: int, tmp: Path) -> dict:
 
 # ---- search -----------------------------------------------------------------------------------
 def _exact_top(data: Any, queries: Any, k: int) -> Any:
-    """``(m, k)`` rows of the exact L1 top ``k`` per query, one block-wise pass over ``data``."""
+    """``(m, k)`` rows of the exact L1 top ``k`` per query, one block-wise pass over ``data``
+    (the block's own top ``k`` by partition, merged nearest first, ties by row)."""
     import numpy as np
 
     from tubeloc.describe.base import l1_distances
@@ -229,10 +230,16 @@ def _exact_top(data: Any, queries: Any, k: int) -> Any:
     best_d = np.zeros((m, 0), np.float32)
     best_r = np.zeros((m, 0), np.int64)
     for lo, block in blocks(data):
-        d = np.concatenate([best_d, l1_distances(queries, block)], axis=1)
-        r = np.concatenate([best_r, np.broadcast_to(lo + np.arange(len(block)), (m, len(block)))],
-                           axis=1)  # fmt: skip
-        order = np.lexsort((r, d), axis=1)[:, :k]  # nearest first, ties by row
+        d = l1_distances(queries, block)
+        if d.shape[1] > k:
+            part = np.argpartition(d, k - 1, axis=1)[:, :k]
+            d = np.take_along_axis(d, part, 1)
+            r = lo + part
+        else:
+            r = np.broadcast_to(lo + np.arange(d.shape[1]), d.shape)
+        d = np.concatenate([best_d, d], axis=1)
+        r = np.concatenate([best_r, r], axis=1)
+        order = np.lexsort((r, d), axis=1)[:, :k]
         best_d = np.take_along_axis(d, order, 1)
         best_r = np.take_along_axis(r, order, 1)
     return best_r
@@ -297,7 +304,7 @@ def search_walk(n: int, args: argparse.Namespace) -> dict:
     jq = np.clip(data[journey].astype(np.int16) + noise[: args.frames], 0, 255).astype(np.uint8)
     for tk in ("off", KIND):
         tub = create_matcher("tubing", {"tubing": {"descriptor": "lowres", "index": tk}})
-        _, reset_s = _timed(lambda tub=tub: tub.reset(route))  # type: ignore[misc]
+        _, reset_s = _timed(lambda tub=tub: tub.reset(route))
         frames = jq if tk != "off" or n <= args.full_max else jq[:1]
         times, states, right = [], [], 0
         for q, f in zip(frames, journey, strict=False):
@@ -336,7 +343,7 @@ def search_fmpr(n: int, args: argparse.Namespace) -> dict:
     frames = [resize_to(f.image, (640, 480)) for f in source]
     for kind in ("off", KIND):
         m = create_matcher("fmpr", {"fmpr": {"start_index": start, "index": kind}})
-        _, reset_s = _timed(lambda m=m: m.reset(route))  # type: ignore[misc]
+        _, reset_s = _timed(lambda m=m: m.reset(route))
         times, states, right = [], [], 0
         for f in frames:
             t = time.perf_counter()
@@ -360,6 +367,7 @@ def search_fmpr(n: int, args: argparse.Namespace) -> dict:
             "relocalization_ms": round(statistics.median(reloc), 2),
             "relocalization_in_middle_copy": start <= best < start + 76,
             "relocalization_row": best - start,  # relative to the middle copy's first row
+            "relocalization_place": (best - start) % 76,  # the place within its copy
             "last_answer_row": None if a.ref_index is None else a.ref_index - start,
         }
         del m
@@ -395,6 +403,86 @@ def localize_rss(n: int, args: argparse.Namespace) -> dict:
     return out
 
 
+def flat(args: argparse.Namespace) -> dict:
+    """Per-frame times of the indexed searches on every size of ``--flat``, interleaved frame by
+    frame in one process (the machine's load is shared out evenly: the ratios are the result)."""
+    import numpy as np
+
+    from tubeloc.describe.lowres import resize_to
+    from tubeloc.io.frames import open_source
+    from tubeloc.match import create_matcher
+    from tubeloc.route.routemap import RouteMap
+
+    sizes = [int(v) for v in args.flat.split(",")]
+    walk = {n: RouteMap.load(args.tmp / f"walk_{n}.tlmap") for n in sizes}
+    fm = {n: RouteMap.load(args.tmp / f"fmpr_{n}.tlmap") for n in sizes}
+    starts = {n: json.loads((args.tmp / f"fmpr_{n}.json").read_text())["middle_start"]
+              for n in sizes}  # fmt: skip
+    out: dict = {n: {} for n in sizes}
+
+    def interleave(
+        name: str, matchers: dict, inputs: dict, skip: int = 0, ok: tuple = ("tracking",)
+    ) -> None:
+        times: dict = {n: [] for n in sizes}
+        states: dict = {n: [] for n in sizes}
+        for i in range(len(next(iter(inputs.values())))):
+            for n in sizes:
+                t = time.perf_counter()
+                a = matchers[n](inputs[n][i])
+                times[n].append((time.perf_counter() - t) * 1e3)
+                states[n].append(getattr(a, "state", ""))
+        for n in sizes:
+            keep = [t for t, s in zip(times[n][skip:], states[n][skip:], strict=True)
+                    if not ok or s in ok]  # fmt: skip
+            out[n][name] = round(statistics.median(keep), 3) if keep else None
+            out[n][name + "_frames"] = len(keep)
+
+    rng = np.random.default_rng(7)
+    key = create_matcher("nn").descriptor.key
+    nn_q, tub_q, tub_m, nn_m = {}, {}, {}, {}
+    for n in sizes:
+        data = walk[n].descriptors(key).data
+        pos = rng.integers(0, n, args.frames)
+        noise = rng.integers(-6, 7, (args.frames, DIM))
+        nn_q[n] = np.clip(data[pos].astype(np.int16) + noise, 0, 255).astype(np.uint8)
+        start = int(rng.integers(0, n - 2 * args.frames))
+        journey = start + np.arange(args.frames)
+        tub_q[n] = np.clip(data[journey].astype(np.int16) + noise, 0, 255).astype(np.uint8)
+        hn = create_matcher("nn", {"nn": {"index": KIND}})
+        hn.reset(walk[n])
+        nn_m[n] = hn.step_described
+        tub = create_matcher("tubing", {"tubing": {"descriptor": "lowres", "index": KIND}})
+        tub.reset(walk[n])
+        tub_m[n] = tub.step_described
+    interleave("nn_index_ms", nn_m, nn_q, ok=())
+    first = {n: [tub_q[n][0]] for n in sizes}
+    interleave("tubing_index_first_ms", tub_m, first, ok=())  # its initialization
+    interleave("tubing_index_tracking_ms", tub_m, {n: tub_q[n][1:] for n in sizes}, skip=5)
+    source = open_source(_street(args.tmp) / "night_stops")
+    frames = [resize_to(f.image, (640, 480)) for f in source]
+    fmpr_m, fmpr_obj = {}, {}
+    for n in sizes:
+        m = create_matcher("fmpr", {"fmpr": {"start_index": starts[n], "index": KIND}})
+        m.reset(fm[n])
+        fmpr_m[n], fmpr_obj[n] = m.step, m
+    fmpr_states = ("tracking", "keyframe", "stopped", "dead_slow")  # every frame not lost
+    interleave("fmpr_index_step_ms", fmpr_m, {n: frames for n in sizes}, skip=5, ok=fmpr_states)
+    reloc: dict[int, list[float]] = {n: [] for n in sizes}
+    for _ in range(5):
+        for n in sizes:
+            t = time.perf_counter()
+            fmpr_obj[n]._sequence_search()
+            reloc[n].append((time.perf_counter() - t) * 1e3)
+    for n in sizes:
+        out[n]["fmpr_index_relocalization_ms"] = round(statistics.median(reloc[n]), 2)
+    base = out[sizes[0]]
+    for n in sizes:
+        for k in [k for k in list(out[n]) if k.endswith("_ms") and base.get(k)]:
+            out[n][k + "_ratio"] = round(out[n][k] / base[k], 3)
+    out["peak_rss_mb"] = _peak_mb()
+    return {str(k): v for k, v in out.items()}
+
+
 STEPS = {"build-walk": build_walk, "build-fmpr": build_fmpr}
 SEARCHES = {"search-walk": search_walk, "search-fmpr": search_fmpr, "localize": localize_rss}
 
@@ -418,6 +506,22 @@ def main() -> int:
     )
     ap.add_argument("--out", type=Path, default=Path("out/map_scale.json"))
     ap.add_argument("--tmp", type=Path, default=None, help="scratch folder (default: beside --out)")
+    ap.add_argument(
+        "--keep",
+        type=Path,
+        default=None,
+        help="scratch folder kept between runs (maps already there are reused)",
+    )
+    ap.add_argument(
+        "--steps",
+        default="search-walk,search-fmpr,localize",
+        help="measurements per size (after the builds)",
+    )
+    ap.add_argument(
+        "--flat",
+        default=None,
+        help="sizes whose indexed per-frame times are interleaved in one process",
+    )
     ap.add_argument("--step", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -427,10 +531,12 @@ def main() -> int:
 
         cv2.setNumThreads(1)
         faiss.omp_set_num_threads(1)
-        if args.step in STEPS:
+        if args.step == "flat":
+            res = flat(args)
+        elif args.step in STEPS:
             res = STEPS[args.step](args.n, args.tmp)
-            if args.step == "build-fmpr":
-                (args.tmp / f"fmpr_{args.n}.json").write_text(json.dumps(res))
+            kind = args.step.split("-")[1]
+            (args.tmp / f"{kind}_{args.n}.json").write_text(json.dumps(res))
         else:
             res = SEARCHES[args.step](args.n, args)
         print(json.dumps(res))
@@ -438,38 +544,71 @@ def main() -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _common import git_hash, machine
 
-    sizes = [int(s) for s in args.sizes.split(",")]
-    rows = []
+    sizes = [int(v) for v in args.sizes.split(",") if v]
+    flat_sizes = [int(v) for v in args.flat.split(",")] if args.flat else []
+    report: dict = {}
     if args.out.is_file():  # sizes run earlier (e.g. 10^6 on its own) are kept
-        rows = [r for r in json.loads(args.out.read_text()).get("rows", []) if r["n"] not in sizes]
+        report = json.loads(args.out.read_text())
+    rows = {r["n"]: r for r in report.get("rows", [])}
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    scratch = Path(tempfile.mkdtemp(prefix="map_scale-", dir=args.tmp or args.out.parent))
+    if args.keep:
+        args.keep.mkdir(parents=True, exist_ok=True)
+        scratch = args.keep
+    else:
+        scratch = Path(tempfile.mkdtemp(prefix="map_scale-", dir=args.tmp or args.out.parent))
+
+    def run(step: str, n: int) -> dict:
+        cmd = [sys.executable, __file__, "--step", step, "--n", str(n), "--tmp", str(scratch),
+               "--frames", str(args.frames), "--recall-queries", str(args.recall_queries),
+               "--recall-big", str(args.recall_big), "--full-max", str(args.full_max)]  # fmt: skip
+        if args.flat:
+            cmd += ["--flat", args.flat]
+        t0 = time.perf_counter()
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        if res.returncode:
+            print(res.stderr[-3000:], file=sys.stderr)
+            raise SystemExit(f"{step} {n} failed (exit {res.returncode})")
+        got = json.loads(res.stdout.strip().splitlines()[-1])
+        got["step_wall_s"] = round(time.perf_counter() - t0, 1)
+        print(step, n, json.dumps(got), flush=True)
+        return got
+
+    def write() -> None:
+        report.update(machine=machine(), commit=git_hash(), kind=KIND)
+        report["rows"] = [rows[n] for n in sorted(rows)]
+        report.setdefault("argv", []).append(sys.argv[1:])
+        tmp_out = args.out.with_suffix(".json.tmp")
+        tmp_out.write_text(json.dumps(report, indent=2))
+        tmp_out.replace(args.out)
+
+    def built(n: int) -> None:
+        for kind in ("walk", "fmpr"):
+            meta = scratch / f"{kind}_{n}.json"
+            if not ((scratch / f"{kind}_{n}.tlmap").is_file() and meta.is_file()):
+                got = run(f"build-{kind}", n)
+                rows.setdefault(n, {"n": n})[f"build-{kind}"] = got
+            else:  # built by an earlier run into --keep
+                rows.setdefault(n, {"n": n}).setdefault(f"build-{kind}",
+                                                        json.loads(meta.read_text()))  # fmt: skip
+
     try:
         for n in sizes:
-            row: dict = {"n": n}
-            for step in ("build-walk", "build-fmpr", "search-walk", "search-fmpr", "localize"):
-                cmd = [sys.executable, __file__, "--step", step, "--n", str(n), "--tmp",
-                       str(scratch), "--frames", str(args.frames), "--recall-queries",
-                       str(args.recall_queries), "--recall-big", str(args.recall_big),
-                       "--full-max", str(args.full_max)]  # fmt: skip
-                t0 = time.perf_counter()
-                res = subprocess.run(cmd, capture_output=True, text=True)
-                if res.returncode:
-                    print(res.stderr[-3000:], file=sys.stderr)
-                    raise SystemExit(f"{step} {n} failed (exit {res.returncode})")
-                row[step] = json.loads(res.stdout.strip().splitlines()[-1])
-                row[step]["step_wall_s"] = round(time.perf_counter() - t0, 1)
-                print(step, n, json.dumps(row[step]), flush=True)
-            for p in scratch.glob(f"*_{n}.tlmap"):  # disk: one size at a time
-                p.unlink()
-            rows.append(row)
-            report = {"machine": machine(), "commit": git_hash(), "kind": KIND,
-                      "argv": sys.argv[1:], "rows": sorted(rows, key=lambda r: r["n"])}  # fmt: skip
-            tmp_out = args.out.with_suffix(".json.tmp")
-            tmp_out.write_text(json.dumps(report, indent=2))
-            tmp_out.replace(args.out)
+            rows[n] = {"n": n}
+            built(n)
+            for step in args.steps.split(","):
+                rows[n][step] = run(step, n)
+            if not args.keep:  # disk: one size at a time
+                for p in scratch.glob(f"*_{n}.tlmap"):
+                    p.unlink()
+            write()
+        if flat_sizes:
+            for n in flat_sizes:
+                built(n)
+            report["flat"] = run("flat", 0)
+            write()
     finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+        if not args.keep:
+            shutil.rmtree(scratch, ignore_errors=True)
     print(f"wrote {args.out}")
     return 0
 
