@@ -136,6 +136,54 @@ def test_column_mean_is_bit_identical(tmp_path, small_chunks, monkeypatch) -> No
     assert np.array_equal(got, f(data).mean(axis=0))
 
 
+def test_nearby_reads_come_from_the_block_cache(tmp_path, monkeypatch) -> None:
+    """Reads within a few neighbouring blocks (a tracking matcher's windows) are served from
+    the cache, the same rows as the array, copies the caller may write; scattered reads and
+    full passes read directly; the cache keeps to its budget; a mapped source applies its
+    function once per cached block."""
+    monkeypatch.setattr(rows, "CACHE_BLOCK_BYTES", 480)  # 10 rows of 48 bytes
+    monkeypatch.setattr(rows, "CACHE_BYTES", 1440)  # 3 blocks
+    rng = np.random.default_rng(6)
+    data = rng.integers(0, 256, (500, 48), dtype=np.uint8)
+    lazy = RouteMap.load(_route(data).save(tmp_path / "m.tlmap"), lazy=True)
+    src = lazy.descriptors("lowres:x").data
+    reads: list[tuple[int, int]] = []
+    runs = src._runs
+
+    def counted(starts, stops):
+        reads.extend(zip(starts.tolist(), stops.tolist(), strict=True))
+        return runs(starts, stops)
+
+    monkeypatch.setattr(src, "_runs", counted)
+    assert np.array_equal(src[np.arange(12, 25)], data[12:25])
+    assert reads == [(10, 20), (20, 30)]
+    got = src[13:24]
+    assert np.array_equal(got, data[13:24]) and reads == [(10, 20), (20, 30)]
+    got[:] = 0  # a copy: the cached block is untouched
+    assert np.array_equal(src[[24, 12, 12, 19]], data[[24, 12, 12, 19]])
+    assert np.array_equal(src[15], data[15]) and len(reads) == 2
+    assert np.array_equal(src[[0, 200, 400]], data[[0, 200, 400]])  # scattered: direct
+    assert reads[2:] == [(0, 1), (200, 201), (400, 401)] and len(src._cache) == 2
+    for lo in (300, 310, 320, 330):
+        assert np.array_equal(src[lo : lo + 5], data[lo : lo + 5])
+    assert len(src._cache) == 3 and src._cached_bytes <= rows.CACHE_BYTES
+    before = len(reads)
+    assert np.array_equal(np.concatenate([b for _lo, b in rows.blocks(src, 100)]), data)
+    assert reads[before:] == [(lo, lo + 100) for lo in range(0, 500, 100)]
+    assert sorted(src._cache) == [31, 32, 33]  # a full pass does not touch the cache
+    calls: list[int] = []
+
+    def fn(b: np.ndarray) -> np.ndarray:
+        calls.append(len(b))
+        return b.astype(np.float32) * 2
+
+    mapped = rows.MappedRows(src, fn, 48, np.float32)  # 2 rows of 192 bytes per block
+    assert np.array_equal(mapped[np.arange(40, 44)], fn(data[40:44]))
+    assert np.array_equal(mapped[41:43], fn(data[41:43]))
+    assert calls == [2, 2, 4, 2]  # blocks 20 and 21 once each (and the two expected values)
+    assert len(src._cache) == 3 and sorted(src._cache) == [31, 32, 33]  # not cached twice
+
+
 @pytest.fixture(scope="module")
 def street_maps(tmp_path_factory):
     """Every builder's map of the tiny street, saved; and its night query frames."""

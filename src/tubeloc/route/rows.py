@@ -15,6 +15,13 @@ integer or boolean array) reads only the rows asked for and returns a plain nump
 * :class:`MappedRows`: rows of another source passed through a row-wise function on demand
   (tubing's float32 embedding, FMPR's pooled rows), never for the whole map at once.
 
+Every row source keeps the last blocks of rows it read (:data:`CACHE_BYTES`, least recently
+used dropped first) for reads that touch at most :data:`CACHE_SPAN` neighbouring blocks: a
+tracking matcher reads rows next to the ones it read the frame before, so its per-frame reads
+(and, for a :class:`MappedRows`, the function applied to them) come from memory, as on an array.
+Scattered reads (a shortlist) and full passes (:meth:`RowSource.blocks`) read directly. The
+cache is this process's: a fork starts with an empty one.
+
 The helpers keep one code path for both kinds: :func:`as_rows` (a contiguous array, or the source
 as it is), :func:`blocks` (row blocks), :func:`distances` (a descriptor's distance row computed
 block by block), :func:`column_mean` (the same float32 sum order as ``mean(axis=0)``), and
@@ -27,6 +34,7 @@ import os
 import sqlite3
 import tempfile
 import threading
+from collections import OrderedDict
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -39,6 +47,12 @@ from tubeloc.errors import DataError
 BLOCK_ROWS = 16384
 #: A :class:`RowSpool` keeps rows in memory up to this many bytes, then spills to a temp file.
 SPOOL_BYTES = 256 << 20
+#: Bytes of one cached block of rows (module docstring; at least one row).
+CACHE_BLOCK_BYTES = 1 << 20
+#: Bytes of cached blocks one row source keeps.
+CACHE_BYTES = 32 << 20
+#: A read goes through the cache when its first and last rows are at most this many blocks apart.
+CACHE_SPAN = 4
 
 
 class RowSource:
@@ -50,6 +64,12 @@ class RowSource:
         self.shape = (int(n), int(dim))
         self.dtype = np.dtype(dtype)
         self.row_bytes = self.dtype.itemsize * self.shape[1]
+        self.cache_bytes = CACHE_BYTES
+        self._block = max(1, CACHE_BLOCK_BYTES // max(1, self.row_bytes))
+        self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._cached_bytes = 0
+        self._cache_pid = os.getpid()
+        self._cache_lock = threading.Lock()
 
     @property
     def nbytes(self) -> int:
@@ -77,17 +97,84 @@ class RowSource:
         """``(hi - lo,) uint8``: bytes ``lo .. hi`` of the array in C order."""
         raise NotImplementedError
 
+    def _cache_owner(self) -> int:
+        """The process whose reads the cache holds (:class:`StoredRows`: its connection's)."""
+        return os.getpid()
+
+    # ---- the block cache (module docstring) --------------------------------------------------
+    def _cacheable(self, first: int, last: int) -> bool:
+        return self.cache_bytes > 0 and last // self._block - first // self._block < CACHE_SPAN
+
+    def _cached_block(self, b: int) -> np.ndarray:
+        owner = self._cache_owner()
+        with self._cache_lock:
+            if owner != self._cache_pid:  # a fork (or a reopened file): not our reads
+                self._cache.clear()
+                self._cached_bytes = 0
+                self._cache_pid = owner
+            got = self._cache.get(b)
+            if got is not None:
+                self._cache.move_to_end(b)
+                return got
+        lo = b * self._block
+        got = self._runs(np.array([lo]), np.array([min(self.shape[0], lo + self._block)]))
+        got.setflags(write=False)
+        owner = self._cache_owner()  # after the read (which may have reopened the file)
+        with self._cache_lock:
+            if owner != self._cache_pid:
+                self._cache.clear()
+                self._cached_bytes = 0
+                self._cache_pid = owner
+            if b not in self._cache:
+                self._cache[b] = got
+                self._cached_bytes += got.nbytes
+            while self._cached_bytes > self.cache_bytes and len(self._cache) > 1:
+                _b, old = self._cache.popitem(last=False)
+                self._cached_bytes -= old.nbytes
+        return got
+
+    def _gather(self, uniq: np.ndarray) -> np.ndarray:
+        """``(uniq.size, dim)``: the rows ``uniq`` (sorted, distinct, in range), through the
+        cache when they lie in a few neighbouring blocks, else read as runs of rows."""
+        first, last = int(uniq[0]), int(uniq[-1])
+        if not self._cacheable(first, last):
+            breaks = np.flatnonzero(np.diff(uniq) != 1) + 1
+            starts = uniq[np.r_[0, breaks]]
+            stops = uniq[np.r_[breaks - 1, uniq.size - 1]] + 1
+            return self._runs(starts, stops)
+        size = self._block
+        b0, b1 = first // size, last // size
+        if b0 == b1:  # the usual case of a tracking read: one block
+            return self._cached_block(b0)[uniq - b0 * size]
+        out = np.empty((uniq.size, self.shape[1]), self.dtype)
+        cuts = np.searchsorted(uniq, np.arange(b0, b1 + 2) * size).tolist()
+        for b, a, z in zip(range(b0, b1 + 1), cuts[:-1], cuts[1:], strict=True):
+            if z > a:
+                out[a:z] = self._cached_block(b)[uniq[a:z] - b * size]
+        return out
+
     # ---- indexing ----------------------------------------------------------------------------
     def rows(self, lo: int, hi: int) -> np.ndarray:
         """``(hi - lo, dim)``: rows ``lo .. hi - 1`` (clipped to the array)."""
         lo, hi = max(0, int(lo)), min(self.shape[0], int(hi))
         if hi <= lo:
             return np.empty((0, self.shape[1]), self.dtype)
+        if self._cacheable(lo, hi - 1):
+            return self._gather(np.arange(lo, hi))
         return self._runs(np.array([lo]), np.array([hi]))
 
     def take(self, idx: Any) -> np.ndarray:
         """``(*idx.shape, dim)``: the rows ``idx`` (any integer array; negative from the end)."""
         idx = np.asarray(idx)
+        if (  # sorted distinct rows in range (a window of a tracking matcher): no np.unique
+            idx.ndim == 1
+            and idx.dtype.kind in "iu"
+            and idx.size
+            and 0 <= idx[0]
+            and idx[-1] < self.shape[0]
+            and (idx.size == 1 or bool((idx[1:] > idx[:-1]).all()))
+        ):
+            return self._gather(idx.astype(np.int64, copy=False))
         if idx.dtype == bool:
             if idx.shape != (self.shape[0],):
                 raise IndexError(f"boolean index of shape {idx.shape} for {self.shape[0]} rows")
@@ -102,10 +189,7 @@ class RowSource:
         uniq, inverse = np.unique(flat, return_inverse=True)
         if uniq.size == 0:
             return np.empty((*idx.shape, self.shape[1]), self.dtype)
-        breaks = np.flatnonzero(np.diff(uniq) != 1) + 1
-        starts = uniq[np.r_[0, breaks]]
-        stops = uniq[np.r_[breaks - 1, uniq.size - 1]] + 1
-        got = self._runs(starts, stops)
+        got = self._gather(uniq)
         return got[inverse.reshape(-1)].reshape(*idx.shape, self.shape[1])
 
     def __getitem__(self, key: Any) -> np.ndarray:
@@ -134,7 +218,8 @@ class RowSource:
         """``(first row, block)`` pairs covering every row in order (:data:`BLOCK_ROWS`)."""
         rows = rows or BLOCK_ROWS
         for lo in range(0, self.shape[0], rows):
-            yield lo, self.rows(lo, lo + rows)
+            hi = min(self.shape[0], lo + rows)
+            yield lo, self._runs(np.array([lo]), np.array([hi]))  # a full pass: not cached
 
 
 class MapFile:
@@ -180,6 +265,10 @@ class StoredRows(RowSource):
         self._end = np.cumsum([int(r[1]) for r in got]).astype(np.int64)  # chunk end offsets
         if (self._end[-1] if self._end.size else 0) != self.nbytes:
             raise sqlite3.DatabaseError(f"array {name!r}: its chunks do not add up to its shape")
+
+    def _cache_owner(self) -> int:
+        pid = self.file.pid  # a forked reader reopens the file (and checks it) before caching
+        return pid if pid == os.getpid() else -1
 
     def read_bytes(self, lo: int, hi: int) -> np.ndarray:
         out = np.empty(hi - lo, np.uint8)
@@ -320,13 +409,12 @@ class MappedRows(RowSource):
         out = np.ascontiguousarray(self.fn(block), self.dtype)
         return out.reshape(block.shape[0], self.shape[1])
 
-    def rows(self, lo: int, hi: int) -> np.ndarray:
-        return self._apply(self.source[max(0, int(lo)) : min(self.shape[0], int(hi))])
-
-    def take(self, idx: Any) -> np.ndarray:
-        idx = np.asarray(idx)
-        got = self.source[idx.reshape(-1)] if idx.dtype != bool else self.source[idx]
-        return self._apply(got).reshape(*(idx.shape if idx.dtype != bool else (-1,)), self.shape[1])
+    def _runs(self, starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
+        src = self.source
+        if is_lazy(src):  # straight from the source (its own cache would hold the rows twice)
+            return self._apply(src._runs(starts, stops))
+        idx = np.concatenate([np.arange(a, b) for a, b in zip(starts, stops, strict=True)])
+        return self._apply(src[idx])
 
     def read_bytes(self, lo: int, hi: int) -> np.ndarray:
         a, b = lo // self.row_bytes, -(-hi // self.row_bytes)
