@@ -550,6 +550,7 @@ def main() -> int:
     if args.out.is_file():  # sizes run earlier (e.g. 10^6 on its own) are kept
         report = json.loads(args.out.read_text())
     rows = {r["n"]: r for r in report.get("rows", [])}
+    report.setdefault("argv", []).append(sys.argv[1:])  # every run into this report
     args.out.parent.mkdir(parents=True, exist_ok=True)
     if args.keep:
         args.keep.mkdir(parents=True, exist_ok=True)
@@ -576,7 +577,6 @@ def main() -> int:
     def write() -> None:
         report.update(machine=machine(), commit=git_hash(), kind=KIND)
         report["rows"] = [rows[n] for n in sorted(rows)]
-        report.setdefault("argv", []).append(sys.argv[1:])
         tmp_out = args.out.with_suffix(".json.tmp")
         tmp_out.write_text(json.dumps(report, indent=2))
         tmp_out.replace(args.out)
