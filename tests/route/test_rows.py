@@ -184,6 +184,33 @@ def test_nearby_reads_come_from_the_block_cache(tmp_path, monkeypatch) -> None:
     assert len(src._cache) == 3 and sorted(src._cache) == [31, 32, 33]  # not cached twice
 
 
+def test_frames_table_and_long_mapped_reads_go_in_batches(tmp_path, monkeypatch) -> None:
+    """The frames table is read a batch at a time and a long read of a mapped source applies
+    its function in blocks: the same table and rows as in one go."""
+    rng = np.random.default_rng(7)
+    data = rng.integers(0, 256, (23, 48), dtype=np.uint8)
+    route = _route(data)
+    route.frames.lat[5] = 48.5
+    path = route.save(tmp_path / "m.tlmap")
+    whole = RouteMap.load(path).frames
+    monkeypatch.setattr(rm, "_FRAME_BATCH", 4)
+    got = RouteMap.load(path).frames
+    for col in ("frame_index", "name", "timestamp", "lat", "lon", "motion"):
+        assert np.array_equal(np.asarray(getattr(got, col)), np.asarray(getattr(whole, col)),
+                              equal_nan=col in ("timestamp", "lat", "lon")), col  # fmt: skip
+    monkeypatch.setattr(rows, "BLOCK_ROWS", 5)
+    src = RouteMap.load(path, lazy=True).descriptors("lowres:x").data
+    sizes: list[int] = []
+
+    def fn(b: np.ndarray) -> np.ndarray:
+        sizes.append(len(b))
+        return b[:, ::2].astype(np.float32)
+
+    mapped = rows.MappedRows(src, fn, 24, np.float32)
+    assert np.array_equal(rows.materialize(mapped), fn(data))
+    assert max(sizes[:-1]) == 5
+
+
 @pytest.fixture(scope="module")
 def street_maps(tmp_path_factory):
     """Every builder's map of the tiny street, saved; and its night query frames."""

@@ -597,30 +597,45 @@ def _read_route(
     ).fetchone()
     if bad is not None:
         raise sqlite3.DatabaseError(f"frames row {bad[0]!r}: a field of the wrong type or range")
-    rows = conn.execute(
+    cursor = conn.execute(
         "SELECT frame_index, name, timestamp, lat, lon, motion FROM frames"
         + where
         + " ORDER BY row",
         args,
-    ).fetchall()
+    )
+    # column by column, _FRAME_BATCH rows at a time (10^6 rows fetched at once were ~300 MB of
+    # tuples); the few motion values are shared objects
+    index: list[np.ndarray] = []
+    names: list[str] = []
+    floats: list[np.ndarray] = []
+    motion: list[str] = []
+    same: dict[str, str] = {}
+    try:
+        while batch := cursor.fetchmany(_FRAME_BATCH):
+            index.append(np.array([r[0] for r in batch], np.int64))
+            names.extend(r[1] for r in batch)
+            floats.append(
+                np.array([[_nan(r[2]), _nan(r[3]), _nan(r[4])] for r in batch], np.float64)
+            )
+            motion.extend(same.setdefault(r[5], r[5]) for r in batch)
+    except (ValueError, TypeError, OverflowError) as exc:
+        raise sqlite3.DatabaseError(f"frames table: {exc}") from None
+    n_rows = len(names)
     n_declared = meta.get("n_frames")
     if exp is not None and n_declared is None:
         raise sqlite3.DatabaseError("meta 'n_frames' is missing")
-    if not rows:
+    if not n_rows:
         raise sqlite3.DatabaseError("the frames table is empty")
-    if n_declared is not None and n_declared != len(rows):
+    if n_declared is not None and n_declared != n_rows:
         raise sqlite3.DatabaseError(
-            f"the frames table has {len(rows)} rows, the map was saved with {n_declared} (cut?)"
+            f"the frames table has {n_rows} rows, the map was saved with {n_declared} (cut?)"
         )
     try:
+        cols = np.concatenate(floats)
         frames = FrameTable(
-            np.array([r[0] for r in rows], np.int64),
-            [r[1] for r in rows],
-            np.array([_nan(r[2]) for r in rows], np.float64),
-            np.array([_nan(r[3]) for r in rows], np.float64),
-            np.array([_nan(r[4]) for r in rows], np.float64),
-            [r[5] for r in rows],
-        )
+            np.concatenate(index), names, cols[:, 0].copy(), cols[:, 1].copy(),
+            cols[:, 2].copy(), motion,
+        )  # fmt: skip
     except (ValueError, TypeError) as exc:
         raise sqlite3.DatabaseError(f"frames table: {exc}") from None
     dsets: dict[str, DescriptorSet] = {}
@@ -667,6 +682,10 @@ def _read_route(
 
 def _num(x: float) -> float | None:
     return None if not np.isfinite(x) else float(x)
+
+
+#: Rows of the frames table fetched at a time when a map is read.
+_FRAME_BATCH = 65536
 
 
 def _nan(x: Any) -> float:

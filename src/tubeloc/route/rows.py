@@ -404,12 +404,25 @@ class MappedRows(RowSource):
         super().__init__(len(source), dim, dtype)
         self.source = source
         self.fn = fn
+        # a cached block costs its rows of the source to fill: sized by the larger row
+        src_bytes = int(np.dtype(source.dtype).itemsize * source.shape[1])
+        self._block = max(1, CACHE_BLOCK_BYTES // max(1, self.row_bytes, src_bytes))
 
     def _apply(self, block: np.ndarray) -> np.ndarray:
         out = np.ascontiguousarray(self.fn(block), self.dtype)
         return out.reshape(block.shape[0], self.shape[1])
 
     def _runs(self, starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
+        total = int(np.sum(stops - starts))
+        if total > BLOCK_ROWS:  # a long read (the whole map, materialized): BLOCK_ROWS at a time
+            out = np.empty((total, self.shape[1]), self.dtype)
+            at = 0
+            for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
+                for lo in range(a, b, BLOCK_ROWS):
+                    hi = min(b, lo + BLOCK_ROWS)
+                    out[at : at + hi - lo] = self._runs(np.array([lo]), np.array([hi]))
+                    at += hi - lo
+            return out
         src = self.source
         if is_lazy(src):  # straight from the source (its own cache would hold the rows twice)
             return self._apply(src._runs(starts, stops))
@@ -482,7 +495,7 @@ def column_mean(data: Any, convert: Callable[[np.ndarray], np.ndarray]) -> np.nd
     if not is_lazy(data):
         return convert(data).mean(axis=0)
     acc: np.ndarray | None = None
-    for _lo, block in data.blocks():
+    for _lo, block in data.blocks(max(1, BLOCK_ROWS // 8)):  # the float copy and its sum: small
         x = convert(block)
         acc = x.sum(axis=0) if acc is None else np.concatenate([acc[None], x]).sum(axis=0)
     assert acc is not None
