@@ -35,7 +35,14 @@ Measured:
   10^6);
 * ``tubeloc localize`` peak RSS (the child's ``ru_maxrss``) for nn and tubing on the walk map
   and fmpr on the FMPR map, over the ``tiny`` night_stops frames, against the map's
-  descriptor bytes.
+  descriptor bytes;
+* ``--flat SIZES``: the indexed per-frame times (nn, tubing's first query and tracking, FMPR's
+  tracking and forced re-localization) of every size in one process, each query sent to every
+  size in turn, so that a shared machine's changing load falls on all sizes alike (the
+  tracking targets are ratios).
+
+``--keep DIR`` keeps the maps between runs (a later run reuses them: e.g. 10^6 built once, then
+``--sizes "" --flat 10000,100000,1000000``); ``--steps`` picks the measurements per size.
 
 Run (the walk and FMPR maps of 10^6 need ~7 GB of disk under ``--tmp``, removed at the end)::
 
