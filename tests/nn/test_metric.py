@@ -104,3 +104,78 @@ def test_conditions_preset_records_every_place_under_seven_conditions() -> None:
     assert any(t.condition.haze_distance < 50 for t in config.traversals)  # fog
     assert any(t.occluders.ahead for t in config.traversals)  # a busy street
     assert len({t.lateral_offset for t in config.traversals}) == 7
+
+
+def test_hard_neighbours_lie_within_the_span_on_the_anchors_source() -> None:
+    from tubeloc.nn.train import hard_neighbours
+
+    # source 0: positions 0..29 seen twice; source 1: positions 0..29 once; source 2: one image
+    source = np.array([0] * 60 + [1] * 30 + [2])
+    position = np.concatenate([np.arange(30), np.arange(30), np.arange(30), [0]])
+    anchors = np.array([0, 15, 29, 30 + 60 - 1, 65, 90])
+    rng = np.random.default_rng(0)
+    got = np.stack([hard_neighbours(source, position, anchors, (3, 10), rng) for _ in range(50)])
+    for k, a in enumerate(anchors[:-1]):
+        assert (source[got[:, k]] == source[a]).all()
+        gap = np.abs(position[got[:, k]] - position[a])
+        assert gap.min() >= 3 and gap.max() <= 10
+    assert len(np.unique(position[got[:, 1]])) > 8  # both sides of 15 are drawn
+    assert len(np.unique(got[:, 0])) > 8  # both recordings of a place are drawn
+    # the lone image of source 2 has no neighbour: a random image instead, still a valid index
+    assert ((got[:, -1] >= 0) & (got[:, -1] < len(source))).all()
+    again = hard_neighbours(source, position, anchors, (3, 10), np.random.default_rng(0))
+    assert np.array_equal(again, got[0])
+
+
+def test_hard_negative_config_values() -> None:
+    with pytest.raises(ConfigError, match="objective 'metric'"):
+        TrainConfig(hard_negatives=2)
+    with pytest.raises(ConfigError, match="batch/2"):
+        TrainConfig(objective="metric", batch=8, hard_negatives=5)
+    with pytest.raises(ConfigError, match="exceed exclude_radius"):
+        TrainConfig(objective="metric", hard_negatives=4, hard_range=(3, 10))
+    with pytest.raises(ConfigError, match="1 <= min <= max"):
+        TrainConfig(objective="metric", hard_negatives=4, exclude_radius=0, hard_range=(5, 2))
+    with pytest.raises(ConfigError, match="val_every"):
+        TrainConfig(val_every=-1)
+    ok = TrainConfig(objective="metric", batch=8, hard_negatives=3, exclude_radius=2)
+    assert ok.fresh == 5
+
+
+@pytest.mark.slow
+def test_hard_negative_training_validates_every_few_steps_and_resumes_bit_exactly(
+    tiny_data, tmp_path: Path
+) -> None:
+    settings = {**TINY, "batch": 6, "epochs": 4, "max_steps": 8}
+    config = TrainConfig(
+        **settings,
+        objective="metric",
+        input_norm="lcn",
+        hard_negatives=2,
+        exclude_radius=0,
+        hard_range=(1, 3),
+        val_every=4,
+    )
+    first = train(tiny_data, tmp_path / "a", config)
+    # 24 training images, 4 fresh per step: 6 steps an epoch; validated at 4, 6 (epoch), 8
+    assert [v["step"] for v in first.history["val"]] == [4, 6, 8]
+    assert all(np.isfinite(v["recall_at_1"]) for v in first.history["val"])
+
+    def interrupt(step: int, loss: float) -> None:
+        if step == 5:
+            raise Stop
+
+    with pytest.raises(Stop):
+        train(tiny_data, tmp_path / "b", config, callback=interrupt)
+    second = train(tiny_data, tmp_path / "b", config, resume=True)
+    recalls = [(v["step"], v["recall_at_1"]) for v in first.history["val"]]
+    assert [(v["step"], v["recall_at_1"]) for v in second.history["val"]] == recalls
+    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=True)["model"]
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    # the hard negatives change what is learned (same seed, without them)
+    plain = TrainConfig(**settings, objective="metric", input_norm="lcn", exclude_radius=0)
+    c = train(tiny_data, tmp_path / "c", plain)
+    cw = torch.load(tmp_path / "c" / "checkpoint.pt", weights_only=True)["model"]
+    assert c.steps == 8 and not torch.equal(a["encoder.conv1.weight"], cw["encoder.conv1.weight"])

@@ -6,7 +6,8 @@
     tubeloc train descriptor --data SPEC [...] --out DIR [--epochs E --batch B --lr LR
                              --optimizer adam|sgd --augment full|warp --input-norm none|lcn
                              --objective hog|metric --hog-weight W --temperature T
-                             --exclude-radius R
+                             --exclude-radius R --hard-negatives H --hard-range MIN MAX
+                             --val-every S
                              --resume --threads T
                              --max-steps S --max-minutes M --device auto|cpu|cuda]
     tubeloc train export WEIGHTS.pt --out MODEL.onnx [--int8 --calibration DATA]
@@ -79,6 +80,21 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         "--exclude-radius",
         type=int,
         help="metric: batch places this close to the anchor are not negatives (default 10)",
+    )
+    d.add_argument(
+        "--hard-negatives",
+        type=int,
+        help="metric: batch slots given to route neighbours of other batch images (default 0)",
+    )
+    d.add_argument(
+        "--hard-range",
+        type=int,
+        nargs=2,
+        metavar=("MIN", "MAX"),
+        help="metric: positions between a hard negative and its anchor (default 3 10)",
+    )
+    d.add_argument(
+        "--val-every", type=int, help="also validate every this many steps (default: epoch ends)"
     )
     d.add_argument("--threads", type=int, help="torch CPU threads (default 1)")
     d.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default auto")
@@ -179,6 +195,9 @@ def run_descriptor(args: argparse.Namespace) -> int:
         "hog_weight": args.hog_weight,
         "temperature": args.temperature,
         "exclude_radius": args.exclude_radius,
+        "hard_negatives": args.hard_negatives,
+        "hard_range": tuple(args.hard_range) if args.hard_range else None,
+        "val_every": args.val_every,
     }
     overrides: dict[str, Any] = {k: v for k, v in fields.items() if v is not None}
     if args.optimizer == "sgd" and args.lr is None:

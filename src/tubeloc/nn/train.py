@@ -49,6 +49,7 @@ __all__ = [
     "TrainConfig",
     "TrainResult",
     "encode",
+    "hard_neighbours",
     "info_nce",
     "negative_mask",
     "train",
@@ -104,6 +105,12 @@ class TrainConfig:
     temperature: float = 0.07
     # metric negatives exclude batch images this close (positions, same source) to the anchor.
     exclude_radius: int = 10
+    # metric: batch slots given to hard negatives, route neighbours of other batch images (0 = off).
+    hard_negatives: int = 0
+    # (min, max) positions along the same source between a hard negative and its anchor.
+    hard_range: tuple[int, int] = (3, 10)
+    # also validate (and keep the best) every this many steps (0 = at epoch ends only).
+    val_every: int = 0
     # random seed of weights, order, pairs.
     seed: int = 0
 
@@ -130,7 +137,34 @@ class TrainConfig:
             raise ConfigError(f"exclude_radius must be >= 0, got {self.exclude_radius}")
         if self.objective == "metric" and self.batch < 2:
             raise ConfigError("the metric objective needs batch >= 2 (in-batch negatives)")
+        self._check_hard_negatives()
+        if self.val_every < 0:
+            raise ConfigError(f"val_every must be >= 0, got {self.val_every}")
         self.pairs  # noqa: B018  # builds (and so validates) the pair settings
+
+    def _check_hard_negatives(self) -> None:
+        if self.hard_negatives == 0:
+            return
+        if self.objective != "metric":
+            raise ConfigError("hard_negatives needs objective 'metric'")
+        if not 0 < self.hard_negatives <= self.batch // 2:
+            raise ConfigError(
+                f"hard_negatives must be in [0, batch/2 = {self.batch // 2}], "
+                f"got {self.hard_negatives}"
+            )
+        lo, hi = self.hard_range
+        if not 1 <= lo <= hi:
+            raise ConfigError(f"hard_range must be 1 <= min <= max, got {self.hard_range}")
+        if lo <= self.exclude_radius:
+            raise ConfigError(
+                f"hard_range min ({lo}) must exceed exclude_radius ({self.exclude_radius}), "
+                "or the hard negatives are masked out"
+            )
+
+    @property
+    def fresh(self) -> int:
+        """Images of a batch drawn from the epoch's order (the rest are hard negatives)."""
+        return self.batch - self.hard_negatives
 
     @property
     def pairs(self) -> PairConfig:
@@ -216,6 +250,9 @@ _ADDED_LATER: dict[str, Any] = {
     "hog_weight": 0.0,
     "temperature": 0.07,
     "exclude_radius": 10,
+    "hard_negatives": 0,
+    "hard_range": (3, 10),
+    "val_every": 0,
 }
 
 
@@ -227,6 +264,46 @@ def negative_mask(source: np.ndarray, position: np.ndarray, radius: int) -> np.n
     same = source[:, None] == source[None, :]
     near = np.abs(position[:, None] - position[None, :]) <= radius
     return ~(same & near)
+
+
+def hard_neighbours(
+    source: np.ndarray,
+    position: np.ndarray,
+    anchors: np.ndarray,
+    span: tuple[int, int],
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """One hard negative per anchor: an image of the same source whose place lies ``span[0]``
+    to ``span[1]`` positions away (either direction; drawn uniformly among the positions that
+    exist, then among their recordings); an anchor with no such neighbour gets a random image.
+
+    Args:
+        source, position: ``(n,)`` of every training image.
+        anchors: indices into them.
+        span: ``(min, max)`` distance along the source.
+        rng: randomness (draws a fixed amount per anchor, so a resumed run repeats it).
+
+    Returns:
+        ``(len(anchors),) int64`` image indices.
+    """
+    key = source.astype(np.int64) * (int(position.max()) + 2 * span[1] + 1) + position
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    offsets = np.arange(span[0], span[1] + 1)
+    offsets = np.concatenate([-offsets[::-1], offsets])
+    out = np.empty(len(anchors), np.int64)
+    for k, a in enumerate(anchors):
+        want = key[a] + offsets
+        lo = np.searchsorted(sorted_key, want, side="left")
+        hi = np.searchsorted(sorted_key, want, side="right")
+        found = np.flatnonzero(hi > lo)  # the key spacing keeps every hit in a's source
+        u, v = rng.random(), rng.random()
+        if len(found) == 0:
+            out[k] = int(u * len(source))
+            continue
+        j = found[int(u * len(found))]
+        out[k] = order[lo[j] + int(v * (hi[j] - lo[j]))]
+    return out
 
 
 def info_nce(anchor: Any, positive: Any, negatives: Any, temperature: float) -> Any:
@@ -430,7 +507,7 @@ def _prepare_data(data: list[str] | TrainingData, config: TrainConfig) -> _Data:
         )
     sampler = PairSampler(list(train_set.images), train_set.groups(), config.pairs)
     vset = _validation_set(val_set, config) if len(val_set) else None
-    steps_per_epoch = len(train_set) // config.batch
+    steps_per_epoch = len(train_set) // config.fresh
     total_steps = steps_per_epoch * config.epochs
     if config.max_steps:
         total_steps = min(total_steps, config.max_steps)
@@ -598,17 +675,18 @@ def _loop(
             run.history["loss"].append({"step": step, "loss": float(np.mean(window))})
             window = []
         epoch_end = step % data.steps_per_epoch == 0
-        if epoch_end:
+        validate = epoch_end or bool(config.val_every and step % config.val_every == 0)
+        if validate:
             wall = wall_before + time.perf_counter() - t_start
             _end_epoch(out, config, device, data, run, value, wall)
-        if epoch_end or step % config.checkpoint_every == 0 or step == data.total_steps:
+        if validate or step % config.checkpoint_every == 0 or step == data.total_steps:
             checkpoint()
         if progress is not None:
             progress(step, data.total_steps, value)
         if callback is not None:
             callback(step, value)
         if config.max_minutes and (time.perf_counter() - t_start) > 60 * config.max_minutes:
-            if step % config.checkpoint_every and not epoch_end:
+            if step % config.checkpoint_every and not validate:
                 checkpoint()
             break
     run.history["wall_s"] = wall_before + time.perf_counter() - t_start
@@ -624,8 +702,17 @@ def _batch_loss(config: TrainConfig, device: str, data: _Data, run: _Run) -> Any
     model = run.model
     epoch, in_epoch = divmod(run.step, data.steps_per_epoch)
     order = np.random.default_rng([config.seed, epoch]).permutation(len(data.train))
-    index = order[in_epoch * config.batch : (in_epoch + 1) * config.batch]
+    index = order[in_epoch * config.fresh : (in_epoch + 1) * config.fresh]
     rng = np.random.default_rng([config.seed, epoch, in_epoch])
+    if config.hard_negatives:
+        hard = hard_neighbours(
+            data.train.source,
+            data.train.position,
+            index[: config.hard_negatives],
+            config.hard_range,
+            rng,
+        )
+        index = np.concatenate([index, hard])
     inputs, partners = data.sampler.batch(index, rng)
     x = torch.from_numpy(inputs).to(device).float().div_(255.0)[:, None]
     x = x.contiguous(memory_format=torch.channels_last)
