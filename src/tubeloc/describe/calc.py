@@ -24,6 +24,7 @@ encoder in memory first (needs torch); the torch backend needs a ``.pt`` file.
 
 from __future__ import annotations
 
+import logging
 import threading
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +36,8 @@ from tubeloc.describe import DESCRIPTORS
 from tubeloc.describe.base import DescriptorBase, describe_in_chunks
 from tubeloc.describe.lowres import check_luma, resize_to
 from tubeloc.errors import ConfigError, DataError
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "CalcConfig",
@@ -65,6 +68,9 @@ class CalcConfig:
     equalize: bool = False
     # "fp32" (the accuracy tables' precision) or the shipped "int8" export (ONNX Runtime; §7.1).
     precision: Literal["fp32", "int8"] = "fp32"
+    # onnxruntime: run the rewritten one-core graph (tubeloc.nn.streaming; same function, checked
+    # against the original on load; measured faster, results §17); False = the file as it is.
+    fast_graph: bool = True
 
     def __post_init__(self) -> None:
         if self.backend not in ("onnxruntime", "torch"):
@@ -166,28 +172,65 @@ class CalcDescriptor(DescriptorBase):
                     "(use --set calc.backend=onnxruntime)"
                 )
             return self._torch_runner(resolve_weights(name, ".pt"))
+        model: str | bytes
         if is_onnx:
             path = resolve_weights(name, ".onnx")
-            self.source = str(path)
-            session = ort_session(str(path), cfg.threads)
+            model = str(path)
         elif name in SHIPPED:
             path = resolve_weights(name, "_int8.onnx" if cfg.precision == "int8" else ".onnx")
-            self.source = str(path)
-            session = ort_session(str(path), cfg.threads)
+            model = str(path)
         else:  # a user's .pt: export it in memory
             from tubeloc.nn.export import onnx_bytes
             from tubeloc.nn.weights import load_encoder
 
             path = resolve_weights(name, ".pt")
             encoder, _ = load_encoder(path)
-            self.source = str(path)
-            session = ort_session(onnx_bytes(encoder), cfg.threads)
+            model = onnx_bytes(encoder)
+        self.source = str(path)
+        session = ort_session(model, cfg.threads)
         input_name = check_onnx_input(session, (1, INPUT_SIZE[1], INPUT_SIZE[0]), self.source)
+        lcn_outside = False
+        if cfg.fast_graph:
+            session, lcn_outside = self._streaming_session(model, session, input_name)
 
         def run(x: np.ndarray) -> np.ndarray:
+            if lcn_outside:
+                from tubeloc.nn.streaming import lcn_images
+
+                lcn_images(x)  # x is preprocess()'s own buffer
             return np.asarray(session.run(None, {input_name: x})[0])
 
         return run
+
+    def _streaming_session(self, model: str | bytes, plain: Any, input_name: str) -> Any:
+        """``(session, lcn_outside)`` of the rewritten graph (:mod:`tubeloc.nn.streaming`) when
+        it gives the same descriptors as ``plain`` on seeded inputs (cosine ≥ 0.9999 for each;
+        int8 rounding may flip a quantization step), else ``(plain, False)``."""
+        from tubeloc.nn.streaming import lcn_images, streaming_model
+
+        made = streaming_model(model)
+        if made is None:
+            return plain, False
+        data, outside = made
+        try:
+            fast = ort_session(data, self.config.threads)
+        except DataError:
+            log.warning(
+                "%s: the streaming graph does not load; using the file as it is", self.source
+            )
+            return plain, False
+        x = np.random.default_rng(0).random((2, 1, INPUT_SIZE[1], INPUT_SIZE[0]), np.float32)
+        want = np.asarray(plain.run(None, {input_name: x})[0]).reshape(len(x), -1)
+        xf = lcn_images(x.copy()) if outside else x
+        got = np.asarray(fast.run(None, {input_name: xf})[0]).reshape(len(x), -1)
+
+        def unit(a: np.ndarray) -> np.ndarray:
+            return a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
+
+        if got.shape != want.shape or (unit(got) * unit(want)).sum(axis=1).min() < 0.9999:
+            log.warning("%s: the streaming graph disagrees; using the file as it is", self.source)
+            return plain, False
+        return fast, outside
 
     def _torch_runner(self, path: Path) -> Any:
         import torch
