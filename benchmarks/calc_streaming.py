@@ -40,18 +40,24 @@ def camera_frames(n: int) -> list[np.ndarray]:
     return [rng.integers(0, 256, (540, 960), dtype=np.uint8) for _ in range(n)]
 
 
-def alternate(fns: list[Any], repeats: int, warmup: int = 5) -> list[float]:
-    """Median ms of each function, called in turn (round robin) ``repeats`` times."""
+def alternate(fns: list[Any], repeats: int, warmup: int = 5) -> list[tuple[float, float]]:
+    """``(wall, cpu)`` median ms of each function, called in turn (round robin) ``repeats``
+    times. ``cpu`` is this thread's CPU time (``time.thread_time``): with one ONNX Runtime
+    thread the whole call runs on the calling thread, so on a shared machine it counts the
+    cycles the frame costs and not the time spent waiting for the core (wall)."""
     for fn in fns:
         for _ in range(warmup):
             fn()
-    times: list[list[float]] = [[] for _ in fns]
+    wall: list[list[float]] = [[] for _ in fns]
+    cpu: list[list[float]] = [[] for _ in fns]
     for _ in range(repeats):
         for k, fn in enumerate(fns):
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             fn()
-            times[k].append((time.perf_counter() - t0) * 1e3)
-    return [statistics.median(t) for t in times]
+            wall[k].append((time.perf_counter() - t0) * 1e3)
+            cpu[k].append((time.thread_time() - c0) * 1e3)
+    return [(statistics.median(w), statistics.median(c)) for w, c in zip(wall, cpu, strict=True)]
 
 
 def node_profile(model: str | bytes, x: np.ndarray, runs: int) -> dict[str, float]:
@@ -99,7 +105,9 @@ def grouped(profile: dict[str, float]) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--weights", default="metric,random", help="shipped calc weights, comma list")
+    ap.add_argument(
+        "--weights", default="metric,random", help="shipped calc weights or .onnx files, comma list"
+    )
     ap.add_argument("--repeats", type=int, default=200)
     ap.add_argument("--out", default=None, help="also write the markdown here")
     args = ap.parse_args(argv)
@@ -115,23 +123,45 @@ def main(argv: list[str] | None = None) -> int:
     small = [cv2.resize(f, (160, 120), interpolation=cv2.INTER_AREA) for f in big]
     rows = []
     for name in args.weights.split(","):
-        for precision in ("fp32", "int8"):
+        # a path to an .onnx export runs as it is (an int8 one is its own file)
+        for precision in ("fp32",) if name.endswith(".onnx") else ("fp32", "int8"):
             made = [
                 DESCRIPTORS.create("calc", weights=name, precision=precision, fast_graph=fast)
                 for fast in (False, True)
             ]
             for size, frames in (("160x120", small), (f"{big[0].shape[1]}x{big[0].shape[0]}", big)):
                 it = iter(range(10**9))
-                fns = [lambda d=d: d.describe(frames[next(it) % len(frames)]) for d in made]
-                base, fast = alternate(fns, args.repeats)
-                rows.append([f"{name} {precision}", size, base, fast, fast / base])
+                fns = [
+                    lambda d=d, fr=frames, it=it: d.describe(fr[next(it) % len(fr)]) for d in made
+                ]
+                (base, base_cpu), (fast, fast_cpu) = alternate(fns, args.repeats)
+                rows.append(
+                    [
+                        f"{name} {precision}",
+                        size,
+                        base,
+                        fast,
+                        base_cpu,
+                        fast_cpu,
+                        fast_cpu / base_cpu,
+                    ]
+                )
     text = header(
         "calc streaming extraction, one core: the file's graph vs. the streaming graph "
-        "(ms per frame, medians, alternated calls)",
+        "(ms per frame, medians, alternated calls; wall clock and this thread's CPU time)",
         command_line("calc_streaming.py", argv),
     )
     text += "\n" + table(
-        ["weights", "frame", "baseline (fast_graph off)", "streaming graph", "ratio"], rows
+        [
+            "weights",
+            "frame",
+            "baseline, wall",
+            "streaming, wall",
+            "baseline, CPU",
+            "streaming, CPU",
+            "ratio (CPU)",
+        ],
+        rows,
     )
 
     # where the time goes (first weights, float)

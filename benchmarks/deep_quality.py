@@ -12,6 +12,10 @@ Runs ``tubeloc.eval.run.evaluate`` (the harness of ``tubeloc eval``) for these m
 * ``untrained``: ``nn`` and ``tubing`` over the untrained network of the learned descriptor
   (``--untrained-set``, default ``calc.weights=random``: the shipped ``calc_random``, the seed-0
   LCN network — issue 13's "beats its own untrained network"); skipped when not ``calc``;
+* ``fmpr`` (its defaults: known start, the belief tracker) over the learned descriptor
+  (``fmpr.descriptor``), over the untrained network, and over its own ``lowres`` (issue 13's
+  "or FMPR's tracker, once it accepts other descriptors"; variants ``fmpr``,
+  ``fmpr_untrained``, ``fmpr_lowres``);
 * ``SeqSLAM`` (its defaults) and ``SeqSLAM (peer settings)`` (``seqslam_peer``, the C++ peer's
   settings), ``ABLE-M`` with ``l = 1`` and the longest ``l`` that fits
   (``min(300, n_query // 2)``: the source's longest, or half the query sequence);
@@ -77,6 +81,10 @@ def _variants(
                 "ablem": {"length": long_l},
             },
         ),
+        # FMPR's tracker (its default: known start, belief tracker) over the learned descriptor
+        # and over its own lowres (the FMPR baseline); issue 13's "or FMPR's tracker"
+        ("fmpr", ["fmpr"], {"fmpr": {"descriptor": desc}}),
+        ("fmpr_lowres", ["fmpr"], {}),
         ("ratio_literal", ["tubing"], {"tubing": {"descriptor": desc, "ratio": "literal"}}),
         ("fade_literal", ["tubing"], {"tubing": {"descriptor": desc, "fade": "literal"}}),
         ("center_none", ["tubing"], {"tubing": {"descriptor": desc, "center": "none"}}),
@@ -84,6 +92,7 @@ def _variants(
     ]
     if desc == "lowres":  # ours / ours* already run on lowres: only the long ABLE-M is new
         out[1] = ("lowres", ["ablem"], {"ablem": {"length": long_l}})
+        out = [v for v in out if v[0] != "fmpr"]  # = fmpr_lowres
     # other calc models (nn and tubing over each): the warp-only one, the untrained network
     for variant, sets in (("warp", warp_set), ("untrained", untrained_set or [])):
         if desc != "calc" or not sets:
@@ -95,6 +104,10 @@ def _variants(
             ov["nn"] = {"descriptor": "calc"}
             ov["tubing"] = {"descriptor": "calc"}
             out.insert(1, (variant, ["nn", "tubing"], ov))
+            if variant == "untrained":  # FMPR's tracker over the untrained network too
+                fm = {k: dict(v) for k, v in ov.items() if k not in ("nn", "tubing")}
+                fm["fmpr"] = {"descriptor": "calc"}
+                out.insert(2, ("fmpr_untrained", ["fmpr"], fm))
     return out
 
 
@@ -109,6 +122,9 @@ def _label(variant: str, method: str, desc: str) -> str | None:
         ("main", "ablem"): "ABLE-M l=1",
         ("warp", "nn"): "CALC-style (nn + calc warp-only)",
         ("warp", "tubing"): "tubing + CALC-style (calc warp-only)",
+        ("fmpr", "fmpr"): f"FMPR tracker + {desc}",
+        ("fmpr_untrained", "fmpr"): "FMPR tracker + calc untrained",
+        ("fmpr_lowres", "fmpr"): "FMPR (defaults: lowres)",
         ("lowres", "nn"): "raw low-res (nn + lowres)",
         ("lowres", "tubing"): "tubing + lowres",
         ("lowres", "ablem"): "ABLE-M l=min(300, n/2)",
@@ -252,6 +268,8 @@ def main(argv: list[str] | None = None) -> int:
             merged = {k: dict(v) for k, v in extra.items()}
             for k, v in ov.items():
                 merged[k] = {**merged.get(k, {}), **v}
+            if "fmpr" in methods:  # FMPR's known start: the first reference frame of the range
+                merged.setdefault("fmpr", {}).setdefault("start_index", first)
             run = evaluate(
                 r,
                 q,

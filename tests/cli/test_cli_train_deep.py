@@ -111,6 +111,16 @@ def test_descriptor_then_resume_then_export(folder: Path, tmp_path: Path, capsys
     assert report["int8"] and report["calibration_frames"] == 10 and int8_path.is_file()
     assert report["min_cosine_vs_fp32"] > 0.95
     assert main([*export, "--int8", "--calibration", str(folder)]) == 1  # exists: not replaced
+    pruned = tmp_path / "enc_pruned.onnx"
+    export = ["train", "export", str(run / "encoder.pt"), "--out", str(pruned)]
+    assert main([*export, "--prune-conv2", "32"]) == 2  # no calibration frames
+    assert "--calibration" in capsys.readouterr().err
+    assert main([*export, "--prune-conv2", "0", "--calibration", str(folder)]) == 2
+    capsys.readouterr()
+    assert main([*export, "--prune-conv2", "32", "--calibration", str(folder)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert len(report["conv2_channels"]) == 32 and pruned.is_file()
+    assert "int8" not in report and 0.0 < report["min_cosine_vs_fp32"] <= 1.0 + 1e-6
 
 
 def test_missing_data_is_a_one_line_error(tmp_path: Path, capsys) -> None:

@@ -10,7 +10,8 @@
                              --val-every S
                              --resume --threads T
                              --max-steps S --max-minutes M --device auto|cpu|cuda]
-    tubeloc train export WEIGHTS.pt --out MODEL.onnx [--int8 --calibration DATA]
+    tubeloc train export WEIGHTS.pt --out MODEL.onnx [--int8] [--prune-conv2 K]
+                         [--calibration DATA]
 
 ``SPEC`` = an image folder, a dataset manifest (``.toml``), either with ``@START:STOP``, or
 ``synth:PRESET[@SEED]`` (see :mod:`tubeloc.nn.data`). torch is imported only when they run.
@@ -132,6 +133,13 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         help="training-side frames for the int8 activation ranges (as --data; repeatable)",
     )
     e.add_argument("--calibration-frames", type=int, default=64, help="frames used (default 64)")
+    e.add_argument(
+        "--prune-conv2",
+        type=int,
+        metavar="K",
+        help="keep only the K conv2 channels (of 128) that matter most to conv3 on the "
+        "calibration frames: faster, approximate (needs --calibration; tubeloc.nn.prune)",
+    )
     e.set_defaults(func=run_export)
 
 
@@ -249,15 +257,16 @@ def run_descriptor(args: argparse.Namespace) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from tubeloc.fsutil import check_writable
+    from tubeloc.fsutil import check_writable, write_bytes
     from tubeloc.nn.export import export_onnx, parity
     from tubeloc.nn.weights import load_encoder, resolve_weights
 
-    if args.int8 != bool(args.calibration):
-        raise ConfigError("--int8 and --calibration DATA go together")
+    prune = args.prune_conv2 is not None
+    if bool(args.calibration) != (args.int8 or prune):
+        raise ConfigError("--calibration DATA goes with --int8 or --prune-conv2 K (both need it)")
     path = resolve_weights(args.weights, ".pt")
     encoder, _ = load_encoder(path)
-    if not args.int8:
+    if not args.int8 and not prune:
         out = export_onnx(encoder, args.out, overwrite=args.overwrite)
         diff = parity(encoder, out)
         print(json.dumps({"onnx": str(out), "from": str(path), "max_abs_diff": diff}))
@@ -265,10 +274,26 @@ def run_export(args: argparse.Namespace) -> int:
     from tubeloc.nn.export import agreement, calibration_inputs, onnx_bytes, quantize_int8
 
     check_writable(args.out, args.overwrite)
+    if prune:
+        from tubeloc.nn.prune import CONV2_CHANNELS, keep_top
+
+        if not 1 <= args.prune_conv2 <= CONV2_CHANNELS:
+            raise ConfigError(f"--prune-conv2 must be in [1, {CONV2_CHANNELS}]")
     inputs = calibration_inputs(args.calibration, args.calibration_frames)
     fp32 = onnx_bytes(encoder)
-    out = quantize_int8(fp32, inputs, args.out, overwrite=args.overwrite)
+    model = fp32
+    info: dict[str, Any] = {"from": str(path), "calibration_frames": len(inputs)}
+    if prune:
+        from tubeloc.nn.prune import conv2_importance, prune_conv2
+
+        keep = keep_top(conv2_importance(encoder, inputs), args.prune_conv2)
+        model = prune_conv2(fp32, keep)
+        info["conv2_channels"] = keep.tolist()
+    if args.int8:
+        out = quantize_int8(model, inputs, args.out, overwrite=args.overwrite)
+        info["int8"] = True
+    else:
+        out = write_bytes(args.out, model, overwrite=args.overwrite)
     cos = agreement(fp32, out, inputs)
-    info = {"onnx": str(out), "from": str(path), "int8": True, "calibration_frames": len(inputs)}
-    print(json.dumps({**info, "min_cosine_vs_fp32": cos}))
+    print(json.dumps({"onnx": str(out), **info, "min_cosine_vs_fp32": cos}))
     return 0
