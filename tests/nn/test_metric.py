@@ -179,3 +179,23 @@ def test_hard_negative_training_validates_every_few_steps_and_resumes_bit_exactl
     c = train(tiny_data, tmp_path / "c", plain)
     cw = torch.load(tmp_path / "c" / "checkpoint.pt", weights_only=True)["model"]
     assert c.steps == 8 and not torch.equal(a["encoder.conv1.weight"], cw["encoder.conv1.weight"])
+
+
+@pytest.mark.slow
+def test_init_weights_start_the_encoder_from_a_file(tiny_data, tmp_path: Path) -> None:
+    # calc_random is the seed-0 LCN network: a seed-1 run started from it validates at step 0
+    # exactly as the fresh seed-0 run does
+    settings = {**TINY, "max_steps": 1, "objective": "metric", "input_norm": "lcn"}
+    fresh = train(tiny_data, tmp_path / "a", TrainConfig(**settings))
+    tuned = train(
+        tiny_data,
+        tmp_path / "b",
+        TrainConfig(**settings, seed=1, init_weights="random"),
+    )
+    assert tuned.history["val_init"] == fresh.history["val_init"]
+    with pytest.raises(ConfigError, match="init_weights"):
+        train(
+            tiny_data,
+            tmp_path / "d",
+            TrainConfig(**{**settings, "input_norm": "none"}, init_weights="random"),
+        )

@@ -97,6 +97,10 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     d.add_argument(
         "--val-every", type=int, help="also validate every this many steps (default: epoch ends)"
     )
+    d.add_argument(
+        "--init-weights",
+        help="start the encoder from these weights (shipped name or .pt): fine-tuning",
+    )
     d.add_argument("--threads", type=int, help="torch CPU threads (default 1)")
     d.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default auto")
     d.add_argument("--max-steps", type=int, help="stop after this many steps in total")
@@ -206,6 +210,7 @@ def run_descriptor(args: argparse.Namespace) -> int:
         "hard_negatives": args.hard_negatives,
         "hard_range": tuple(args.hard_range) if args.hard_range else None,
         "val_every": args.val_every,
+        "init_weights": args.init_weights,
     }
     overrides: dict[str, Any] = {k: v for k, v in fields.items() if v is not None}
     if args.optimizer == "sgd" and args.lr is None:

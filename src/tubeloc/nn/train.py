@@ -11,7 +11,8 @@ source (:func:`negative_mask`: neighbours on the route are not "other places"); 
 adds the HOG reconstruction as an auxiliary term. Each epoch ends with the validation recall@1
 of the encoder on held-out places (:func:`validation_recall`).
 
-Reproducibility: the weights start from ``torch.manual_seed(seed)``; the image order of epoch
+Reproducibility: the weights start from ``torch.manual_seed(seed)`` (or, when ``init_weights``
+names a file, its encoder: fine-tuning); the image order of epoch
 ``e`` comes from ``default_rng([seed, e])`` and the pairs of step ``s`` of it from
 ``default_rng([seed, e, s])``, so a resumed run draws exactly what the uninterrupted run would
 have drawn, and on the CPU the resumed weights equal the uninterrupted ones bit for bit.
@@ -111,6 +112,10 @@ class TrainConfig:
     hard_range: tuple[int, int] = (3, 10)
     # also validate (and keep the best) every this many steps (0 = at epoch ends only).
     val_every: int = 0
+    # start the encoder from these weights (shipped name or .pt; "" = fresh, seeded): fine-tuning,
+    # e.g. of calc_metric with hard negatives (issue 13). Same input_norm required; the decoder,
+    # the optimizer and the data order start fresh. Not in the source.
+    init_weights: str = ""
     # random seed of weights, order, pairs.
     seed: int = 0
 
@@ -253,6 +258,7 @@ _ADDED_LATER: dict[str, Any] = {
     "hard_negatives": 0,
     "hard_range": (3, 10),
     "val_every": 0,
+    "init_weights": "",
 }
 
 
@@ -525,6 +531,8 @@ def _make_model(config: TrainConfig, device: str, data: _Data) -> _Run:
     # channels-last activations and the fused Adam kernel: same arithmetic, ~1.4x faster steps on
     # a CPU (measured with benchmarks/calc_train_step.py)
     model = CalcAutoencoder(input_norm=config.input_norm).to(device)
+    if config.init_weights:
+        _load_init(model, config)
     model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     if config.optimizer == "adam":
         optimizer: torch.optim.Optimizer = torch.optim.Adam(
@@ -546,6 +554,19 @@ def _make_model(config: TrainConfig, device: str, data: _Data) -> _Run:
         mean_hog = hog_targets(partners, config.hog_backend).mean(axis=0)
         model.decoder.init_output(torch.from_numpy(mean_hog).to(device))
     return _Run(model, optimizer, dataclasses.asdict(config))
+
+
+def _load_init(model: Any, config: TrainConfig) -> None:
+    """Copy the encoder weights of ``config.init_weights`` into ``model.encoder`` (fine-tuning)."""
+    from tubeloc.nn.weights import load_encoder, resolve_weights
+
+    encoder, _ = load_encoder(resolve_weights(config.init_weights, ".pt"))
+    if (encoder.lcn is not None) != (config.input_norm == "lcn"):
+        raise ConfigError(
+            f"init_weights {config.init_weights!r}: its input differs from input_norm "
+            f"{config.input_norm!r} (the encoder must be the same network)"
+        )
+    model.encoder.load_state_dict(encoder.state_dict())
 
 
 def _restore(ckpt_path: Path, out: Path, config: TrainConfig, run: _Run, n_train: int) -> None:
