@@ -160,3 +160,16 @@ def test_lcn_run_carries_its_input_norm_to_the_weights_and_the_descriptor(
     np.testing.assert_allclose(got, want, atol=1e-4)
     assert main([*args[:-3], "--resume", "-q"]) == 2  # resuming without --input-norm lcn
     assert "input_norm" in capsys.readouterr().err
+
+
+def test_init_weights_flag_reaches_the_config_and_checks_the_input(
+    folder: Path, tmp_path: Path, capsys
+) -> None:
+    args = ["train", "descriptor", "--data", str(folder), "--batch", "2", "--max-steps", "1"]
+    args += ["--val-fraction", "0.2", "--objective", "metric", "--init-weights", "random", "-q"]
+    assert main([*args, "--out", str(tmp_path / "plain")]) == 2  # calc_random has the LCN input
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "init_weights" in err[0]
+    assert main([*args, "--input-norm", "lcn", "--out", str(tmp_path / "run")]) == 0
+    info = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert info["config"]["init_weights"] == "random"
