@@ -68,8 +68,7 @@ class CalcConfig:
     equalize: bool = False
     # "fp32" (the accuracy tables' precision) or the shipped "int8" export (ONNX Runtime; §7.1).
     precision: Literal["fp32", "int8"] = "fp32"
-    # onnxruntime: run the rewritten one-core graph (tubeloc.nn.streaming; same function, checked
-    # against the original on load; measured faster, results §17); False = the file as it is.
+    # run the one-core rewritten graph (tubeloc.nn.streaming, checked on load; results §17)
     fast_graph: bool = True
 
     def __post_init__(self) -> None:

@@ -112,9 +112,7 @@ class TrainConfig:
     hard_range: tuple[int, int] = (3, 10)
     # also validate (and keep the best) every this many steps (0 = at epoch ends only).
     val_every: int = 0
-    # start the encoder from these weights (shipped name or .pt; "" = fresh, seeded): fine-tuning,
-    # e.g. of calc_metric with hard negatives (issue 13). Same input_norm required; the decoder,
-    # the optimizer and the data order start fresh. Not in the source.
+    # encoder weights to fine-tune from (shipped name or .pt, same input_norm; "" = fresh); ours
     init_weights: str = ""
     # random seed of weights, order, pairs.
     seed: int = 0
@@ -557,7 +555,9 @@ def _make_model(config: TrainConfig, device: str, data: _Data) -> _Run:
 
 
 def _load_init(model: Any, config: TrainConfig) -> None:
-    """Copy the encoder weights of ``config.init_weights`` into ``model.encoder`` (fine-tuning)."""
+    """Copy the encoder weights of ``config.init_weights`` into ``model.encoder`` (fine-tuning,
+    e.g. of ``calc_metric`` with hard negatives, issue 13; not in the source). The input norm
+    must match; the decoder, the optimizer and the data order start fresh."""
     from tubeloc.nn.weights import load_encoder, resolve_weights
 
     encoder, _ = load_encoder(resolve_weights(config.init_weights, ".pt"))
