@@ -166,3 +166,20 @@ def test_fmpr_sequence_search_through_the_index(tmp_path) -> None:
     c = match_all(short, route, frames)
     agree = np.mean([abs(x.ref_index - y.ref_index) <= 2 for x, y in zip(a, c, strict=True)])
     assert agree > 0.9, agree
+
+
+def test_auto_uses_the_index_earlier_on_rows_read_on_demand(tmp_path) -> None:
+    """A map read on demand pays a file read per linear pass: auto switches at the lower
+    on-demand threshold there, and never later than on a loaded map."""
+    cfg = IndexConfig()
+    assert cfg.resolved(9_999, True) == "off" and cfg.resolved(10_000, True) == "ivfpq"
+    assert cfg.resolved(10_000) == "off"
+    assert IndexConfig(threshold=500).resolved(600, True) == "ivfpq"  # min of the two
+    assert IndexConfig(kind="off").resolved(10**6, True) == "off"
+    nn = create_matcher("nn", {"nn": {"index_threshold_on_demand": 200}})
+    data = _walk(300, 3072, np.random.default_rng(3))
+    path = _route(data, nn.descriptor.key).save(tmp_path / "m.tlmap")
+    nn.reset(RouteMap.load(path))  # loaded: 300 < 100 000, the linear search
+    assert nn._index is None
+    nn.reset(RouteMap.load(path, lazy=True))
+    assert nn._index is not None and nn._index.kind == "ivfpq"

@@ -60,11 +60,16 @@ class NNConfig:
     index: IndexKind = "auto"
     # References from which index=auto uses the approximate index; ours (benchmarks/map_scale.py).
     index_threshold: int = 100_000
+    # The same for a map whose rows are read on demand (a linear pass reads the file); §15.
+    index_threshold_on_demand: int = 10_000
     # Rows the index shortlists per query shift for the exact re-ranking; ours.
     index_shortlist: int = 64
 
     def __post_init__(self) -> None:
-        require_at_least(self, ratio_window=0, top_k=1, index_threshold=0, index_shortlist=1)
+        require_at_least(
+            self, ratio_window=0, top_k=1, index_threshold=0, index_threshold_on_demand=0,
+            index_shortlist=1,
+        )  # fmt: skip
 
 
 @MATCHERS.register("nn", config=NNConfig)
@@ -81,7 +86,10 @@ class NNMatcher(MatcherBase):
             self._route_map,
             references.key,
             self.descriptor.metric,
-            IndexConfig(cfg.index, cfg.index_threshold, shortlist=cfg.index_shortlist),
+            IndexConfig(
+                cfg.index, cfg.index_threshold, cfg.index_threshold_on_demand,
+                shortlist=cfg.index_shortlist,
+            ),
         )
 
     def _match(self, query: np.ndarray, query_index: int, frame: Any = None) -> Match:

@@ -149,13 +149,15 @@ class TubingConfig:
     index: IndexKind = "auto"
     # References from which index=auto uses the approximate index; ours (issue 14).
     index_threshold: int = 100_000
+    # The same for a map whose rows are read on demand (a linear pass reads the file); §15.
+    index_threshold_on_demand: int = 10_000
     # Rows the index shortlists for the first query (ratio test and the top-K tube); ours.
     index_shortlist: int = 1000
 
     def __post_init__(self) -> None:
         require_at_least(
             self, alpha=0, beta=0, window=0, max_tube=1, top_k=1, domain_prior=0, domain_window=0,
-            index_threshold=0, index_shortlist=1,
+            index_threshold=0, index_threshold_on_demand=0, index_shortlist=1,
         )  # fmt: skip
         if self.center not in ("mean", "none", "domain"):
             raise ValueError(f"center must be 'mean', 'none' or 'domain', got {self.center!r}")
@@ -325,7 +327,10 @@ class TubingMatcher(MatcherBase):
         cfg = self.config
         self._index = index_for(
             self._route_map, references.key, "cosine",
-            IndexConfig(cfg.index, cfg.index_threshold, shortlist=cfg.index_shortlist),
+            IndexConfig(
+                cfg.index, cfg.index_threshold, cfg.index_threshold_on_demand,
+                shortlist=cfg.index_shortlist,
+            ),
             data=self._P, tag=f"tubing-{cfg.center}",
             basis=(references.data, _embedding_salt(metric, self._mean)),
         )  # fmt: skip

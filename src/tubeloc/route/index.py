@@ -37,7 +37,7 @@ import numpy as np
 
 from tubeloc.config import require_at_least
 from tubeloc.errors import ConfigError
-from tubeloc.route.rows import iter_bytes
+from tubeloc.route.rows import is_lazy, iter_bytes
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +67,8 @@ class IndexConfig:
     kind: IndexKind = "auto"
     # References from which "auto" uses the approximate index (below: today's linear search).
     threshold: int = 100_000
+    # The same when the rows are read on demand (a linear pass reads the map file); results §15.
+    threshold_on_demand: int = 10_000
     # PCA dimensions of the indexed proxy (0: the descriptor's own dimension).
     reduce: int = 64
     # Rows the index returns per query shift; they are re-ranked by the exact distance.
@@ -86,14 +88,19 @@ class IndexConfig:
 
     def __post_init__(self) -> None:
         require_at_least(
-            self, threshold=0, reduce=0, shortlist=1, hnsw_m=2, ef_construction=1, ef_search=1,
-            ivf_lists=0, nprobe=1, pq_bytes=1,
+            self, threshold=0, threshold_on_demand=0, reduce=0, shortlist=1, hnsw_m=2,
+            ef_construction=1, ef_search=1, ivf_lists=0, nprobe=1, pq_bytes=1,
         )  # fmt: skip
 
-    def resolved(self, n: int) -> str:
-        """The index kind used for ``n`` references (``"off"``: linear search)."""
+    def resolved(self, n: int, on_demand: bool = False) -> str:
+        """The index kind used for ``n`` references (``"off"``: linear search); ``on_demand``:
+        the rows are read from the map file on demand (a map too large to load, see
+        :class:`~tubeloc.route.rows.StoredRows`), where one linear pass reads them all — 0.9 s
+        per query at 10^5 rows against 32 ms loaded (results §15) — so ``"auto"`` switches at
+        ``threshold_on_demand`` instead."""
         if self.kind == "auto":
-            return "ivfpq" if n >= self.threshold else "off"
+            limit = min(self.threshold, self.threshold_on_demand) if on_demand else self.threshold
+            return "ivfpq" if n >= limit else "off"
         return self.kind
 
 
@@ -152,7 +159,7 @@ class CandidateIndex:
         """Index ``data (n, dim)``; ``config.resolved(n)`` must not be ``"off"``."""
         import faiss
 
-        kind = config.resolved(data.shape[0])
+        kind = config.resolved(data.shape[0], is_lazy(data))
         if kind == "off":
             raise ValueError("CandidateIndex.build: the config resolves to the linear search")
         n, d = data.shape[0], proxy(data[:1], metric).shape[1]
@@ -275,7 +282,7 @@ def index_for(
     (tubing: its stored descriptors and its centring mean)."""
     dset = route.descriptors(key)
     rows = dset.data if data is None else data
-    kind = config.resolved(len(rows))
+    kind = config.resolved(len(rows), is_lazy(rows))
     if kind == "off":
         return None
     if not available():

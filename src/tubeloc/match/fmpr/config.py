@@ -202,6 +202,8 @@ class FmprConfig:
     index: Literal["off", "auto", "flat", "hnsw", "ivfpq"] = "auto"
     # References from which index=auto shortlists the sequence search's end rows; ours (issue 14).
     index_threshold: int = 100_000
+    # The same for rows read on demand: unchanged (its windows cost more below 10^5, §15.3).
+    index_threshold_on_demand: int = 100_000
     # Rows the index shortlists per history frame (each opens a window of the search); ours.
     index_shortlist: int = 16
     # keep per-frame records in FmprMatcher.trace (tubeloc map show, plots)

@@ -249,7 +249,10 @@ class FmprMatcher(MatcherBase):
         # large maps (issue 14): the sequence search's candidate rows from a faiss index
         self._index = index_for(
             route_map, refs.key, self.descriptor.metric,
-            IndexConfig(cfg.index, cfg.index_threshold, shortlist=cfg.index_shortlist),
+            IndexConfig(
+                cfg.index, cfg.index_threshold, cfg.index_threshold_on_demand,
+                shortlist=cfg.index_shortlist,
+            ),
         )  # fmt: skip
         frames = refs.frame_index
         n_ref = len(refs)
