@@ -310,3 +310,40 @@ def test_index_trains_in_blocks_on_large_training_sets(tmp_path, monkeypatch) ->
     assert bytes(faiss.serialize_index(a.index)) == bytes(faiss.serialize_index(b.index))
     hits = a.search(data[::100])
     assert np.mean([r in h for r, h in zip(range(0, 2000, 100), hits, strict=True)]) >= 0.9
+
+
+def test_a_map_read_on_demand_fingerprints_from_its_stored_crc(tmp_path, small_chunks) -> None:
+    """The rows' CRC-32 is written with them; a lazy map's fingerprint reads no row, equals the
+    loaded map's, and a map without it (written before) still fingerprints by reading."""
+    import contextlib
+    import shutil
+
+    from tubeloc.errors import DataError
+
+    rng = np.random.default_rng(5)
+    data = rng.integers(0, 256, (97, 48), np.uint8)
+    path = _route(data).save(tmp_path / "m.tlmap")
+    before, bad = tmp_path / "before.tlmap", tmp_path / "bad.tlmap"
+    shutil.copy(path, before)
+    shutil.copy(path, bad)
+    eager = RouteMap.load(path, lazy=False).descriptors("lowres:x").data
+    lazy = RouteMap.load(path, lazy=True).descriptors("lowres:x").data
+    assert rows.is_lazy(lazy) and lazy.crc32 is not None
+    calls: list[int] = []
+    real = lazy.read_bytes
+    lazy.read_bytes = lambda lo, hi: calls.append(hi - lo) or real(lo, hi)
+    assert np.array_equal(fingerprint(lazy), fingerprint(eager)) and not calls
+    assert np.array_equal(fingerprint(lazy, b"salt"), fingerprint(eager, b"salt"))
+    with contextlib.closing(sqlite3.connect(before)) as conn:  # a map from before the CRC
+        conn.execute("DELETE FROM arrays WHERE name LIKE '%/crc32'")
+        conn.commit()
+    old = RouteMap.load(before, lazy=True).descriptors("lowres:x").data
+    assert old.crc32 is None and np.array_equal(fingerprint(old), fingerprint(eager))
+    with contextlib.closing(sqlite3.connect(bad)) as conn:  # a CRC that is not one int64
+        conn.execute(
+            "UPDATE arrays SET dtype = '<i4', shape = '[2]', data = ? WHERE name LIKE '%/crc32'",
+            (np.zeros(2, np.int32).tobytes(),),
+        )
+        conn.commit()
+    with pytest.raises(DataError, match="crc32"):
+        RouteMap.load(bad, lazy=True)

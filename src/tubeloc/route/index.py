@@ -108,10 +108,16 @@ def fingerprint(data: np.ndarray, salt: bytes = b"") -> np.ndarray:
     """``(3,) int64``: rows, columns and CRC-32 of the descriptor bytes (which set an index
     was built from), continued over ``salt`` when given (what else the indexed rows depend
     on, e.g. tubing's centring mean: its index is fingerprinted by the stored descriptors and
-    that, not by the float32 embedding, which a large map never holds whole)."""
+    that, not by the float32 embedding, which a large map never holds whole). Rows read on
+    demand from a map file use the CRC-32 the file stores beside them (written in the same
+    transaction; maps written before it are read once)."""
+    known = getattr(data, "crc32", None) if is_lazy(data) else None
     crc = 0
-    for part in iter_bytes(data, 64 << 20):  # no copy of an array; a row source in pieces
-        crc = zlib.crc32(part.data, crc)
+    if known is not None:  # stored with the rows (a map read on demand): no pass over them
+        crc = int(known)
+    else:
+        for part in iter_bytes(data, 64 << 20):  # no copy of an array; a row source in pieces
+            crc = zlib.crc32(part.data, crc)
     if salt:
         crc = zlib.crc32(salt, crc)
     return np.array([data.shape[0], data.shape[1], crc], np.int64)

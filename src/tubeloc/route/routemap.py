@@ -15,7 +15,8 @@ Schema (version :data:`SCHEMA_VERSION`):
 * ``descriptor_sets(key PRIMARY KEY, name, config, metric, dtype, n, dim, array)``: one per
   descriptor kind/config; ``array`` names the row-aligned data in ``arrays``; the set's own
   ``frame_index`` array says which original frame each row describes (FMPR stores normal-motion
-  frames only).
+  frames only), and ``<array>/crc32`` the CRC-32 of the rows' bytes (maps written since
+  2026-12-22; a map read on demand checks its stored candidate index against it).
 * ``arrays(name, chunk, dtype, shape, data)``: named numpy arrays, stored in chunks of at most
   :data:`CHUNK_BYTES` (SQLite blobs are capped at 1 GB); used for descriptors and, by later
   builders, key-frame patches and shifted HOG vectors.
@@ -41,6 +42,7 @@ import json
 import logging
 import os
 import sqlite3
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +60,8 @@ log = logging.getLogger(__name__)
 SCHEMA_VERSION = 2
 READABLE_VERSIONS = (1, 2)  # 1 is migrated on open
 CHUNK_BYTES = 64 << 20
+#: The array beside a descriptor set's rows holding their CRC-32 (int64, one value).
+CRC_SUFFIX = "/crc32"
 # Bounds on what reading one field of a map file may allocate (a map may come from elsewhere).
 MAX_ARRAY_BYTES = 64 << 30  # one stored array (a 10^6-frame map's descriptors are ~1-4 GB)
 MAX_TEXT_BYTES = 64 << 20  # one JSON text field
@@ -549,8 +553,11 @@ def _write_route(conn: sqlite3.Connection, route: RouteMap, exp: int, prefix: st
     )
     for dset in route.descriptor_sets.values():
         arr_name = f"descriptors/{dset.key}"
-        _write_array(conn, prefix + arr_name, dset.data)
+        crc = _write_array(conn, prefix + arr_name, dset.data)
         _write_array(conn, prefix + arr_name + "/frame_index", dset.frame_index)
+        # the rows' CRC-32, written with them: a map read on demand fingerprints its stored
+        # candidate index against it instead of reading every row (12-31 s at 10^6, §15)
+        _write_array(conn, prefix + arr_name + CRC_SUFFIX, np.array([crc], np.int64))
         conn.execute(
             "INSERT INTO descriptor_sets VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (
@@ -662,6 +669,14 @@ def _read_route(
         except ValueError as exc:
             raise sqlite3.DatabaseError(str(exc)) from None
         data = dsets[key].data
+        stored_crc = arrays.pop(arr_name + CRC_SUFFIX, None)  # absent in maps before it
+        if stored_crc is not None:
+            if stored_crc.shape != (1,) or stored_crc.dtype != np.int64:
+                raise sqlite3.DatabaseError(
+                    f"descriptor set {key!r}: array {arr_name + CRC_SUFFIX!r} is not one int64"
+                )
+            if is_lazy(data):
+                data.crc32 = int(stored_crc[0])
         if str(dtype) != data.dtype.str or (n, dim) != data.shape:
             raise sqlite3.DatabaseError(
                 f"descriptor_sets.dtype/n/dim of {key!r} ({dtype!r}, {n}, {dim}) do not match "
@@ -715,18 +730,21 @@ def _create_schema(conn: sqlite3.Connection) -> None:
     )
 
 
-def _write_array(conn: sqlite3.Connection, name: str, arr: Any) -> None:
+def _write_array(conn: sqlite3.Connection, name: str, arr: Any) -> int:
+    """Store ``arr`` under ``name`` in chunks; returns the CRC-32 of the bytes written."""
+    crc = 0
     if is_lazy(arr):  # rows read on demand: copied chunk by chunk, never whole
         shape = json.dumps(list(arr.shape))
         for c, part in enumerate(iter_bytes(arr, CHUNK_BYTES)):
+            data = part.tobytes()
+            crc = zlib.crc32(data, crc)
             conn.execute(
-                "INSERT INTO arrays VALUES (?, ?, ?, ?, ?)",
-                (name, c, arr.dtype.str, shape, part.tobytes()),
+                "INSERT INTO arrays VALUES (?, ?, ?, ?, ?)", (name, c, arr.dtype.str, shape, data)
             )
         if arr.nbytes == 0:
             conn.execute("INSERT INTO arrays VALUES (?, 0, ?, ?, ?)",
                          (name, arr.dtype.str, shape, b""))  # fmt: skip
-        return
+        return crc
     a = np.ascontiguousarray(arr)
     if a.dtype.byteorder == ">":
         a = a.astype(a.dtype.newbyteorder("<"))
@@ -737,10 +755,10 @@ def _write_array(conn: sqlite3.Connection, name: str, arr: Any) -> None:
     dtype = a.dtype.str
     n_chunks = max(1, -(-flat.size // CHUNK_BYTES))
     for c in range(n_chunks):
-        part = flat[c * CHUNK_BYTES : (c + 1) * CHUNK_BYTES]
-        conn.execute(
-            "INSERT INTO arrays VALUES (?, ?, ?, ?, ?)", (name, c, dtype, shape, part.tobytes())
-        )
+        data = flat[c * CHUNK_BYTES : (c + 1) * CHUNK_BYTES].tobytes()
+        crc = zlib.crc32(data, crc)
+        conn.execute("INSERT INTO arrays VALUES (?, ?, ?, ?, ?)", (name, c, dtype, shape, data))
+    return crc
 
 
 def _plain_dtype(name: str, text: Any) -> np.dtype:

@@ -70,6 +70,9 @@ class RowSource:
         self._cached_bytes = 0
         self._cache_pid = os.getpid()
         self._cache_lock = threading.Lock()
+        # CRC-32 of all the rows' bytes when known without reading them (a map file stores it
+        # beside a descriptor set's rows); None: unknown
+        self.crc32: int | None = None
 
     @property
     def nbytes(self) -> int:
