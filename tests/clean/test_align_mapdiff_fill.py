@@ -120,3 +120,42 @@ def test_reference_fill_gray_and_config_errors(pair):
 
     with pytest.raises(ConfigError, match="fallback model"):
         ReferenceFill(ReferenceFillConfig(fallback="nope"))
+
+
+def _two_surfaces() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Stripes of a dark blue and a light yellow surface; in the query the blue ones are in
+    shade (gain 0.4), the yellow ones lit as in the reference; a hole across the stripes."""
+    rng = np.random.default_rng(7)
+    h, w = 120, 160
+    blue = (rng.random((h, w, 1)) * 30 + [110, 40, 30]).astype(np.float32)
+    yellow = (rng.random((h, w, 1)) * 30 + [60, 190, 200]).astype(np.float32)
+    stripe = ((np.arange(w) // 12) % 2 == 0)[None, :, None]
+    reference = np.where(stripe, blue, yellow)
+    query = np.where(stripe, reference * 0.4, reference)
+    hole = np.zeros((h, w), bool)
+    hole[40:80, 50:110] = True
+    shown = query.copy()
+    shown[hole] = (0, 0, 255)
+    return reference.astype(np.uint8), shown.astype(np.uint8), hole, query.astype(np.uint8)
+
+
+def test_colour_guided_gain_follows_surfaces_and_select_picks_it():
+    reference, query, hole, truth = _two_surfaces()
+    align_off = ReferenceFillConfig().align.__class__(flow=False)
+    scores = {}
+    for mode in ("smooth", "colour", "select"):
+        cfg = ReferenceFillConfig(align=align_off, harmonize=mode, refine="none")
+        out = ReferenceFill(cfg)(query, hole, reference).image
+        assert np.array_equal(out[~hole], query[~hole])
+        scores[mode] = psnr(out / 255.0, truth / 255.0, hole)
+    assert scores["colour"] > scores["smooth"] + 3.0, scores
+    assert scores["select"] >= scores["colour"] - 0.5, scores
+
+
+def test_harmonize_config_errors():
+    with pytest.raises(ValueError, match="harmonize"):
+        ReferenceFillConfig(harmonize="bilateral")  # type: ignore[arg-type]
+    with pytest.raises(ValueError):
+        ReferenceFillConfig(colour_clusters=0)
+    with pytest.raises(ValueError):
+        ReferenceFillConfig(colour_sigma=0)

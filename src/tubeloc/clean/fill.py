@@ -7,10 +7,23 @@ frame's hole in four steps:
 1. **align** the reference to the query (:func:`tubeloc.clean.align.align`) leaving the hole
    (and the reference's own known objects) out, so the flow inside the hole is the flow of the
    background around it;
-2. **harmonize** colour and illumination: per channel, a smooth log-gain field
-   ``log(G∗query) − log(G∗reference)`` measured on the valid pixels around the hole and
-   carried into it by normalized convolution (:func:`~tubeloc.clean.align.fill_field`), so a
-   day reference fills a dusk query with dusk colours and the seam does not show;
+2. **harmonize** colour and illumination with a per-channel log-gain field
+   ``log(query + 2) − log(reference + 2)`` measured on the valid pixels and carried into the
+   hole, in one of two ways:
+
+   * *smooth*: the gain of Gaussian-weighted means in a ring around the hole, carried in by
+     normalized convolution (:func:`~tubeloc.clean.align.fill_field`) — right where the light
+     changes slowly (a day reference for an overcast query);
+   * *colour*: guided by the reference's own colours — the valid pixels are split into
+     ``colour_clusters`` clusters of reference colour, each cluster's gain is carried into the
+     hole on its own, and a hole pixel takes the clusters' gains weighted by how close its
+     reference colour is to each (a joint-bilateral interpolation; Petschnigg et al. 2004,
+     Kopf et al. 2007) — right where surfaces change light differently (a lit shop window and
+     the dark wall beside it at dusk, a facade that turned from shade to sun);
+
+   ``select`` (the default) chooses per hole (connected component): both fields are estimated
+   once more without a band of ``validate_px`` around the holes, and each hole takes the one
+   that predicts the query's own pixels in its band better;
 3. **paste** the aligned, harmonized reference into the hole where it covers it (inside the
    reference image and not on one of its own objects);
 4. **fall back and refine**: what the reference does not cover is completed by the inpainting
@@ -26,7 +39,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -44,8 +57,12 @@ class ReferenceFillConfig:
     synthetic preset, ``benchmarks/clean_quality.py``)."""
 
     align: AlignConfig = field(default_factory=AlignConfig)  # reference-to-query alignment
-    gain_sigma: float = 6.0  # px at working width: scale of the illumination gain field
-    ring_px: int = 12  # px around the hole (working width) where the gain is measured
+    harmonize: Literal["smooth", "colour", "select"] = "select"  # gain field (module docstring)
+    gain_sigma: float = 6.0  # px at working width: scale of the smooth gain field
+    ring_px: int = 12  # px around the hole (working width) where the smooth gain is measured
+    colour_clusters: int = 8  # clusters of reference colour for the colour-guided gain
+    colour_sigma: float = 8.0  # grey levels: how sharply a pixel belongs to its colour cluster
+    validate_px: int = 6  # px (working width): band around each hole that selects its gain field
     fallback: str = "telea"  # model for what the reference does not cover
     refine: str = "telea"  # model re-filling the seam band ("none" = no refinement)
     seam_px: int = 2  # seam band width inside the hole edge (full resolution)
@@ -56,6 +73,10 @@ class ReferenceFillConfig:
             raise ValueError("gain_sigma must be > 0 and ring_px >= 1")
         if self.seam_px < 0 or self.grow_px < 0:
             raise ValueError("seam_px and grow_px must be >= 0")
+        if self.harmonize not in ("smooth", "colour", "select"):
+            raise ValueError(f"harmonize must be smooth, colour or select, got {self.harmonize!r}")
+        if self.colour_clusters < 1 or self.colour_sigma <= 0 or self.validate_px < 1:
+            raise ValueError("colour_clusters and validate_px must be >= 1, colour_sigma > 0")
 
 
 @dataclass
@@ -162,43 +183,140 @@ class ReferenceFill:
     def _harmonize(
         self, query: np.ndarray, warped: np.ndarray, hole: np.ndarray, covered: np.ndarray
     ) -> np.ndarray:
-        """The warped reference with the query's light: a smooth per-channel log-gain field
-        measured in a ring around the hole and carried into it."""
+        """The warped reference with the query's light (module docstring, step 2)."""
         cfg = self.config
         H, W = query.shape[:2]
         width = min(cfg.align.width, W)
-        scale = width / W
-        size = (width, max(8, round(H * scale)))
-        q = cv2.resize(query, size, interpolation=cv2.INTER_AREA).astype(np.float32)
-        r = cv2.resize(warped, size, interpolation=cv2.INTER_AREA).astype(np.float32)
+        size = (width, max(8, round(H * width / W)))
+        q = _channels(cv2.resize(query, size, interpolation=cv2.INTER_AREA))
+        r = _channels(cv2.resize(warped, size, interpolation=cv2.INTER_AREA))
         small_hole = cv2.resize(hole.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
         small_cov = cv2.resize(covered.astype(np.uint8), size, interpolation=cv2.INTER_NEAREST) > 0
         small_hole = cv2.dilate(small_hole.astype(np.uint8), _disk(1)) > 0
-        ring = cv2.dilate(small_hole.astype(np.uint8), _disk(cfg.ring_px)) > 0
-        known = ring & ~small_hole & small_cov
-        if q.ndim == 2:
-            q, r = q[..., None], r[..., None]
-        weight = known.astype(np.float32)
-        if weight.sum() < 10:
+        known = ~small_hole & small_cov
+        if known.sum() < 10:
             return warped
-        wq = cv2.GaussianBlur(q * weight[..., None], (0, 0), cfg.gain_sigma)
-        wr = cv2.GaussianBlur(r * weight[..., None], (0, 0), cfg.gain_sigma)
-        wsum = cv2.GaussianBlur(weight, (0, 0), cfg.gain_sigma)
-        if wq.ndim == 2:
-            wq, wr = wq[..., None], wr[..., None]
-        ok = wsum > 0.05
-        log_gain = np.zeros(q.shape, np.float32)
-        log_gain[ok] = np.log((wq[ok] + 2.0) / (wr[ok] + 2.0))
-        log_gain = fill_field(log_gain, ok)
+        methods = ("smooth", "colour") if cfg.harmonize == "select" else (cfg.harmonize,)
+        fields = [self._gain_field(m, q, r, small_hole, known) for m in methods]
+        log_gain = fields[0]
+        if len(methods) > 1:
+            log_gain = self._select(methods, fields, q, r, small_hole, known)
         log_gain = np.clip(log_gain, -2.5, 2.5)
         gain = cv2.resize(np.exp(log_gain), (W, H), interpolation=cv2.INTER_LINEAR)
         if gain.ndim == 2:
             gain = gain[..., None]
-        base = warped.astype(np.float32)
-        if base.ndim == 2:
-            base = base[..., None]
-        out = np.clip(base * gain + 0.5, 0, 255).astype(np.uint8)
+        base = _channels(warped)
+        out = np.clip((base + _EPS) * gain - _EPS + 0.5, 0, 255).astype(np.uint8)
         return out[..., 0] if warped.ndim == 2 else out
+
+    def _gain_field(
+        self, method: str, q: np.ndarray, r: np.ndarray, hole: np.ndarray, known: np.ndarray
+    ) -> np.ndarray:
+        """``(h, w, c) float32`` log-gain field at working resolution, measured on ``known``."""
+        cfg = self.config
+        if method == "smooth":
+            ring = cv2.dilate(hole.astype(np.uint8), _disk(cfg.ring_px)) > 0
+            return _smooth_gain(q, r, ring & known, cfg.gain_sigma)
+        return _colour_gain(q, r, known, cfg.colour_clusters, cfg.colour_sigma)
+
+    def _select(
+        self,
+        methods: tuple[str, ...],
+        fields: list[np.ndarray],
+        q: np.ndarray,
+        r: np.ndarray,
+        hole: np.ndarray,
+        known: np.ndarray,
+    ) -> np.ndarray:
+        """Per hole, the field whose estimate without a band around the hole predicts the
+        query's pixels in that band best."""
+        grown = cv2.dilate(hole.astype(np.uint8), _disk(self.config.validate_px))
+        n, found = cv2.connectedComponents(grown, connectivity=8)
+        labels = np.asarray(found, np.int32)
+        band = (grown > 0) & ~hole & known
+        held = known & ~(grown > 0)
+        if band.sum() < 10 or held.sum() < 10:
+            return fields[0]
+        errors = np.zeros((len(methods), n))
+        lab = labels[band]
+        for k, m in enumerate(methods):
+            test = self._gain_field(m, q, r, grown > 0, held)
+            pred = (r[band] + _EPS) * np.exp(np.clip(test[band], -2.5, 2.5)) - _EPS
+            err = ((pred - q[band]) ** 2).sum(axis=1)
+            errors[k] = np.bincount(lab, err, minlength=n)
+        choice = errors.argmin(axis=0)  # per component; components without a band: method 0
+        pick = choice[labels]
+        out = fields[0].copy()
+        for k in range(1, len(methods)):
+            out[pick == k] = fields[k][pick == k]
+        return out
+
+
+_EPS = 2.0  # grey levels added before a ratio (dark pixels: no infinite gains from noise)
+
+
+def _channels(image: np.ndarray) -> np.ndarray:
+    x = np.asarray(image, np.float32)
+    return x[..., None] if x.ndim == 2 else x
+
+
+def _smooth_gain(q: np.ndarray, r: np.ndarray, known: np.ndarray, sigma: float) -> np.ndarray:
+    """Log-gain of Gaussian-weighted means over ``known``, carried everywhere else."""
+    weight = known.astype(np.float32)
+    wq = _channels(cv2.GaussianBlur(q * weight[..., None], (0, 0), sigma))
+    wr = _channels(cv2.GaussianBlur(r * weight[..., None], (0, 0), sigma))
+    wsum = cv2.GaussianBlur(weight, (0, 0), sigma)
+    ok = wsum > 0.05
+    log_gain = np.zeros(q.shape, np.float32)
+    log_gain[ok] = np.log((wq[ok] + _EPS * wsum[ok, None]) / (wr[ok] + _EPS * wsum[ok, None]))
+    return fill_field(log_gain, ok)
+
+
+def _kmeans(samples: np.ndarray, k: int, iterations: int = 8) -> np.ndarray:
+    """``(k', c)`` cluster centres of ``samples`` ``(n, c)`` (deterministic: started at
+    luma quantiles; empty clusters dropped)."""
+    order = np.argsort(samples.sum(axis=1), kind="stable")
+    centres = samples[order[np.linspace(0, len(order) - 1, k).round().astype(int)]].copy()
+    for _ in range(iterations):
+        d = ((samples[:, None, :] - centres[None]) ** 2).sum(-1)
+        label = d.argmin(axis=1)
+        counts = np.bincount(label, minlength=len(centres))
+        keep = counts > 0
+        sums = np.stack(
+            [
+                np.bincount(label, samples[:, c], minlength=len(centres))
+                for c in range(samples.shape[1])
+            ],
+            axis=1,
+        )
+        centres = (sums[keep] / counts[keep, None]).astype(np.float32)
+    return centres
+
+
+def _colour_gain(
+    q: np.ndarray, r: np.ndarray, known: np.ndarray, clusters: int, sigma: float
+) -> np.ndarray:
+    """Colour-guided log-gain: each cluster of reference colour carries its own gain, a pixel
+    mixes the clusters by the closeness of its reference colour (module docstring)."""
+    pixel_gain = np.log((q + _EPS) / (r + _EPS))
+    samples = r[known]
+    step = max(1, len(samples) // 4000)  # every step-th valid pixel: enough for the centres
+    centres = _kmeans(samples[::step], clusters)
+    distance = ((r[:, :, None, :] - centres[None, None]) ** 2).sum(-1)  # (h, w, k)
+    nearest = distance.argmin(axis=-1)
+    weights = np.exp(-(distance - distance.min(axis=-1, keepdims=True)) / (2 * sigma * sigma))
+    total = np.zeros(q.shape, np.float32)
+    norm = np.zeros(q.shape[:2], np.float32)
+    for k in range(len(centres)):
+        members = known & (nearest == k)
+        if members.sum() < 5:
+            continue
+        total += fill_field(pixel_gain, members) * weights[..., k, None]
+        norm += weights[..., k]
+    out = fill_field(pixel_gain, known)
+    ok = norm > 1e-6
+    out[ok] = total[ok] / norm[ok, None]
+    return out
 
 
 def reference_fill(
