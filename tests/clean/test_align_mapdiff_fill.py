@@ -159,3 +159,27 @@ def test_harmonize_config_errors():
         ReferenceFillConfig(colour_clusters=0)
     with pytest.raises(ValueError):
         ReferenceFillConfig(colour_sigma=0)
+
+
+def test_second_view_fills_what_the_first_views_own_object_hides(pair):
+    """The matched view has its own object over part of the hole; a neighbour view (another
+    shift) sees the background there: two views beat one, and the matched view is used
+    wherever it covers."""
+    query, hole, truth = pair["query"], pair["mask"], pair["truth"]
+    first = pair["reference"].copy()
+    first[30:90, 40:80] = (200, 200, 30)
+    own = np.zeros(first.shape[:2], bool)
+    own[30:90, 40:80] = True
+    second = np.roll(pair["reference"], -3, axis=1)
+    one = ReferenceFill()(query, hole, first, own)
+    two = ReferenceFill(ReferenceFillConfig(views=2))(query, hole, [first, second], [own, None])
+    assert two.covered > one.covered + 0.3 and two.covered > 0.99
+    assert (
+        psnr(two.image / 255.0, truth / 255.0, hole)
+        > psnr(one.image / 255.0, truth / 255.0, hole) + 3.0
+    )
+    assert np.array_equal(two.image[~hole], query[~hole])
+    with pytest.raises(ValueError, match="masks"):
+        ReferenceFill()(query, hole, [first, second], [own])
+    with pytest.raises(ValueError):
+        ReferenceFillConfig(views=0)

@@ -153,6 +153,8 @@ def test_cli_end_to_end(route_data, tmp_path, capsys):
             "--mapdiff",
             "--model",
             "reference",
+            "--fill-views",
+            "3",
             "-o",
             out,
             "--save-masks",

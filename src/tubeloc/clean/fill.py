@@ -25,7 +25,13 @@ frame's hole in four steps:
    once more without a band of ``validate_px`` around the holes, and each hole takes the one
    that predicts the query's own pixels in its band better;
 3. **paste** the aligned, harmonized reference into the hole where it covers it (inside the
-   reference image and not on one of its own objects);
+   reference image and not on one of its own objects). With several *views* of the place —
+   the matched frame and its neighbours in the map (``views``; :class:`~tubeloc.clean.stream.
+   SceneCleaner` passes them) — each view is aligned and harmonized on its own, the views are
+   ranked per hole by their mean absolute difference to the query in a band of ``choose_px``
+   around it, and each hole pixel is taken from the best-ranked view that covers it: a
+   neighbour fills what the matched frame's own parked car hides, and the view that lines up
+   best fills the rest;
 4. **fall back and refine**: what the reference does not cover is completed by the inpainting
    model ``fallback`` (Telea by default; any model of :func:`tubeloc.inpaint.api.inpaint`),
    and a thin band along the seam (``seam_px``) is re-filled by the model ``refine`` from both
@@ -38,6 +44,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -63,6 +70,10 @@ class ReferenceFillConfig:
     colour_clusters: int = 8  # clusters of reference colour for the colour-guided gain
     colour_sigma: float = 8.0  # grey levels: how sharply a pixel belongs to its colour cluster
     validate_px: int = 6  # px (working width): band around each hole that selects its gain field
+    views: int = 1  # map frames offered as views: the matched one and its nearest neighbours
+    choose_px: int = 8  # px (full resolution): band around each hole that ranks the views
+    primary_first: bool = True  # the matched view first wherever it covers (others: by band)
+    view_step: int = 1  # map frames between two views offered by SceneCleaner
     fallback: str = "telea"  # model for what the reference does not cover
     refine: str = "telea"  # model re-filling the seam band ("none" = no refinement)
     seam_px: int = 2  # seam band width inside the hole edge (full resolution)
@@ -75,6 +86,8 @@ class ReferenceFillConfig:
             raise ValueError("seam_px and grow_px must be >= 0")
         if self.harmonize not in ("smooth", "colour", "select"):
             raise ValueError(f"harmonize must be smooth, colour or select, got {self.harmonize!r}")
+        if self.views < 1 or self.choose_px < 1:
+            raise ValueError("views and choose_px must be >= 1")
         if self.colour_clusters < 1 or self.colour_sigma <= 0 or self.validate_px < 1:
             raise ValueError("colour_clusters and validate_px must be >= 1, colour_sigma > 0")
 
@@ -128,37 +141,63 @@ class ReferenceFill:
         self,
         query: np.ndarray,
         hole: np.ndarray,
-        reference: np.ndarray,
-        reference_mask: np.ndarray | None = None,
+        reference: np.ndarray | Sequence[np.ndarray],
+        reference_mask: np.ndarray | Sequence[np.ndarray | None] | None = None,
     ) -> ReferenceFillResult:
+        """Complete ``query`` inside ``hole``.
+
+        ``reference`` is one frame or several views of the place (the matched frame first, then
+        its neighbours: :attr:`ReferenceFillConfig.views`); ``reference_mask`` one mask per view
+        (or ``None``). Several views: each is aligned and harmonized on its own, and each hole
+        pixel is taken from the view that agrees best with the query in a band around its hole
+        among those that cover it (module docstring, step 3).
+        """
         cfg = self.config
         query = np.asarray(query)
         hole = np.asarray(hole, bool)
-        if query.dtype != np.uint8 or reference.dtype != np.uint8:
-            raise ValueError(f"expected uint8 frames, got {query.dtype} and {reference.dtype}")
+        refs = [reference] if isinstance(reference, np.ndarray) else list(reference)
+        if not refs:
+            raise ValueError("need at least one reference view")
+        if reference_mask is None or isinstance(reference_mask, np.ndarray):
+            masks: list[np.ndarray | None] = [reference_mask] + [None] * (len(refs) - 1)
+        else:
+            masks = list(reference_mask)
+        if len(masks) != len(refs):
+            raise ValueError(f"{len(refs)} reference views but {len(masks)} masks")
+        if query.dtype != np.uint8 or any(r.dtype != np.uint8 for r in refs):
+            raise ValueError(f"expected uint8 frames, got {query.dtype} and {refs[0].dtype}")
         if hole.shape != query.shape[:2]:
             raise ValueError(f"hole is {hole.shape}, the query is {query.shape[:2]}")
-        if (query.ndim == 3) != (reference.ndim == 3):
-            if query.ndim == 2:
-                reference = cv2.cvtColor(reference, cv2.COLOR_BGR2GRAY)
-            else:
-                reference = cv2.cvtColor(reference, cv2.COLOR_GRAY2BGR)
-        t0 = time.perf_counter()
+        for i, r in enumerate(refs):
+            if (query.ndim == 3) != (r.ndim == 3):
+                code = cv2.COLOR_BGR2GRAY if query.ndim == 2 else cv2.COLOR_GRAY2BGR
+                refs[i] = np.asarray(cv2.cvtColor(r, code))
         if not hole.any():
             return ReferenceFillResult(query.copy(), 0.0, 0, {})
         grown = cv2.dilate(hole.astype(np.uint8), _disk(cfg.grow_px)) > 0 if cfg.grow_px else hole
-        alignment = align(
-            query, reference, cfg.align, query_mask=grown, reference_mask=reference_mask
-        )
-        valid = None if reference_mask is None else ~np.asarray(reference_mask, bool)
-        warped, covered = alignment.warp(reference, valid)
+        ms = {"align": 0.0, "harmonize": 0.0}
+        candidates: list[tuple[np.ndarray, np.ndarray]] = []
+        inliers = 0
+        for ref, rmask in zip(refs, masks, strict=True):
+            t_a = time.perf_counter()
+            alignment = align(query, ref, cfg.align, query_mask=grown, reference_mask=rmask)
+            valid = None if rmask is None else ~np.asarray(rmask, bool)
+            warped, covered = alignment.warp(ref, valid)
+            t_b = time.perf_counter()
+            candidates.append((self._harmonize(query, warped, hole, covered), covered))
+            inliers = inliers or alignment.inliers
+            ms["align"] += (t_b - t_a) * 1e3
+            ms["harmonize"] += (time.perf_counter() - t_b) * 1e3
         t1 = time.perf_counter()
-        filled = self._harmonize(query, warped, hole, covered)
         out = query.copy()
-        paste = hole & covered
-        out[paste] = filled[paste]
+        if len(candidates) == 1:
+            filled, covered = candidates[0]
+            paste = hole & covered
+            out[paste] = filled[paste]
+        else:
+            paste = self._choose(query, hole, candidates, out)
         t2 = time.perf_counter()
-        rest = hole & ~covered
+        rest = hole & ~paste
         if rest.any():
             out = np.where(
                 rest[..., None] if out.ndim == 3 else rest, _inpaint(out, rest, cfg.fallback), out
@@ -171,14 +210,50 @@ class ReferenceFill:
                 out = _inpaint(out, seam, cfg.refine)
         t4 = time.perf_counter()
         out = np.where(hole[..., None] if out.ndim == 3 else hole, out, query)
-        ms = {
-            "align": (t1 - t0) * 1e3,
-            "harmonize": (t2 - t1) * 1e3,
-            "fallback": (t3 - t2) * 1e3,
-            "refine": (t4 - t3) * 1e3,
-        }
+        ms |= {"choose": (t2 - t1) * 1e3, "fallback": (t3 - t2) * 1e3, "refine": (t4 - t3) * 1e3}
         share = float(paste.sum() / max(hole.sum(), 1))
-        return ReferenceFillResult(out.astype(np.uint8), share, alignment.inliers, ms)
+        return ReferenceFillResult(out.astype(np.uint8), share, inliers, ms)
+
+    def _choose(
+        self,
+        query: np.ndarray,
+        hole: np.ndarray,
+        candidates: list[tuple[np.ndarray, np.ndarray]],
+        out: np.ndarray,
+    ) -> np.ndarray:
+        """Paste into ``out``, per hole (connected component), the views ranked by their mean
+        absolute difference to the query in a band of ``choose_px`` around the hole (a view
+        that does not cover the band ranks last); each pixel from the best view covering it.
+        Returns where something was pasted."""
+        band_px = self.config.choose_px
+        n, found = cv2.connectedComponents(
+            (cv2.dilate(hole.astype(np.uint8), _disk(band_px)) > 0).astype(np.uint8),
+            connectivity=8,
+        )
+        labels = np.asarray(found, np.int32)
+        band = (labels > 0) & ~hole
+        q = _channels(query)
+        errors = np.full((len(candidates), n), np.inf)
+        for v, (filled, covered) in enumerate(candidates):
+            use = band & covered
+            err = np.abs(_channels(filled) - q).mean(axis=2)
+            total = np.bincount(labels[use], err[use], minlength=n)
+            count = np.bincount(labels[use], minlength=n)
+            all_band = np.bincount(labels[band], minlength=n)
+            ok = count >= 0.5 * np.maximum(all_band, 1)
+            errors[v, ok] = total[ok] / count[ok]
+            errors[v, ~ok] = 1e6 + v  # too little of its band visible: after those that see it
+        if self.config.primary_first:
+            errors[0] = -1.0  # the matched view wherever it covers; the others by their band
+        rank = np.argsort(errors, axis=0, kind="stable")  # (views, components)
+        done = np.zeros(hole.shape, bool)
+        for place in range(len(candidates)):
+            view = rank[place][labels]  # the view in this place, per pixel
+            for v, (filled, covered) in enumerate(candidates):
+                take = hole & ~done & covered & (view == v)
+                out[take] = filled[take]
+                done |= take
+        return done
 
     def _harmonize(
         self, query: np.ndarray, warped: np.ndarray, hole: np.ndarray, covered: np.ndarray

@@ -51,6 +51,7 @@ class MapDiffConfig:
     intensity_threshold: float = 0.12  # relative |Δ| per channel after harmonization
     gain_sigma: float = 12.0  # px at working width: scale of the illumination gain field
     smooth_sigma: float = 1.5  # px: both differences are smoothed before thresholding
+    grow_threshold: float = 1.0  # hysteresis: score > this joins a blob seeded by score > 1
     refine: int = 0  # re-alignments without the candidates (0 = one pass)
     tolerance_px: int = 1  # residual misalignment tolerated (min over shifts / min-max filter)
     open_px: int = 2  # opening radius (removes thin misalignment edges)
@@ -72,6 +73,8 @@ class MapDiffConfig:
             raise ValueError(
                 f"need 0 <= min_area < max_area <= 1, got {self.min_area}, {self.max_area}"
             )
+        if not 0.0 < self.grow_threshold <= 1.0:
+            raise ValueError(f"grow_threshold must be in (0, 1], got {self.grow_threshold}")
         if self.smooth_sigma < 0:
             raise ValueError(f"smooth_sigma must be >= 0, got {self.smooth_sigma}")
 
@@ -131,10 +134,11 @@ def _tolerant_abs(query: np.ndarray, reference: np.ndarray, radius: int) -> np.n
     return best
 
 
-def _scores(
+def _differences(
     query: np.ndarray, warped: np.ndarray, covered: np.ndarray, config: MapDiffConfig
-) -> np.ndarray:
-    """Candidate score (> 1 = different) of every working pixel; 0 where uncovered."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """The smoothed structure and intensity differences (steps 1 and 2), float32, before their
+    thresholds."""
     sigma = config.align.normalize_sigma
     k = config.tolerance_px
     structure = _tolerant_abs(
@@ -158,11 +162,40 @@ def _scores(
     if config.smooth_sigma > 0:
         structure = cv2.GaussianBlur(structure, (0, 0), config.smooth_sigma)
         intensity = np.asarray(cv2.GaussianBlur(intensity, (0, 0), config.smooth_sigma))
+    return structure.astype(np.float32), intensity.astype(np.float32)
+
+
+def _combine(
+    structure: np.ndarray, intensity: np.ndarray, covered: np.ndarray, config: MapDiffConfig
+) -> np.ndarray:
+    """Candidate score (> 1 = different): the larger of the two differences over its
+    threshold; 0 where the reference does not cover."""
     score = np.maximum(
         structure / config.structure_threshold, intensity / config.intensity_threshold
     )
     score[~covered] = 0.0
     return score.astype(np.float32)
+
+
+def _scores(
+    query: np.ndarray, warped: np.ndarray, covered: np.ndarray, config: MapDiffConfig
+) -> np.ndarray:
+    """Candidate score (> 1 = different) of every working pixel; 0 where uncovered."""
+    return _combine(*_differences(query, warped, covered, config), covered, config)
+
+
+def _seeded(score: np.ndarray, config: MapDiffConfig) -> np.ndarray:
+    """Hysteresis: the connected regions of ``score > grow_threshold`` that hold a pixel of
+    ``score > 1`` (a uniform car body whose edges alone pass the threshold comes whole)."""
+    strong = score > 1.0
+    if config.grow_threshold >= 1.0 or not strong.any():
+        return strong
+    weak = (score > config.grow_threshold).astype(np.uint8)
+    n, found = cv2.connectedComponents(weak, connectivity=8)
+    labels = np.asarray(found, np.int32)
+    seeded = np.bincount(labels[strong], minlength=n) > 0
+    seeded[0] = False
+    return np.asarray(seeded[labels])
 
 
 def _blobs(candidates: np.ndarray, config: MapDiffConfig) -> np.ndarray:
@@ -249,7 +282,7 @@ def map_difference(
     for _ in range(config.refine):
         # Align again without this pass's candidates: their flow comes from the background
         # around them, so the flow cannot explain an object away.
-        first = _blobs(score > 1.0, config) > 0
+        first = _blobs(_seeded(score, config), config) > 0
         if not first.any() or first.mean() > config.max_area:
             break
         alignment = align(
@@ -258,7 +291,7 @@ def map_difference(
         warped, covered = alignment.warp(reference, valid)
         score = _scores(small, warped, covered, config)
     t1b = time.perf_counter()
-    candidates = _blobs(score > 1.0, config)
+    candidates = _blobs(_seeded(score, config), config)
     kept = _keep(candidates, score, previous, config)
     failed = bool(kept.mean() > config.max_area)
     if failed:

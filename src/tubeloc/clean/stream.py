@@ -162,12 +162,31 @@ class SceneCleaner:
             if ref_image is None:
                 out = _model_fill(image, hole, self.filler.config.fallback)
             else:
-                res = self.filler(image, hole, ref_image, ref_mask)
+                views, view_masks = self._views(reference, ref_image, ref_mask, image.ndim)
+                res = self.filler(image, hole, views, view_masks)
                 out, covered = res.image, res.covered
         else:
             out = _model_fill(image, hole, self.model)
         ms["fill"] = (time.perf_counter() - t2) * 1e3
         return CleanedFrame(out, hole, reference if ref_image is not None else -1, covered, ms)
+
+    def _views(
+        self, reference: int, ref_image: np.ndarray, ref_mask: np.ndarray | None, ndim: int
+    ) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+        """The matched frame and its map neighbours (``r + s, r − s, r + 2s, …`` with ``s`` the
+        fill's ``view_step``), as many as its ``views``, with their stored object masks."""
+        assert self.filler is not None
+        want, stride = self.filler.config.views, self.filler.config.view_step
+        views, masks = [ref_image], [ref_mask]
+        step = 1
+        while len(views) < want and step <= want:
+            for index in (reference + step * stride, reference - step * stride):
+                if len(views) < want and index in self.frames:
+                    frame = self.frames[index]
+                    masks.append(self.frames.mask(index, frame.shape[:2]))
+                    views.append(_gray(frame) if ndim == 2 else frame)
+            step += 1
+        return views, masks
 
 
 def _model_fill(image: np.ndarray, hole: np.ndarray, model: str) -> np.ndarray:

@@ -241,6 +241,30 @@ def _add_route_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--reference-source", default=None, help="where the map's reference frames are now"
     )
+    from tubeloc.clean.fill import ReferenceFillConfig
+
+    views, step, harmonize = (
+        default_of(ReferenceFillConfig, k) for k in ("views", "view_step", "harmonize")
+    )
+    g.add_argument(
+        "--fill-views",
+        type=number_in(1, 99, integer=True),
+        default=views,
+        help=f"--model reference: map frames used as views (the matched one and its neighbours; "
+        f"default {views})",
+    )
+    g.add_argument(
+        "--fill-view-step",
+        type=number_in(1, 99, integer=True),
+        default=step,
+        help=f"map frames between two views (default {step})",
+    )
+    g.add_argument(
+        "--fill-harmonize",
+        choices=("smooth", "colour", "select"),
+        default=harmonize,
+        help=f"illumination gain of the reference fill (default {harmonize})",
+    )
 
 
 def _check_route_options(args: argparse.Namespace) -> None:
@@ -274,6 +298,15 @@ def _scene_cleaner(args: argparse.Namespace) -> Any:
     frames = ReferenceFrames(route, source=args.reference_source)
     matcher = create_matcher(args.method, checked_overrides(args))
     matcher.reset(route)
+    from tubeloc.clean.fill import ReferenceFillConfig
+
+    fill = ReferenceFillConfig(
+        views=args.fill_views, view_step=args.fill_view_step, harmonize=args.fill_harmonize
+    )
     return SceneCleaner(
-        frames, matcher, mapdiff=MapDiffConfig() if args.mapdiff else None, model=args.model
+        frames,
+        matcher,
+        mapdiff=MapDiffConfig() if args.mapdiff else None,
+        model=args.model,
+        fill=fill,
     )

@@ -1077,4 +1077,3 @@ def refine_answer(
         return final
     d = int(np.unravel_index(int(np.argmin(score)), score.shape)[0])
     return int(min(max(final + ds[d], 0), n_ref - 1))
-
