@@ -41,9 +41,15 @@ from _common import git_hash, machine, single_thread, table
 GP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "vpr" / "gardens_point"
 
 
+def _imread(path: Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
+    image = cv2.imread(str(path), flags)
+    if image is None:
+        raise SystemExit(f"{path}: not a readable image")
+    return np.asarray(image)
+
+
 def _read(folder: Path, flags: int = cv2.IMREAD_COLOR) -> list[np.ndarray]:
-    files = sorted(folder.glob("frame_*.png"))
-    return [cv2.imread(str(f), flags) for f in files]
+    return [_imread(f, flags) for f in sorted(folder.glob("frame_*.png"))]
 
 
 def _gt(path: Path) -> np.ndarray:
@@ -84,7 +90,7 @@ def build(reference: Path, method: str, masks: Path | None, out: Path) -> Any:
         store_masks(
             route,
             {
-                i: cv2.imread(str(masks / f"frame_{i:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127
+                i: _imread(masks / f"frame_{i:06d}.png", cv2.IMREAD_GRAYSCALE) > 127
                 for i in route.frames.frame_index.tolist()
             },
         )
@@ -173,6 +179,8 @@ def mask_quality(data: Path, route: Any, queries: list[str]) -> dict[str, Any]:
 
 FILL_METHODS = (
     "reference",
+    "reference, 3 views 3 apart",
+    "reference, 3 views 3 apart, smooth gain",
     "reference, no reference masks",
     "telea",
     "shiftmap",
@@ -180,22 +188,46 @@ FILL_METHODS = (
     "mdfb",
     "deepgin",
 )
+# the reference variants beside the default ReferenceFillConfig (overrides of its fields)
+REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {
+    "reference": {},
+    "reference, 3 views 3 apart": {"views": 3, "view_step": 3},
+    "reference, 3 views 3 apart, smooth gain": {"views": 3, "view_step": 3, "harmonize": "smooth"},
+    "reference, no reference masks": {},
+}
 
 
 def fill_quality(
-    data: Path, route: Any, queries: list[str], per_query: int, grid: Path
+    data: Path,
+    route: Any,
+    queries: list[str],
+    per_query: int,
+    grid: Path,
+    methods: tuple[str, ...] = FILL_METHODS,
+    part: str = "all",
 ) -> dict[str, Any]:
+    """PSNR / SSIM of ``methods`` on ``per_query`` frames per query (evenly spread over the
+    frames whose true mask covers 1–35 % of the image); ``part`` ``even`` / ``odd`` keeps every
+    other of them (a tuning half and a check half), ``all`` all."""
+    from dataclasses import replace
+
     from tubeloc.clean.fill import ReferenceFill
     from tubeloc.clean.frames import ReferenceFrames
+    from tubeloc.clean.stream import neighbour_views
     from tubeloc.inpaint.api import inpaint
     from tubeloc.inpaint.metrics import psnr, ssim
 
     frames = ReferenceFrames(route)
-    filler = ReferenceFill()
-    scores: dict[str, dict[str, list[float]]] = {
-        m: {"psnr_hole": [], "psnr": [], "ssim_hole": [], "ssim": []} for m in FILL_METHODS
+    base = ReferenceFill().config
+    fillers = {
+        m: ReferenceFill(replace(base, **REFERENCE_VARIANTS[m]))
+        for m in methods
+        if m in REFERENCE_VARIANTS
     }
-    seconds: dict[str, list[float]] = {m: [] for m in FILL_METHODS}
+    scores: dict[str, dict[str, list[float]]] = {
+        m: {"psnr_hole": [], "psnr": [], "ssim_hole": [], "ssim": []} for m in methods
+    }
+    seconds: dict[str, list[float]] = {m: [] for m in methods}
     examples: list[list[np.ndarray]] = []
     for q in queries:
         images = _read(data / q)
@@ -205,18 +237,21 @@ def fill_quality(
         ratio = np.array([m.mean() for m in own])
         eligible = np.flatnonzero((ratio > 0.01) & (ratio < 0.35) & (gt >= 0))
         picks = eligible[np.linspace(0, len(eligible) - 1, per_query).round().astype(int)]
+        if part != "all":
+            picks = picks[(0 if part == "even" else 1) :: 2]
         for j in picks:
             hole = cv2.dilate(own[j].astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
             image, truth = images[j], background[j]
             r = int(gt[j])
-            ref, rmask = frames[r], frames.mask(r)
             row = [image]
-            for m in FILL_METHODS:
+            for m in methods:
                 t0 = time.perf_counter()
-                if m == "reference":
-                    out = filler(image, hole, ref, rmask).image
-                elif m.startswith("reference"):
-                    out = filler(image, hole, ref, None).image
+                if m in fillers:
+                    cfg = fillers[m].config
+                    views, view_masks = neighbour_views(frames, r, cfg.views, cfg.view_step)
+                    if m.endswith("no reference masks"):
+                        view_masks = [None] * len(views)
+                    out = fillers[m](image, hole, views, view_masks).image
                 else:
                     out = inpaint(image[:, :, ::-1].copy(), hole, model=m)[:, :, ::-1]
                 seconds[m].append(time.perf_counter() - t0)
@@ -281,7 +316,7 @@ def localization(route: Any, method: str, query: Path, gt: Any) -> dict[str, Any
     )
     loc.reset()
     clean = [loc.step(f.image) for f in frames]
-    out = {}
+    out: dict[str, Any] = {}
     for name, ms in (("without", raw), ("with --clean mapdiff", clean)):
         rep = np.array([m.ref_index for m in ms])
         sc = np.array([m.score for m in ms], np.float64)
@@ -298,6 +333,7 @@ def cost(data: Path, route: Any, query: str, n: int) -> dict[str, Any]:
     from tubeloc.clean.fill import ReferenceFill
     from tubeloc.clean.frames import ReferenceFrames
     from tubeloc.clean.mapdiff import MapDiffMasker
+    from tubeloc.clean.stream import neighbour_views
     from tubeloc.inpaint.api import inpaint
 
     single_thread()
@@ -318,7 +354,10 @@ def cost(data: Path, route: Any, query: str, n: int) -> dict[str, Any]:
             if res.mask.any()
             else np.pad(np.ones((60, 80), bool), ((200, 220), (280, 280)))
         )
-        filled = filler(images[j], hole, ref)
+        views, view_masks = neighbour_views(
+            frames, int(gt[j]), filler.config.views, filler.config.view_step
+        )
+        filled = filler(images[j], hole, views, view_masks)
         t2 = time.perf_counter()
         inpaint(images[j][:, :, ::-1].copy(), hole, model="telea")
         t3 = time.perf_counter()
@@ -427,8 +466,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--length", type=float, default=150.0, help="street length when rendering")
     p.add_argument("--fill-frames", type=int, default=5, help="fill examples per query")
     p.add_argument("--cost-frames", type=int, default=10)
-    p.add_argument("--skip", default="", help="comma list of parts to skip (gardens)")
+    p.add_argument("--skip", default="", help="comma list of parts to skip (gardens, localization)")
+    p.add_argument(
+        "--fill-only",
+        action="store_true",
+        help="only the fill part (tuning): results in fill.json, nothing else measured",
+    )
+    p.add_argument(
+        "--fill-part",
+        choices=("all", "even", "odd"),
+        default="all",
+        help="every other fill frame (a tuning half and a check half; default all)",
+    )
+    p.add_argument(
+        "--fill-methods", default=",".join(FILL_METHODS), help="comma list of fill methods"
+    )
     args = p.parse_args(argv)
+    methods = tuple(m.strip() for m in args.fill_methods.split(",") if m.strip())
+    unknown = [m for m in methods if m not in FILL_METHODS]
+    if unknown:
+        p.error(f"--fill-methods: unknown {unknown}; choose from {list(FILL_METHODS)}")
     t_start = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
     data = render(args.data or args.out / "occluded", args.length)
@@ -443,14 +500,30 @@ def main(argv: list[str] | None = None) -> int:
         "date": time.strftime("%Y-%m-%d"),
         "data": f"synth preset occluded, {args.length:g} m, 640x480",
     }
+    if args.fill_only:
+        fill = fill_quality(
+            data,
+            route_nn,
+            queries,
+            args.fill_frames,
+            args.out / f"fill_grid_{args.fill_part}.png",
+            methods,
+            args.fill_part,
+        )
+        text = json.dumps({**results, "part": args.fill_part, "fill": fill}, indent=1)
+        tmp = args.out / f"fill_{args.fill_part}.json.tmp"
+        tmp.write_text(text)
+        tmp.replace(args.out / f"fill_{args.fill_part}.json")
+        print(text)
+        return 0
     results["masks"] = mask_quality(data, route_nn, queries)
     print(json.dumps(results["masks"], indent=1), file=sys.stderr)
     results["fill"] = fill_quality(
-        data, route_nn, queries, args.fill_frames, args.out / "fill_grid.png"
+        data, route_nn, queries, args.fill_frames, args.out / "fill_grid.png", methods
     )
     print(json.dumps(results["fill"], indent=1), file=sys.stderr)
     loc: dict[str, Any] = {}
-    for q in queries:
+    for q in queries if "localization" not in args.skip else ():
         n_ref = len(list((data / "reference").glob("frame_*.png")))
         n_q = len(list((data / q).glob("frame_*.png")))
         gt = read_ground_truth(data / "gt" / f"{q}.csv", n_q, n_ref)
@@ -461,7 +534,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             per[method] = localization(route, method, data / q, gt)
         loc[f"busy street, {q} query"] = per
-    if "gardens" not in args.skip and GP.is_dir():
+    if "gardens" not in args.skip and "localization" not in args.skip and GP.is_dir():
         per = {}
         for method in ("nn", "fmpr"):
             route = build(GP / "day_left", method, None, args.out)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tubeloc.clean.frames import FrameStoreConfig, ReferenceFrames, record_frames
-from tubeloc.clean.stream import clean_descriptor_sets, use_clean_descriptors
+from tubeloc.clean.stream import clean_descriptor_sets, neighbour_views, use_clean_descriptors
 from tubeloc.cli import main
 from tubeloc.describe import DESCRIPTORS
 from tubeloc.errors import ConfigError, DataError
@@ -68,6 +68,21 @@ def test_frames_round_trip(route_data, tmp_path, mode):
     assert 5 in frames and 10_000 not in frames
     with pytest.raises(DataError, match="not in the route map"):
         frames[10_000]
+
+
+def test_neighbour_views_order_and_map_edge(route_data, tmp_path):
+    """The matched frame first, then ``r + s, r − s, r + 2s, …`` as far as the map holds them."""
+    route = _build(route_data / "reference", "thumbs", tmp_path / "r.tlmap")
+    frames = ReferenceFrames(route)
+    views, masks = neighbour_views(frames, 6, 3, 2)
+    for got, index in zip(views, (6, 8, 4), strict=True):
+        assert np.array_equal(got, frames[index])
+    assert masks == [None, None, None]  # the map stores no object masks
+    first = min(route.frames.frame_index.tolist())
+    views, _ = neighbour_views(frames, first, 3, 1)  # nothing before the first frame
+    for got, index in zip(views, (first, first + 1, first + 2), strict=True):
+        assert np.array_equal(got, frames[index])
+    assert len(neighbour_views(frames, 6, 1, 5)[0]) == 1
 
 
 def test_cut_stored_thumbnail_is_an_error(route_data, tmp_path):

@@ -61,7 +61,9 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class ReferenceFillConfig:
     """Reference-guided completion settings (module docstring; chosen on the ``occluded``
-    synthetic preset, ``benchmarks/clean_quality.py``)."""
+    synthetic preset, ``benchmarks/clean_quality.py``). ``views > 1`` (the matched frame and
+    its map neighbours ``view_step`` apart) is measured in docs/results.md §16.
+    """
 
     align: AlignConfig = field(default_factory=AlignConfig)  # reference-to-query alignment
     harmonize: Literal["smooth", "colour", "select"] = "select"  # gain field (module docstring)
@@ -70,7 +72,7 @@ class ReferenceFillConfig:
     colour_clusters: int = 8  # clusters of reference colour for the colour-guided gain
     colour_sigma: float = 8.0  # grey levels: how sharply a pixel belongs to its colour cluster
     validate_px: int = 6  # px (working width): band around each hole that selects its gain field
-    views: int = 1  # map frames offered as views: the matched one and its nearest neighbours
+    views: int = 1  # map frames offered as views: the matched one and its neighbours
     choose_px: int = 8  # px (full resolution): band around each hole that ranks the views
     primary_first: bool = True  # the matched view first wherever it covers (others: by band)
     view_step: int = 1  # map frames between two views offered by SceneCleaner

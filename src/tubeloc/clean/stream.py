@@ -40,6 +40,7 @@ __all__ = [
     "SceneCleaner",
     "clean_descriptor_sets",
     "localize_cleaned",
+    "neighbour_views",
     "use_clean_descriptors",
 ]
 
@@ -173,20 +174,31 @@ class SceneCleaner:
     def _views(
         self, reference: int, ref_image: np.ndarray, ref_mask: np.ndarray | None, ndim: int
     ) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
-        """The matched frame and its map neighbours (``r + s, r − s, r + 2s, …`` with ``s`` the
-        fill's ``view_step``), as many as its ``views``, with their stored object masks."""
         assert self.filler is not None
-        want, stride = self.filler.config.views, self.filler.config.view_step
-        views, masks = [ref_image], [ref_mask]
-        step = 1
-        while len(views) < want and step <= want:
-            for index in (reference + step * stride, reference - step * stride):
-                if len(views) < want and index in self.frames:
-                    frame = self.frames[index]
-                    masks.append(self.frames.mask(index, frame.shape[:2]))
-                    views.append(_gray(frame) if ndim == 2 else frame)
-            step += 1
-        return views, masks
+        cfg = self.filler.config
+        views, masks = neighbour_views(self.frames, reference, cfg.views, cfg.view_step)
+        views[0], masks[0] = ref_image, ref_mask
+        return [_gray(v) if ndim == 2 else v for v in views], masks
+
+
+def neighbour_views(
+    frames: ReferenceFrames, reference: int, views: int, step: int = 1
+) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+    """Frame ``reference`` of the map and its neighbours ``reference + step, reference − step,
+    reference + 2 step, …`` that the map holds, ``views`` in all at most, with their stored
+    object masks (``None`` where the map stores none): the views of
+    :class:`~tubeloc.clean.fill.ReferenceFill`."""
+    first = frames[reference]
+    images, masks = [first], [frames.mask(reference, first.shape[:2])]
+    k = 1
+    while len(images) < views and k <= views:
+        for index in (reference + k * step, reference - k * step):
+            if len(images) < views and index in frames:
+                frame = frames[index]
+                images.append(frame)
+                masks.append(frames.mask(index, frame.shape[:2]))
+        k += 1
+    return images, masks
 
 
 def _model_fill(image: np.ndarray, hole: np.ndarray, model: str) -> np.ndarray:
