@@ -194,6 +194,18 @@ REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {
     "reference, 3 views 3 apart": {"views": 3, "view_step": 3},
     "reference, 3 views 3 apart, smooth gain": {"views": 3, "view_step": 3, "harmonize": "smooth"},
     "reference, no reference masks": {},
+    # tuning only (--fill-methods), not in the report's table
+    "reference, smooth gain": {"harmonize": "smooth"},
+    "reference, colour gain": {"harmonize": "colour"},
+    "reference, 3 views 1 apart": {"views": 3, "view_step": 1},
+    "reference, 3 views 6 apart": {"views": 3, "view_step": 6},
+    "reference, 5 views 2 apart": {"views": 5, "view_step": 2},
+    "reference, 5 views 3 apart": {"views": 5, "view_step": 3},
+    "reference, 3 views 3 apart, best band first": {
+        "views": 3,
+        "view_step": 3,
+        "primary_first": False,
+    },
 }
 
 
@@ -479,13 +491,14 @@ def main(argv: list[str] | None = None) -> int:
         help="every other fill frame (a tuning half and a check half; default all)",
     )
     p.add_argument(
-        "--fill-methods", default=",".join(FILL_METHODS), help="comma list of fill methods"
+        "--fill-methods", default=";".join(FILL_METHODS), help="fill methods, separated by ;"
     )
     args = p.parse_args(argv)
-    methods = tuple(m.strip() for m in args.fill_methods.split(",") if m.strip())
-    unknown = [m for m in methods if m not in FILL_METHODS]
+    methods = tuple(m.strip() for m in args.fill_methods.split(";") if m.strip())
+    known = list(dict.fromkeys([*FILL_METHODS, *REFERENCE_VARIANTS]))
+    unknown = [m for m in methods if m not in known]
     if unknown:
-        p.error(f"--fill-methods: unknown {unknown}; choose from {list(FILL_METHODS)}")
+        p.error(f"--fill-methods: unknown {unknown}; choose from {known}")
     t_start = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
     data = render(args.data or args.out / "occluded", args.length)
