@@ -62,7 +62,9 @@ log = logging.getLogger(__name__)
 class ReferenceFillConfig:
     """Reference-guided completion settings (module docstring; chosen on the ``occluded``
     synthetic preset, ``benchmarks/clean_quality.py``). ``views > 1`` (the matched frame and
-    its map neighbours ``view_step`` apart) is measured in docs/results.md §16.
+    its map neighbours ``view_step`` apart) is an option: on that preset it was within
+    −0.2 … +0.02 dB of one view at 3–5 × the cost (docs/results.md §16), so ``views = 1``.
+    ``harmonize = "select"`` gained +0.5 dB over ``"smooth"`` there but costs ~15 × its time.
     """
 
     align: AlignConfig = field(default_factory=AlignConfig)  # reference-to-query alignment
