@@ -478,7 +478,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--length", type=float, default=150.0, help="street length when rendering")
     p.add_argument("--fill-frames", type=int, default=5, help="fill examples per query")
     p.add_argument("--cost-frames", type=int, default=10)
-    p.add_argument("--skip", default="", help="comma list of parts to skip (gardens, localization)")
+    p.add_argument(
+        "--skip",
+        default="",
+        help="comma list of parts to skip (fill, localization, gardens, cost)",
+    )
     p.add_argument(
         "--fill-only",
         action="store_true",
@@ -531,8 +535,12 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     results["masks"] = mask_quality(data, route_nn, queries)
     print(json.dumps(results["masks"], indent=1), file=sys.stderr)
-    results["fill"] = fill_quality(
-        data, route_nn, queries, args.fill_frames, args.out / "fill_grid.png", methods
+    results["fill"] = (
+        {}
+        if "fill" in args.skip
+        else fill_quality(
+            data, route_nn, queries, args.fill_frames, args.out / "fill_grid.png", methods
+        )
     )
     print(json.dumps(results["fill"], indent=1), file=sys.stderr)
     loc: dict[str, Any] = {}
@@ -555,7 +563,11 @@ def main(argv: list[str] | None = None) -> int:
         loc["GardensPoint day_left → day_right"] = per
     results["localization"] = loc
     print(json.dumps(loc, indent=1), file=sys.stderr)
-    results["cost"] = cost(data, route_nn, "day", args.cost_frames)
+    results["cost"] = (
+        {"size": "-", "frames": 0}
+        if "cost" in args.skip
+        else cost(data, route_nn, "day", args.cost_frames)
+    )
     results["seconds"] = time.perf_counter() - t_start
     (args.out / "results.json").write_text(json.dumps(results, indent=1, default=float))
     text = report(results)

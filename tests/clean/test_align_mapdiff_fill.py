@@ -72,6 +72,20 @@ def test_reference_objects_are_left_out(pair):
     assert known.mask[ref_mask].mean() < 0.1
 
 
+def test_small_blobs_are_dropped_by_default(pair):
+    """An object of 0.33 % of the frame is under the default ``min_area`` (0.6 %, chosen on the
+    ``occluded`` preset) and dropped; the previous 0.15 % kept it."""
+    query = pair["truth"].copy()
+    query[50:58, 70:78] = (30, 30, 200)
+    small = np.zeros(query.shape[:2], bool)
+    small[50:58, 70:78] = True
+    assert 0.0015 < small.mean() < 0.006
+    dropped, _ = map_difference(query, pair["reference"], MapDiffConfig(dilate_px=0))
+    assert not dropped.mask[small].any()
+    kept, _ = map_difference(query, pair["reference"], MapDiffConfig(dilate_px=0, min_area=0.0015))
+    assert kept.mask[small].mean() > 0.5
+
+
 def test_temporal_test_drops_one_frame_blobs(pair):
     cfg = MapDiffConfig(strong=100.0, dilate_px=0)
     masker = MapDiffMasker(cfg)

@@ -44,7 +44,9 @@ log = logging.getLogger(__name__)
 @dataclass(frozen=True)
 class MapDiffConfig:
     """Map-difference mask settings (module docstring; thresholds chosen on the ``occluded``
-    synthetic preset's day query, checked on its dusk query, ``benchmarks/clean_quality.py``)."""
+    synthetic preset's day query, checked on its dusk query, ``benchmarks/clean_quality.py``;
+    ``min_area`` by ``benchmarks/mapdiff_grid.py`` on the first halves of both queries, checked
+    on the second halves: IoU +0.011 / +0.017 there, docs/results.md §16)."""
 
     align: AlignConfig = field(default_factory=AlignConfig)  # the alignment (working width)
     structure_threshold: float = 0.7  # |Δ normalized luma| that counts as different
@@ -56,7 +58,7 @@ class MapDiffConfig:
     tolerance_px: int = 1  # residual misalignment tolerated (min over shifts / min-max filter)
     open_px: int = 2  # opening radius (removes thin misalignment edges)
     close_px: int = 4  # closing radius (joins the parts of one object)
-    min_area: float = 0.0015  # blobs smaller than this share of the frame are dropped
+    min_area: float = 0.006  # blobs smaller than this share of the frame are dropped
     max_area: float = 0.6  # a mask larger than this share means a failed alignment: empty
     strong: float = 2.0  # a blob whose mean score exceeds this needs no temporal support
     track_px: int = 6  # growth of the previous frame's candidates for the temporal test
