@@ -72,6 +72,20 @@ def test_reference_objects_are_left_out(pair):
     assert known.mask[ref_mask].mean() < 0.1
 
 
+def test_small_blobs_are_dropped_by_default(pair):
+    """An object of 0.33 % of the frame is under the default ``min_area`` (0.6 %, chosen on the
+    ``occluded`` preset) and dropped; the previous 0.15 % kept it."""
+    query = pair["truth"].copy()
+    query[50:58, 70:78] = (30, 30, 200)
+    small = np.zeros(query.shape[:2], bool)
+    small[50:58, 70:78] = True
+    assert 0.0015 < small.mean() < 0.006
+    dropped, _ = map_difference(query, pair["reference"], MapDiffConfig(dilate_px=0))
+    assert not dropped.mask[small].any()
+    kept, _ = map_difference(query, pair["reference"], MapDiffConfig(dilate_px=0, min_area=0.0015))
+    assert kept.mask[small].mean() > 0.5
+
+
 def test_temporal_test_drops_one_frame_blobs(pair):
     cfg = MapDiffConfig(strong=100.0, dilate_px=0)
     masker = MapDiffMasker(cfg)
@@ -120,3 +134,66 @@ def test_reference_fill_gray_and_config_errors(pair):
 
     with pytest.raises(ConfigError, match="fallback model"):
         ReferenceFill(ReferenceFillConfig(fallback="nope"))
+
+
+def _two_surfaces() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Stripes of a dark blue and a light yellow surface; in the query the blue ones are in
+    shade (gain 0.4), the yellow ones lit as in the reference; a hole across the stripes."""
+    rng = np.random.default_rng(7)
+    h, w = 120, 160
+    blue = (rng.random((h, w, 1)) * 30 + [110, 40, 30]).astype(np.float32)
+    yellow = (rng.random((h, w, 1)) * 30 + [60, 190, 200]).astype(np.float32)
+    stripe = ((np.arange(w) // 12) % 2 == 0)[None, :, None]
+    reference = np.where(stripe, blue, yellow)
+    query = np.where(stripe, reference * 0.4, reference)
+    hole = np.zeros((h, w), bool)
+    hole[40:80, 50:110] = True
+    shown = query.copy()
+    shown[hole] = (0, 0, 255)
+    return reference.astype(np.uint8), shown.astype(np.uint8), hole, query.astype(np.uint8)
+
+
+def test_colour_guided_gain_follows_surfaces_and_select_picks_it():
+    reference, query, hole, truth = _two_surfaces()
+    align_off = ReferenceFillConfig().align.__class__(flow=False)
+    scores = {}
+    for mode in ("smooth", "colour", "select"):
+        cfg = ReferenceFillConfig(align=align_off, harmonize=mode, refine="none")
+        out = ReferenceFill(cfg)(query, hole, reference).image
+        assert np.array_equal(out[~hole], query[~hole])
+        scores[mode] = psnr(out / 255.0, truth / 255.0, hole)
+    assert scores["colour"] > scores["smooth"] + 3.0, scores
+    assert scores["select"] >= scores["colour"] - 0.5, scores
+
+
+def test_harmonize_config_errors():
+    with pytest.raises(ValueError, match="harmonize"):
+        ReferenceFillConfig(harmonize="bilateral")  # type: ignore[arg-type]
+    with pytest.raises(ValueError):
+        ReferenceFillConfig(colour_clusters=0)
+    with pytest.raises(ValueError):
+        ReferenceFillConfig(colour_sigma=0)
+
+
+def test_second_view_fills_what_the_first_views_own_object_hides(pair):
+    """The matched view has its own object over part of the hole; a neighbour view (another
+    shift) sees the background there: two views beat one, and the matched view is used
+    wherever it covers."""
+    query, hole, truth = pair["query"], pair["mask"], pair["truth"]
+    first = pair["reference"].copy()
+    first[30:90, 40:80] = (200, 200, 30)
+    own = np.zeros(first.shape[:2], bool)
+    own[30:90, 40:80] = True
+    second = np.roll(pair["reference"], -3, axis=1)
+    one = ReferenceFill()(query, hole, first, own)
+    two = ReferenceFill(ReferenceFillConfig(views=2))(query, hole, [first, second], [own, None])
+    assert two.covered > one.covered + 0.3 and two.covered > 0.99
+    assert (
+        psnr(two.image / 255.0, truth / 255.0, hole)
+        > psnr(one.image / 255.0, truth / 255.0, hole) + 3.0
+    )
+    assert np.array_equal(two.image[~hole], query[~hole])
+    with pytest.raises(ValueError, match="masks"):
+        ReferenceFill()(query, hole, [first, second], [own])
+    with pytest.raises(ValueError):
+        ReferenceFillConfig(views=0)

@@ -40,6 +40,7 @@ __all__ = [
     "SceneCleaner",
     "clean_descriptor_sets",
     "localize_cleaned",
+    "neighbour_views",
     "use_clean_descriptors",
 ]
 
@@ -162,12 +163,42 @@ class SceneCleaner:
             if ref_image is None:
                 out = _model_fill(image, hole, self.filler.config.fallback)
             else:
-                res = self.filler(image, hole, ref_image, ref_mask)
+                views, view_masks = self._views(reference, ref_image, ref_mask, image.ndim)
+                res = self.filler(image, hole, views, view_masks)
                 out, covered = res.image, res.covered
         else:
             out = _model_fill(image, hole, self.model)
         ms["fill"] = (time.perf_counter() - t2) * 1e3
         return CleanedFrame(out, hole, reference if ref_image is not None else -1, covered, ms)
+
+    def _views(
+        self, reference: int, ref_image: np.ndarray, ref_mask: np.ndarray | None, ndim: int
+    ) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+        assert self.filler is not None
+        cfg = self.filler.config
+        views, masks = neighbour_views(self.frames, reference, cfg.views, cfg.view_step)
+        views[0], masks[0] = ref_image, ref_mask
+        return [_gray(v) if ndim == 2 else v for v in views], masks
+
+
+def neighbour_views(
+    frames: ReferenceFrames, reference: int, views: int, step: int = 1
+) -> tuple[list[np.ndarray], list[np.ndarray | None]]:
+    """Frame ``reference`` of the map and its neighbours ``reference + step, reference − step,
+    reference + 2 step, …`` that the map holds, ``views`` in all at most, with their stored
+    object masks (``None`` where the map stores none): the views of
+    :class:`~tubeloc.clean.fill.ReferenceFill`."""
+    first = frames[reference]
+    images, masks = [first], [frames.mask(reference, first.shape[:2])]
+    k = 1
+    while len(images) < views and k <= views:
+        for index in (reference + k * step, reference - k * step):
+            if len(images) < views and index in frames:
+                frame = frames[index]
+                images.append(frame)
+                masks.append(frames.mask(index, frame.shape[:2]))
+        k += 1
+    return images, masks
 
 
 def _model_fill(image: np.ndarray, hole: np.ndarray, model: str) -> np.ndarray:
