@@ -9,6 +9,10 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -91,3 +95,31 @@ def emit(text: str, out: Path | None) -> int:
     if out:
         out.write_text(text, encoding="utf-8")
     return 0
+
+
+def read_image(path: Path, flags: int | None = None) -> np.ndarray:
+    """An image file as an array (OpenCV's flags; colour by default), or exit naming the file."""
+    import cv2
+    import numpy as np
+
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR if flags is None else flags)
+    if image is None:
+        raise SystemExit(f"{path}: not a readable image")
+    return np.asarray(image)
+
+
+def frame_image(folder: Path, i: int, flags: int | None = None) -> np.ndarray:
+    """Frame ``i`` of a synthetic traversal folder (``frame_000123.png``)."""
+    return read_image(folder / f"frame_{i:06d}.png", flags)
+
+
+def first_matches(path: Path) -> np.ndarray:
+    """``(n,) int64``: each query's first true reference row of a synthetic ``gt/*.csv``
+    (``query,reference`` lines, an empty reference = no match = -1)."""
+    import numpy as np
+
+    rows: dict[int, int] = {}
+    for line in path.read_text().splitlines()[1:]:
+        q, r = line.split(",")
+        rows.setdefault(int(q), int(r) if r else -1)
+    return np.array([rows[q] for q in range(len(rows))], np.int64)

@@ -39,22 +39,9 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import first_matches as _gt
+from _common import frame_image as _img
 from _common import git_hash, machine, table
-
-
-def _img(folder: Path, i: int, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
-    image = cv2.imread(str(folder / f"frame_{i:06d}.png"), flags)
-    if image is None:
-        raise SystemExit(f"cannot read {folder}/frame_{i:06d}.png")
-    return np.asarray(image)
-
-
-def _gt(path: Path) -> np.ndarray:
-    rows: dict[int, int] = {}
-    for line in path.read_text().splitlines()[1:]:
-        q, r = line.split(",")
-        rows.setdefault(int(q), int(r) if r else -1)
-    return np.array([rows[q] for q in range(len(rows))], np.int64)
 
 
 def _psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:

@@ -36,28 +36,15 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import first_matches as _gt
 from _common import git_hash, machine, single_thread, table
+from _common import read_image as _imread
 
 GP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "vpr" / "gardens_point"
 
 
-def _imread(path: Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
-    image = cv2.imread(str(path), flags)
-    if image is None:
-        raise SystemExit(f"{path}: not a readable image")
-    return np.asarray(image)
-
-
 def _read(folder: Path, flags: int = cv2.IMREAD_COLOR) -> list[np.ndarray]:
     return [_imread(f, flags) for f in sorted(folder.glob("frame_*.png"))]
-
-
-def _gt(path: Path) -> np.ndarray:
-    rows: dict[int, int] = {}
-    for line in path.read_text().splitlines()[1:]:
-        q, r = line.split(",")
-        rows.setdefault(int(q), int(r) if r else -1)
-    return np.array([rows[q] for q in range(len(rows))], np.int64)
 
 
 def render(data: Path, length: float) -> Path:

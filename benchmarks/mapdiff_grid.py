@@ -29,6 +29,8 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import first_matches as _gt
+from _common import frame_image as _img
 from _common import git_hash, machine, table
 
 GRID: dict[str, list[Any]] = {
@@ -41,21 +43,6 @@ GRID: dict[str, list[Any]] = {
     "strong": [1.5, 2.0, 3.0],
     "dilate_px": [0, 2, 3, 5, 7],
 }
-
-
-def _img(folder: Path, i: int, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
-    image = cv2.imread(str(folder / f"frame_{i:06d}.png"), flags)
-    if image is None:
-        raise SystemExit(f"cannot read {folder}/frame_{i:06d}.png")
-    return np.asarray(image)
-
-
-def _gt(path: Path) -> np.ndarray:
-    rows: dict[int, int] = {}
-    for line in path.read_text().splitlines()[1:]:
-        q, r = line.split(",")
-        rows.setdefault(int(q), int(r) if r else -1)
-    return np.array([rows[q] for q in range(len(rows))], np.int64)
 
 
 def precompute(data: Path, query: str) -> list[dict[str, Any] | None]:
