@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from _common import REPO, command_line, header, median_ms, single_thread, table
+from _common import REPO, command_line, emit, header, median_ms, single_thread, table
 
 
 def camera_frames(n: int) -> list[np.ndarray]:
@@ -200,10 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     prows.append(["sum of node medians", sum(plain_p.values()), sum(fast_p.values())])
     text += "\n\nONNX Runtime per-node profile, one thread (ms, summed medians per part):\n\n"
     text += table(["part", "file's graph", "streaming graph"], prows)
-    print(text)
-    if args.out:
-        Path(args.out).write_text(text + "\n", encoding="utf-8")
-    return 0
+    return emit(text + "\n", Path(args.out) if args.out else None)
 
 
 if __name__ == "__main__":
