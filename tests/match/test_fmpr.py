@@ -618,8 +618,19 @@ def test_other_frame_size_is_resized_with_a_warning(refs, route, caplog) -> None
     big = np.stack([cv2.resize(f, (320, 256), interpolation=cv2.INTER_LINEAR) for f in refs[:20]])
     with caplog.at_level(logging.WARNING, logger="tubeloc.match.fmpr"):
         out = run(matcher(), route, big)
-    assert sum("resized" in r.message for r in caplog.records) == 1  # once per journey
+    assert sum("resized" in r.message for r in caplog.records) == 1  # once
     assert np.mean(reported(out) == np.arange(20)) >= 0.9
+    # a second journey of the same matcher over frames of that size: no second warning (an
+    # evaluation runs many journeys); frames of another size warn again
+    caplog.clear()
+    m = matcher()
+    with caplog.at_level(logging.WARNING, logger="tubeloc.match.fmpr"):
+        run(m, route, big[:5])
+        run(m, route, big[:5])
+        assert sum("resized" in r.message for r in caplog.records) == 1
+        other = np.stack([cv2.resize(f, (300, 200)) for f in refs[:5]])
+        run(m, route, other)
+    assert sum("resized" in r.message for r in caplog.records) == 2
 
 
 def test_config_validation() -> None:

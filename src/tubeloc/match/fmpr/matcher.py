@@ -176,6 +176,9 @@ class FmprMatcher(MatcherBase):
         cfg: FmprConfig = self.config
         self._slopes = cfg.slopes
         self._velocities = np.linspace(cfg.reloc_v_min, cfg.reloc_v_max, cfg.reloc_velocities)
+        # (query size, reference size) pairs already warned about: once per matcher, not per
+        # journey (an evaluation runs many journeys over the same traversals)
+        self._sizes_warned: set[tuple[tuple[int, int], tuple[int, int]]] = set()
         # the tracker runs on any descriptor; FMPR's own lowres (fmpr.md §1) also learns the
         # motion types and key frames of the map (default settings when tracking on another)
         self.generic = not isinstance(self.descriptor, LowResDescriptor)
@@ -446,16 +449,19 @@ class FmprMatcher(MatcherBase):
         return m
 
     def _working(self, frame: np.ndarray | None) -> np.ndarray:
-        """The frame at the route's working size; warns (once per journey) when the query's
-        frame size differs from the reference traversal's (if the map records it) or changes
-        within the journey."""
+        """The frame at the route's working size; warns when the query's frame size differs
+        from the reference traversal's (if the map records it; once per matcher and pair of
+        sizes) or changes within the journey (once per journey)."""
         if frame is None:
             raise ValueError(f"{self.name} needs the frame: step(frame)")
         check_luma(frame)
         size = (frame.shape[1], frame.shape[0])
         if self._journey.query_size is None:
             self._journey.query_size = size
-            if self._route.reference_size is not None and size != self._route.reference_size:
+            ref_size = self._route.reference_size
+            pair = (size, ref_size) if ref_size is not None else None
+            if pair is not None and size != ref_size and pair not in self._sizes_warned:
+                self._sizes_warned.add(pair)
                 log.warning(
                     "%s: query frames are %dx%d, the reference frames were %dx%d; both are "
                     "resized to the working size %dx%d (a different aspect ratio or field of "
