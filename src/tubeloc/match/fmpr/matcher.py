@@ -459,14 +459,15 @@ class FmprMatcher(MatcherBase):
         if self._journey.query_size is None:
             self._journey.query_size = size
             ref_size = self._route.reference_size
-            pair = (size, ref_size) if ref_size is not None else None
-            if pair is not None and size != ref_size and pair not in self._sizes_warned:
-                self._sizes_warned.add(pair)
+            if ref_size is not None and size != ref_size and (size, ref_size) not in (
+                self._sizes_warned
+            ):
+                self._sizes_warned.add((size, ref_size))
                 log.warning(
                     "%s: query frames are %dx%d, the reference frames were %dx%d; both are "
                     "resized to the working size %dx%d (a different aspect ratio or field of "
                     "view lowers precision)",
-                    self.name, *size, *self._route.reference_size, *self._route.working_size,
+                    self.name, *size, *ref_size, *self._route.working_size,
                 )  # fmt: skip
         elif size != self._journey.query_size and not self._journey.size_warned:
             self._journey.size_warned = True
