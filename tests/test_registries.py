@@ -64,7 +64,14 @@ from tubeloc.route.routemap import RouteMap
 KINDS: dict[str, Registry[Any]] = {
     reg.kind: reg
     for reg in (
-        MATCHERS, DESCRIPTORS, GENERATORS, MASKS, CLASSICAL, STRATEGIES, BUILDERS, EXECUTORS
+        MATCHERS,
+        DESCRIPTORS,
+        GENERATORS,
+        MASKS,
+        CLASSICAL,
+        STRATEGIES,
+        BUILDERS,
+        EXECUTORS,
     )
 }
 ENTRIES = [

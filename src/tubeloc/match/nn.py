@@ -87,7 +87,9 @@ class NNMatcher(MatcherBase):
             references.key,
             self.descriptor.metric,
             IndexConfig(
-                cfg.index, cfg.index_threshold, cfg.index_threshold_on_demand,
+                cfg.index,
+                cfg.index_threshold,
+                cfg.index_threshold_on_demand,
                 shortlist=cfg.index_shortlist,
             ),
         )

@@ -459,9 +459,8 @@ class FmprMatcher(MatcherBase):
         if self._journey.query_size is None:
             self._journey.query_size = size
             ref_size = self._route.reference_size
-            if ref_size is not None and size != ref_size and (size, ref_size) not in (
-                self._sizes_warned
-            ):
+            pair = (size, ref_size)
+            if ref_size is not None and size != ref_size and pair not in self._sizes_warned:
                 self._sizes_warned.add((size, ref_size))
                 log.warning(
                     "%s: query frames are %dx%d, the reference frames were %dx%d; both are "
