@@ -86,10 +86,10 @@ def evaluate(frames: list[dict[str, Any] | None], cfg: Any) -> float:
         if kept.mean() > cfg.max_area:
             kept[...] = False
         H, W = f["t"].shape
-        mask = cv2.resize(kept.astype(np.uint8) * 255, (W, H), interpolation=cv2.INTER_LINEAR)
-        mask = mask >= 128
+        up = cv2.resize(kept.astype(np.uint8) * 255, (W, H), interpolation=cv2.INTER_LINEAR)
+        mask: np.ndarray = np.asarray(up >= 128)
         if cfg.dilate_px and mask.any():
-            mask = cv2.dilate(mask.astype(np.uint8), _disk(cfg.dilate_px)) > 0
+            mask = np.asarray(cv2.dilate(mask.astype(np.uint8), _disk(cfg.dilate_px)) > 0)
         t = f["t"]
         tp += int((mask & t).sum())
         fp += int((mask & ~t).sum())
