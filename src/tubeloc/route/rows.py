@@ -108,13 +108,18 @@ class RowSource:
     def _cacheable(self, first: int, last: int) -> bool:
         return self.cache_bytes > 0 and last // self._block - first // self._block < CACHE_SPAN
 
+    def _adopt(self, owner: int) -> None:
+        """Empty the cache when its reads were another process's (a fork, a reopened file);
+        called with ``_cache_lock`` held."""
+        if owner != self._cache_pid:
+            self._cache.clear()
+            self._cached_bytes = 0
+            self._cache_pid = owner
+
     def _cached_block(self, b: int) -> np.ndarray:
         owner = self._cache_owner()
         with self._cache_lock:
-            if owner != self._cache_pid:  # a fork (or a reopened file): not our reads
-                self._cache.clear()
-                self._cached_bytes = 0
-                self._cache_pid = owner
+            self._adopt(owner)
             got = self._cache.get(b)
             if got is not None:
                 self._cache.move_to_end(b)
@@ -124,10 +129,7 @@ class RowSource:
         got.setflags(write=False)
         owner = self._cache_owner()  # after the read (which may have reopened the file)
         with self._cache_lock:
-            if owner != self._cache_pid:
-                self._cache.clear()
-                self._cached_bytes = 0
-                self._cache_pid = owner
+            self._adopt(owner)
             if b not in self._cache:
                 self._cache[b] = got
                 self._cached_bytes += got.nbytes
