@@ -238,13 +238,13 @@ class ReferenceFill:
         band = (labels > 0) & ~hole
         q = _channels(query)
         errors = np.full((len(candidates), n), np.inf)
+        half_band = 0.5 * np.maximum(np.bincount(labels[band], minlength=n), 1)
         for v, (filled, covered) in enumerate(candidates):
             use = band & covered
             err = np.abs(_channels(filled) - q).mean(axis=2)
             total = np.bincount(labels[use], err[use], minlength=n)
             count = np.bincount(labels[use], minlength=n)
-            all_band = np.bincount(labels[band], minlength=n)
-            ok = count >= 0.5 * np.maximum(all_band, 1)
+            ok = count >= half_band
             errors[v, ok] = total[ok] / count[ok]
             errors[v, ~ok] = 1e6 + v  # too little of its band visible: after those that see it
         if self.config.primary_first:
