@@ -25,6 +25,14 @@ from typing import Any
 
 from _common import REPO, git_hash, machine
 
+# (experience added to the day reference, query) of the choosing set (--choose-seeds)
+CHOOSING_PAIRS = [
+    ("dusk_stops", "night_stops"),
+    ("night_stops", "dusk_stops"),
+    ("winter_offset", "day_varying"),
+    ("day_varying", "winter_offset"),
+]
+
 
 def _maps_of(source: Any, matchers: dict[str, Any], cache: Path, tag: str) -> dict[str, Any]:
     """One map per builder ({builder: RouteMap}) of ``source`` (kept in ``cache``)."""
@@ -76,7 +84,10 @@ def _evaluate(
 ) -> dict:
     from tubeloc.eval.run import evaluate
 
-    ov = {"experiences": {"select": select}}
+    if select.startswith("fuse"):  # fuse:RULE, one track on fused evidence (fmpr)
+        ov = {"experiences": {"combine": "fuse", "fuse": select.partition(":")[2] or "mix"}}
+    else:
+        ov = {"experiences": {"select": select}}
     run = evaluate(
         reference, query, gt, methods, overrides=ov, route_map=route, init_starts=0, plots=False
     )
@@ -98,7 +109,18 @@ def main() -> int:
     ap.add_argument("--skip-synthetic", action="store_true")
     ap.add_argument("--skip-gardens", action="store_true")
     ap.add_argument("--out", type=Path, default=REPO / "out" / "experiences.json")
-    ap.add_argument("--select", default="recent,frame", help="experiences.select modes to run")
+    ap.add_argument(
+        "--select",
+        default="recent,frame,fuse:mix",
+        help="combinations to run: experiences.select modes (recent, frame) and fuse:RULE "
+        "(experiences.combine=fuse with experiences.fuse=RULE; matchers without fusion select)",
+    )
+    ap.add_argument(
+        "--choose-seeds",
+        default="",
+        help="also run the fusion rule's choosing set: synthetic routes of these seeds (e.g. 1,2)",
+    )
+    ap.add_argument("--methods", default="", help="comma-separated matchers (default: all)")
     args = ap.parse_args()
     sys.path.insert(0, str(REPO / "src"))
     from tubeloc.io.frames import open_source
@@ -107,7 +129,7 @@ def main() -> int:
     from tubeloc.route.build import places_from_ground_truth, places_synchronized
     from tubeloc.route.builders import builder_of
 
-    names = sorted(MATCHERS.names())
+    names = sorted(args.methods.split(",")) if args.methods else sorted(MATCHERS.names())
     matchers = {n: create_matcher(n) for n in names}
     by_builder: dict[str, list[str]] = {}
     for n, m in matchers.items():
@@ -122,7 +144,7 @@ def main() -> int:
     def run_cases(cases: dict[str, dict[str, Any]], query: Any, gt: Any) -> dict[str, Any]:
         table: dict[str, Any] = {}
         for label, case in cases.items():
-            multi = case["maps"]["descriptors"].n_experiences > 1
+            multi = any(m.n_experiences > 1 for m in case["maps"].values())
             for select in args.select.split(",") if multi else ["-"]:
                 row = f"{label} [{select}]" if multi else label
                 table[row] = {"info": case.get("info", {})}
@@ -198,6 +220,40 @@ def main() -> int:
             },
         }
         results["synthetic_small_night_stops"] = run_cases(cases, night, gt)
+    for seed in [int(v) for v in args.choose_seeds.split(",") if v]:
+        # the choosing set of the fusion rule (results §12.4): other synthetic routes, other
+        # pairs of experience and query; neither acceptance set
+        from tubeloc.io.dataset import load_manifest
+        from tubeloc.synth.route import preset, write_dataset
+
+        folder = args.cache / f"synth_small_seed{seed}"
+        if not (folder / "manifest.toml").is_file():
+            write_dataset(preset("small"), folder, seed=seed)
+        ds = load_manifest(folder / "manifest.toml")
+        ref = ds.open("reference")
+        cache = args.cache / "experiences"
+        cache.mkdir(parents=True, exist_ok=True)
+        m_ref = _maps_of(ref, matchers, cache, f"small{seed}_reference")
+        for extra, query_name in CHOOSING_PAIRS:
+            src, qsrc = ds.open(extra), ds.open(query_name)
+            gt_extra = read_ground_truth(folder / "gt" / f"{extra}.csv", len(src), len(ref))
+            gt_q = read_ground_truth(folder / "gt" / f"{query_name}.csv", len(qsrc), len(ref))
+            m_extra = _maps_of(src, matchers, cache, f"small{seed}_{extra}")
+            cases = {
+                "day": {"reference": ref, "maps": m_ref},
+                f"day + {extra} (gt file)": {
+                    "reference": ref,
+                    "maps": {
+                        b: _combined(
+                            m_ref[b], m_extra[b],
+                            places_from_ground_truth(m_ref[b], m_extra[b], gt_extra), extra, {},
+                        )
+                        for b in m_ref
+                    },
+                },
+            }  # fmt: skip
+            key = f"choose_seed{seed}_{extra}_{query_name}"
+            results[key] = run_cases(cases, qsrc, gt_q)
     results["seconds"] = round(time.time() - t_start, 1)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2))

@@ -328,3 +328,132 @@ def test_map_add_killed_at_random_moments(street, tmp_path) -> None:
         assert n_after in (n_before, n_before + 1)
         seen.add(n_after - n_before)
     assert RouteMap.load(route).n_experiences >= 1
+
+
+# ---- fusion of experiences inside a matcher (experiences.combine = "fuse") ------------------
+
+
+def test_fuse_z_rules() -> None:
+    from tubeloc.match.experiences import fuse_z
+
+    z = np.array([[0.0, -2.0, 1.0], [np.nan, -4.0, 3.0]])
+    assert fuse_z(z, "min", 1.0).tolist() == [0.0, -4.0, 1.0]
+    assert fuse_z(z, "mean", 1.0).tolist() == [0.0, -3.0, 2.0]
+    mix = fuse_z(z, "mix", 1.0)
+    assert mix[0] == 0.0  # one experience at that place: its own z
+    assert -4.0 < mix[1] < -3.0 and 1.0 < mix[2] < 2.0  # between the best and the mean
+    expected = -np.log((np.exp(2.0) + np.exp(4.0)) / 2)
+    assert mix[1] == pytest.approx(expected)
+    assert fuse_z(z, "mix", 0.0).tolist() == fuse_z(z, "mean", 1.0).tolist()  # beta -> 0
+    for rule in ("mix", "min", "mean"):
+        assert fuse_z(z[:1], rule, 0.7).tolist() == z[0].tolist()
+
+
+def test_experience_rows_take_the_middle_frame_of_a_place(maps) -> None:
+    from tubeloc.match.experiences import experience_rows
+    from tubeloc.route.routemap import Experience
+
+    single, multi = maps["fmpr"]
+    sub = multi.experiences[0].route
+    frames = single.frames.frame_index
+    n = sub.n_frames
+    place = np.full(n, -1, np.int64)
+    place[:3] = frames[5]  # three frames of one place (a stop): the middle one, row 1
+    place[3] = frames[7]
+    place[4] = 10**6  # a place the map does not have
+    exp = Experience(1, "t", {}, sub, place)
+    key = create_matcher("fmpr").descriptor.key
+    data, rows = experience_rows(frames, exp, key)
+    assert rows.shape == (len(frames),)
+    assert rows[5] == 1 and rows[7] == 3
+    assert (np.delete(rows, [5, 7]) == -1).all()
+    assert len(data) == n
+    with pytest.raises(ConfigError, match="holds no 'nope' descriptors"):
+        experience_rows(frames, exp, "nope")
+
+
+def _precision(answers, truth, tol=2) -> float:
+    """Share of the frames with a true place answered within ``tol`` of it."""
+    inside = [a for a in answers if truth[a.query_index] >= 0]
+    return float(np.mean([abs(a.ref_index - truth[a.query_index]) <= tol for a in inside]))
+
+
+def test_fused_experiences_answer_from_the_experience_that_shows_the_query(street, maps) -> None:
+    """A map of the day reference + the night drive itself (placed by its ground truth),
+    fused into FMPR's belief: one matcher (not a track per experience), answers in the map's
+    places, near-perfect where the day map alone is not; it names experience 1 as the best."""
+    from tubeloc.io.groundtruth import read_ground_truth
+
+    name, drive = "fmpr", "night_stops"
+    single = maps[name][0]
+    night = open_source(street / drive)
+    frames = [f.image for f in night]
+    truth = read_ground_truth(street / "gt" / f"{drive}.csv", len(night), single.n_frames)
+    o, v = truth.offsets, truth.values
+    exact = np.array([v[o[q] + (o[q + 1] - o[q]) // 2] if o[q + 1] > o[q] else -1
+                      for q in range(len(night))])  # fmt: skip
+    sub = build_like(single, night)
+    multi = RouteMap(
+        single.frames, dict(single.descriptor_sets), list(single.keyframes),
+        dict(single.arrays), dict(single.meta),
+    )  # fmt: skip
+    multi.add_experience(sub, exact, "night")  # original frame indices are the places
+    fuse = ExperienceConfig(combine="fuse")
+    bound = bind(create_matcher(name), multi, fuse)
+    assert not isinstance(bound, ExperienceMatcher)
+    fused = _run(bound, frames)
+    alone = _run(bind(create_matcher(name), single), frames)
+    assert len(fused) == len(frames)
+    p_fused, p_alone = _precision(fused, exact), _precision(alone, exact)
+    assert p_alone < 0.6 and p_fused > 0.95, (p_fused, p_alone)
+    named = [int(a.extra["experience"]) for a in fused if a.extra]
+    assert named and np.mean(np.array(named) == 1) > 0.8
+    # a one-experience map is the plain matcher whatever combine says
+    m = create_matcher(name)
+    assert bind(m, single, fuse) is m
+    # matchers without fusion keep one track per experience
+    assert isinstance(bind(create_matcher("nn"), maps["nn"][1], fuse), ExperienceMatcher)
+
+
+@pytest.mark.parametrize("rule", ["mix", "min", "mean"])
+def test_seqslam_fuses_the_experiences_difference_columns(street, maps, rule) -> None:
+    """SeqSLAM with fusion: each column is the experiences' robust z-scores carried to the
+    map's places, fused, then enhanced along the map's rows (recomputed here by hand)."""
+    from tubeloc.match.experiences import experience_rows, fuse_z
+    from tubeloc.match.fmpr.belief import robust_scale
+    from tubeloc.match.sequence import enhance_column
+    from tubeloc.route.rows import distances
+
+    single, multi = maps["seqslam"]
+    m = bind(create_matcher("seqslam"), multi, ExperienceConfig(combine="fuse", fuse=rule))
+    frame = next(iter(open_source(street / "night_stops"))).image
+    m.step(frame)
+    q = np.atleast_2d(m.descriptor.describe_query(frame))
+    key = m.descriptor.key
+    frames = single.frames.frame_index
+    z = np.full((2, len(frames)), np.nan)
+    col = distances(m.descriptor, q, single.descriptors(key).data)
+    z[0] = (col - robust_scale(col)[0]) / robust_scale(col)[1]
+    data, rows = experience_rows(frames, multi.experiences[0], key)
+    theirs = distances(m.descriptor, q, np.asarray(data))
+    have = rows >= 0
+    z[1, have] = (theirs[rows[have]] - robust_scale(theirs)[0]) / robust_scale(theirs)[1]
+    cfg = m.config
+    want = enhance_column(
+        fuse_z(z, rule, 1.0).astype(np.float32), cfg.enhance_window // 2, cfg.sigma_floor,
+        m._above,
+    )  # fmt: skip
+    got = m._enhanced[0, m._pad : m._pad + len(frames)]
+    assert np.allclose(got, want, atol=1e-5)
+    plain = create_matcher("seqslam")
+    plain.reset(single)
+    plain.step(frame)
+    assert not np.allclose(plain._enhanced[0], m._enhanced[0])  # the experience counted
+
+
+def test_fusion_needs_the_belief_tracker(maps) -> None:
+    m = create_matcher("fmpr", {"fmpr": {"tracker": "tube"}})
+    with pytest.raises(ConfigError, match="tracker=belief"):
+        bind(m, maps["fmpr"][1], ExperienceConfig(combine="fuse"))
+    with pytest.raises(ConfigError, match="experiences.combine"):
+        ExperienceConfig(combine="pool")  # type: ignore[arg-type]

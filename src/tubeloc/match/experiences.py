@@ -47,6 +47,8 @@ __all__ = [
     "bind",
     "experience_config",
     "experience_maps",
+    "experience_rows",
+    "fuse_z",
     "localize_for_alignment",
     "places_from_answers",
 ]
@@ -60,6 +62,68 @@ def experience_maps(route: RouteMap) -> list[tuple[int, RouteMap, np.ndarray | N
     return out
 
 
+def fuse_z(z: np.ndarray, rule: str, beta: float) -> np.ndarray:
+    """One z-score per row from several experiences' ``(n_exp, m)`` z-scores (NaN: the
+    experience has no frame of that place; row 0, the map itself, has every place).
+
+    ``mix``: the likelihood of a mixture, ``−log mean_e exp(−beta · z_e) / beta`` (the query
+    looks like *one* of the experiences of the place, which one unknown); ``min``: the best
+    experience; ``mean``: the mean (independent evidence that every experience must share).
+    """
+    have = np.isfinite(z)
+    if rule == "mean" or (rule == "mix" and not beta > 0):  # mix tends to the mean as beta -> 0
+        return np.where(have, z, 0.0).sum(axis=0) / have.sum(axis=0)
+    if rule == "min":
+        return np.min(np.where(have, z, np.inf), axis=0)
+    ll = np.where(have, -beta * z, -np.inf)
+    top = ll.max(axis=0)
+    mean = np.exp(ll - top[None, :]).sum(axis=0) / have.sum(axis=0)
+    return -(np.log(mean) + top) / beta
+
+
+def experience_rows(
+    frames: np.ndarray, exp: Any, key: str, who: str = "matcher"
+) -> tuple[Any, np.ndarray]:
+    """An experience's reference rows by place, for a matcher that fuses experiences.
+
+    Args:
+        frames: ``(n_ref,)`` the original frame indices of the map's own rows (experience 0's
+            frames are the places).
+        exp: the :class:`~tubeloc.route.routemap.Experience`; key: the descriptor set.
+
+    Returns:
+        Its descriptor rows (on demand for a large map) and ``(n_ref,) int64``: per row of the
+        map the experience's row of the same place (the middle one when it has several, a
+        stop), ``-1`` where it has none.
+
+    Raises:
+        ConfigError: the experience holds no ``key`` descriptors.
+    """
+    from tubeloc.route.rows import as_rows
+
+    if not exp.route.has_descriptors(key):
+        raise ConfigError(
+            f"{who}: experience {exp.id} ({exp.name}) holds no {key!r} descriptors (it was "
+            f"built with other settings)"
+        )
+    dset = exp.route.descriptors(key)
+    lut = exp.place_lookup()
+    fi = np.asarray(dset.frame_index, np.int64)
+    place = np.where(fi < lut.size, lut[np.minimum(fi, max(lut.size - 1, 0))], -1)
+    at = np.searchsorted(frames, place)
+    ok = (place >= 0) & (at < len(frames))
+    ok[ok] = frames[at[ok]] == place[ok]
+    rows = np.full(len(frames), -1, np.int64)
+    own = np.flatnonzero(ok)
+    if own.size:
+        order = np.argsort(at[own], kind="stable")
+        mine, target = own[order], at[own][order]
+        first = np.flatnonzero(np.r_[True, np.diff(target) != 0])
+        last = np.r_[first[1:], target.size]
+        rows[target[first]] = mine[(first + last - 1) // 2]
+    return as_rows(dset.data), rows
+
+
 @dataclass(frozen=True)
 class ExperienceConfig:
     """How the answers of a map's experiences are combined (``--set experiences.KEY=VALUE``)."""
@@ -68,11 +132,19 @@ class ExperienceConfig:
     select: Literal["recent", "frame"] = "recent"
     # Frames the mean of select=recent covers (a frame without a placed answer counts 0); ours.
     window: int = 10
+    # select: one track per experience; fuse: one track on fused evidence (fmpr; others select).
+    combine: Literal["select", "fuse"] = "select"
+    # How fuse merges a place's z-scores: mix (mixture likelihood), min, mean (results §12.4).
+    fuse: Literal["mix", "min", "mean"] = "mix"
 
     def __post_init__(self) -> None:
         require_at_least(self, window=1)
         if self.select not in ("recent", "frame"):
             raise ConfigError(f"experiences.select {self.select!r}: expected recent or frame")
+        if self.combine not in ("select", "fuse"):
+            raise ConfigError(f"experiences.combine {self.combine!r}: expected select or fuse")
+        if self.fuse not in ("mix", "min", "mean"):
+            raise ConfigError(f"experiences.fuse {self.fuse!r}: expected mix, min or mean")
 
 
 def experience_config(overrides: Mapping[str, Mapping[str, Any]] | None = None) -> ExperienceConfig:
@@ -87,6 +159,10 @@ def bind(matcher: Any, route: RouteMap, config: ExperienceConfig | None = None) 
     :class:`ExperienceMatcher` over copies of it (``matcher`` must not have been stepped)."""
     if route.n_experiences == 1:
         matcher.reset(route)
+        return matcher
+    cfg = config or ExperienceConfig()
+    if cfg.combine == "fuse" and hasattr(matcher, "reset_experiences"):
+        matcher.reset_experiences(route, cfg.fuse)
         return matcher
     wrapped = ExperienceMatcher(matcher, route, config)
     wrapped.reset(route)

@@ -182,6 +182,36 @@ class SeqSLAMMatcher(MatcherBase):
         self._enhanced = np.zeros((self.config.ds, n_ref + 2 * self._pad), np.float32)
         self._raw = np.zeros((self.config.ds, n_ref), np.float32)
         self._flushed = False
+        self._companions: list[tuple[Any, np.ndarray]] = []
+        self._fuse = "min"
+
+    def reset_experiences(self, route_map: Any, fuse: str = "mix") -> None:
+        """:meth:`reset` on ``route_map``, with its later experiences fused into the difference
+        matrix (``experiences.combine = "fuse"``, :func:`tubeloc.match.experiences.bind`): per
+        query every experience's difference column becomes robust z-scores (its own median and
+        MAD: a night experience's distances are not a day one's), is carried to the map's rows
+        of the same places, the z-scores of a place are fused
+        (:func:`tubeloc.match.experiences.fuse_z`; ``mix`` with temperature 1), and the fused
+        column is enhanced along the map's rows and searched as usual. (Enhancing each
+        experience along its own rows first was worse: an experience with a stop has many
+        rows of one place, and the enhancement flattens them.) The answer's distance is the
+        map's own.
+
+        Raises:
+            ConfigError: ``fuse`` is unknown, or an experience's descriptors differ.
+        """
+        from tubeloc.errors import ConfigError
+        from tubeloc.match.experiences import experience_rows
+
+        if fuse not in ("mix", "min", "mean"):
+            raise ConfigError(f"experiences.fuse {fuse!r}: expected mix, min or mean")
+        self.reset(route_map)
+        frames = np.asarray(self.references.frame_index, np.int64)
+        self._companions = [
+            experience_rows(frames, exp, self.descriptor.key, self.name)
+            for exp in route_map.experiences
+        ]
+        self._fuse = fuse
 
     def _match(self, query: np.ndarray, query_index: int, frame: Any = None) -> Match:
         refs = self.references  # raises before reset()
@@ -192,9 +222,23 @@ class SeqSLAMMatcher(MatcherBase):
         slot = query_index % cfg.ds
         column = distances(self.descriptor, query, self._data)
         self._raw[slot] = column
-        self._enhanced[slot, self._pad : self._pad + n_ref] = enhance_column(
-            column, self._half, cfg.sigma_floor, self._above
-        )
+        if self._companions:
+            from tubeloc.match.experiences import fuse_z
+            from tubeloc.match.fmpr.belief import robust_scale
+
+            z = np.full((1 + len(self._companions), n_ref), np.nan)
+            med, spread = robust_scale(column)
+            z[0] = (column - med) / spread
+            for e, (data, rows) in enumerate(self._companions, start=1):
+                theirs = distances(self.descriptor, query, data)
+                med, spread = robust_scale(theirs)
+                have = rows >= 0
+                z[e, have] = (theirs[rows[have]] - med) / spread
+            fused = fuse_z(z, self._fuse, 1.0).astype(np.float32)
+            enhanced = enhance_column(fused, self._half, cfg.sigma_floor, self._above)
+        else:
+            enhanced = enhance_column(column, self._half, cfg.sigma_floor, self._above)
+        self._enhanced[slot, self._pad : self._pad + n_ref] = enhanced
         answered = query_index - self.lookahead
         if answered < 0:
             return Match(-1, math.nan, "pending", query_index=-1)

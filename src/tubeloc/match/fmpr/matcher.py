@@ -24,7 +24,13 @@ from tubeloc.describe.lowres import LowResDescriptor, check_luma, region_descrip
 from tubeloc.errors import ConfigError
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
-from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
+from tubeloc.match.experiences import experience_rows, fuse_z
+from tubeloc.match.fmpr.belief import (
+    SequenceBelief,
+    null_evidence,
+    robust_scale,
+    robust_z,
+)
 from tubeloc.match.fmpr.config import FmprConfig, FmprNoKfConfig
 from tubeloc.match.fmpr.keyframes import (
     KeyFrameState,
@@ -52,7 +58,14 @@ from tubeloc.route.index import IndexConfig, index_for
 from tubeloc.route.routemap import RouteMap
 from tubeloc.route.rows import MappedRows, as_rows, is_lazy, materialize
 
-__all__ = ["FmprMatcher", "FmprNoKfMatcher", "JourneyState", "RouteState", "WorkingFrame"]
+__all__ = [
+    "Companion",
+    "FmprMatcher",
+    "FmprNoKfMatcher",
+    "JourneyState",
+    "RouteState",
+    "WorkingFrame",
+]
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +82,22 @@ class WorkingFrame:
     passes on, so that :meth:`FmprMatcher._match` does not resize it again)."""
 
     image: np.ndarray
+
+
+@dataclass(frozen=True)
+class Companion:
+    """A later experience of the map whose evidence is fused into the belief
+    (:meth:`FmprMatcher.reset_experiences`).
+
+    Attributes:
+        id: the experience id; data: its reference descriptors (rows, tracking key);
+        rows: ``(n_ref,) int64`` per row of the map (experience 0) the experience's row of the
+            same place (the middle one of a stop), ``-1``: the experience has no frame there.
+    """
+
+    id: int
+    data: Any
+    rows: np.ndarray
 
 
 @dataclass
@@ -102,6 +131,9 @@ class RouteState:
     sample_rows: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     # a large map (rows read on demand): the sample rows, read once (every frame compares them)
     sample_data: np.ndarray | None = None
+    # later experiences fused into the belief's evidence (reset_experiences), and how
+    companions: list[Companion] = field(default_factory=list)
+    fuse: str = "mix"
 
 
 @dataclass
@@ -149,6 +181,8 @@ class JourneyState:
     seq: deque[tuple[int, np.ndarray]] = field(default_factory=deque)
     hub_sum: np.ndarray | None = None  # per reference row: sum of its unrelated z-scores
     hub_n: np.ndarray | None = None  # per reference row: how many
+    # experience fusion: the rows last compared and, per row, the best experience (0 = the map)
+    fused_best: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def new_belief(cfg: FmprConfig, n_ref: int) -> SequenceBelief:
@@ -333,6 +367,78 @@ class FmprMatcher(MatcherBase):
             self._journey_state.belief = belief
         self.trace = []
 
+    def reset_experiences(self, route_map: RouteMap, fuse: str = "mix") -> None:
+        """:meth:`reset` on ``route_map``, with the evidence of its later experiences fused into
+        the belief (``experiences.combine = "fuse"``, :func:`tubeloc.match.experiences.bind`).
+
+        One track, on the map's own rows (experience 0: its motion model, key frames and
+        sequence search); per frame the query is also compared with each later experience's
+        frame of the same places (band and sample rows), each experience's distances become
+        z-scores against its own sample rows, the z-scores of a place are fused
+        (:func:`~tubeloc.match.experiences.fuse_z`, ``fuse``: ``mix`` / ``min`` / ``mean``) and
+        mapped back to the map's distance scale, so the belief, its lost-track evidence and
+        its read-outs run unchanged on the fused distances. The answer names the experience
+        whose z-score at the answered row is lowest (``Match.extra["experience"]``). Needs the
+        belief tracker (``tracker = "belief"``); a one-experience map is :meth:`reset`.
+
+        Raises:
+            ConfigError: the tracker is not the belief, or an experience's descriptors differ.
+        """
+        cfg: FmprConfig = self.config
+        if route_map.n_experiences > 1 and cfg.tracker != "belief":
+            raise ConfigError(
+                f"{self.name}: experiences.combine=fuse needs fmpr.tracker=belief "
+                f"(the tube tracker has no evidence to fuse); use experiences.combine=select"
+            )
+        if fuse not in ("mix", "min", "mean"):
+            raise ConfigError(f"experiences.fuse {fuse!r}: expected mix, min or mean")
+        self.reset(route_map)
+        route = self._route
+        companions = []
+        for exp in route_map.experiences:
+            data, rows = experience_rows(route.frames, exp, self.descriptor.key, self.name)
+            companions.append(Companion(exp.id, data, rows))
+        route.companions = companions
+        route.fuse = fuse
+
+    def _fused(
+        self, query: np.ndarray, rows: np.ndarray, apd: np.ndarray, sample: slice
+    ) -> np.ndarray:
+        """``apd`` (the query's distances to the map's ``rows``) with the later experiences'
+        evidence fused in (:meth:`reset_experiences`); ``sample``: where the sample rows are
+        in ``rows`` (their robust scale makes each experience's z-scores). Records which
+        experience was best per row (``JourneyState.fused_best``)."""
+        route = self._route
+        base = robust_scale(apd[sample])
+        z = np.full((1 + len(route.companions), rows.size), np.nan)
+        z[0] = (np.asarray(apd, np.float64) - base[0]) / base[1]
+        n_sample = sample.stop - sample.start
+        for e, comp in enumerate(route.companions, start=1):
+            theirs = comp.rows[rows]
+            have = np.flatnonzero(theirs >= 0)
+            if have.size == 0:
+                continue
+            d = self._dist(query, comp.data[theirs[have]])
+            in_sample = (have >= sample.start) & (have < sample.stop)
+            if int(in_sample.sum()) < max(8, n_sample // 4):
+                continue  # too few of its frames among the sample rows to scale them
+            med, spread = robust_scale(d[in_sample])
+            z[e, have] = (np.asarray(d, np.float64) - med) / spread
+        cfg: FmprConfig = self.config
+        fused = fuse_z(z, route.fuse, cfg.belief_beta)
+        self._journey.fused_best = rows, np.argmin(np.where(np.isfinite(z), z, np.inf), axis=0)
+        return (base[0] + base[1] * fused).astype(np.float32)
+
+    def _fused_experience(self, row: int) -> dict[str, float] | None:
+        """``{"experience": id}`` of the experience best at the answered ``row`` (fusion)."""
+        route = self._route
+        if not route.companions or self._journey.fused_best is None:
+            return None
+        rows, best = self._journey.fused_best
+        at = np.flatnonzero(rows == row)
+        e = int(best[at[0]]) if at.size else 0
+        return {"experience": float(0 if e == 0 else route.companions[e - 1].id)}
+
     # ---- one frame ---------------------------------------------------------------------------
     def step(self, frame: np.ndarray) -> Match:
         """Localize one luma frame ``(h, w) uint8``: describes only the query shifts the search
@@ -426,6 +532,9 @@ class FmprMatcher(MatcherBase):
         route = self._route
         query = np.ascontiguousarray(query, None if self.generic else np.uint8)
         apd = self._dist(query, self._gather([belief.rows(), route.sample_rows]))
+        if route.companions:
+            rows = np.concatenate([belief.rows(), route.sample_rows])
+            apd = self._fused(query, rows, apd, slice(belief.width, len(rows)))
         window, sample = apd[: belief.width], apd[belief.width :]
         common = robust_scale(sample)
         offset = self._hub_offset(belief.rows(), window, None)
@@ -444,7 +553,8 @@ class FmprMatcher(MatcherBase):
         if journey.tube:
             journey.tube[-1] = (journey.tube[-1][0], final)
         cands = self._answer_first(final, lo + np.argsort(window, kind="stable"))
-        m = Match(int(route.frames[final]), score, state, query_index, cands, apd_final)
+        m = Match(int(route.frames[final]), score, state, query_index, cands, apd_final,
+                  self._fused_experience(final))  # fmt: skip
         journey.last = m
         return m
 
@@ -613,6 +723,11 @@ class FmprMatcher(MatcherBase):
         if tested:
             parts.append(np.array([k.row for k in tested], np.int64))
         apd = self._dist(query, self._gather(parts))
+        if route.companions:
+            n_kf = len(tested)
+            head = len(apd) - n_kf  # key frames keep the map's own distances
+            ss = slice(head - len(route.sample_rows), head)
+            apd[:head] = self._fused(query, np.concatenate(parts)[:head], apd[:head], ss)
         window = apd[:width]
         at = width
         c_window = None
@@ -726,7 +841,8 @@ class FmprMatcher(MatcherBase):
             if cfg.score == "belief"
             else self._score(apd_final)
         )
-        return Match(int(route.frames[final]), score, state, query_index, cands, apd_final)
+        return Match(int(route.frames[final]), score, state, query_index, cands, apd_final,
+                     self._fused_experience(final))  # fmt: skip
 
     def _hub_offset(
         self, rows: np.ndarray, window: np.ndarray, centre: int | None
