@@ -455,5 +455,5 @@ def test_fusion_needs_the_belief_tracker(maps) -> None:
     m = create_matcher("fmpr", {"fmpr": {"tracker": "tube"}})
     with pytest.raises(ConfigError, match="tracker=belief"):
         bind(m, maps["fmpr"][1], ExperienceConfig(combine="fuse"))
-    with pytest.raises(ConfigError, match="experiences.combine"):
+    with pytest.raises(ConfigError, match=r"experiences\.combine"):
         ExperienceConfig(combine="pool")  # type: ignore[arg-type]
