@@ -42,7 +42,13 @@ def _maps_of(source: Any, matchers: dict[str, Any], cache: Path, tag: str) -> di
     kinds = sorted({builder_of(m) for m in matchers.values()})
     files = {k: cache / f"{tag}_{k}.tlmap" for k in kinds}
     if all(f.is_file() for f in files.values()):
-        return {k: RouteMap.load(f) for k, f in files.items()}
+        cached = {k: RouteMap.load(f) for k, f in files.items()}
+        if all(
+            cached[builder_of(m)].has_descriptors(d.key)
+            for m in matchers.values()
+            for d in m.descriptors
+        ):
+            return cached  # (a map cached by a run of other methods may lack some)
     built = build_maps(source, matchers)
     out = {builder_of(m): built[n] for n, m in matchers.items()}
     for k, route in out.items():
@@ -131,6 +137,8 @@ def main() -> int:
 
     names = sorted(args.methods.split(",")) if args.methods else sorted(MATCHERS.names())
     matchers = {n: create_matcher(n) for n in names}
+    # the maps are built for the self-aligned case's aligner too (tubing on a plain map)
+    builds = {**matchers, "tubing": create_matcher("tubing")}
     by_builder: dict[str, list[str]] = {}
     for n, m in matchers.items():
         by_builder.setdefault(builder_of(m), []).append(n)
@@ -165,8 +173,8 @@ def main() -> int:
         gt = synchronized(len(night), len(left))
         cache = args.cache / "experiences"
         cache.mkdir(parents=True, exist_ok=True)
-        m_left = _maps_of(left, matchers, cache, "gp_day_left")
-        m_right = _maps_of(right, matchers, cache, "gp_day_right")
+        m_left = _maps_of(left, builds, cache, "gp_day_left")
+        m_right = _maps_of(right, builds, cache, "gp_day_right")
         sync = {b: places_synchronized(m_left[b], m_right[b]) for b in m_left}
         aligned = {b: _self_aligned(m_left[b], m_right[b], right, b) for b in m_left}
         cases = {

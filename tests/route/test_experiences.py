@@ -183,8 +183,12 @@ def test_every_matcher_uses_every_experience(street, maps, name) -> None:
     # one experience: bind is the matcher itself (its answers unchanged)
     m = create_matcher(name)
     assert bind(m, single) is m
-    bound = bind(create_matcher(name), multi)
+    select = ExperienceConfig(combine="select")
+    bound = bind(create_matcher(name), multi, select)
     assert isinstance(bound, ExperienceMatcher) and bound.name == name
+    default = create_matcher(name)
+    fused_by_default = getattr(default, "experiences_combine", "select") == "fuse"
+    assert (bind(default, multi) is default) == fused_by_default
     answers = _run(bound, frames)
     assert len(answers) == len(frames)
     places = set(single.frames.frame_index.tolist())
@@ -196,7 +200,10 @@ def test_every_matcher_uses_every_experience(street, maps, name) -> None:
     exp = multi.experiences[0]
     alone = [_run(bind(create_matcher(name), r), frames) for r in (single, exp.route)]
     lut = exp.place_lookup()
-    frame_mode = _run(bind(create_matcher(name), multi, ExperienceConfig(select="frame")), frames)
+    frame_mode = _run(
+        bind(create_matcher(name), multi, ExperienceConfig(select="frame", combine="select")),
+        frames,
+    )
     for mode, got in (("recent", answers), ("frame", frame_mode)):
         history: list[list[float]] = []
         for q, a in enumerate(got):

@@ -1,26 +1,33 @@
 """Matching against a map of several experiences (issue 14, life-long maps).
 
-Design: one track per experience. :func:`bind` resets a matcher on a route map; when the map holds
-one experience it *is* that matcher (nothing changes, answers bit-identical). With several, it
-returns an :class:`ExperienceMatcher`: one copy of the matcher per experience, each reset on that
-experience's own map (built by the same builder, so FMPR has its motion model and key frames per
-experience, tubing its tube, SeqSLAM its sequence), all fed the same query frames. Per query the
-answer comes from one experience (:class:`ExperienceConfig`: by default the one of highest mean
-score over the last 10 frames among those that answered a place; ``select=frame``: the highest
-score of this frame; ties: the lower experience id), translated from the experience's frame
-index into the map's place index; its candidates come first, then the other experiences'
-(places, each once) up to the longest list. The answer names its experience
-(``Match.extra["experience"]``).
+:func:`bind` resets a matcher on a route map; when the map holds one experience it *is* that
+matcher (nothing changes, answers bit-identical). With several, two designs
+(``experiences.combine``; ``auto``, the default, takes each matcher's measured one):
 
-Why per-experience tracks and not one pooled reference set: the sequence matchers (seqslam,
-tubing, fmpr) need a reference set that is one traversal in order (a pooled set has no
-consistent slope), and FMPR's model (motion, key frames) is learned per traversal. The scores
-compared across tracks are each matcher's own confidence (a probability for fmpr's belief, a
-uniqueness ratio for nn). Measured (docs/results.md §12.1): a day map plus a dusk drive beats the
-day map for a night query with every method but one; on GardensPoint day_left + day_right does
-not beat day_right alone for night_right (choosing one experience per frame is bounded there:
-day_left is right where day_right is wrong on one frame of 200 for fmpr). Fusing experiences'
-evidence inside a matcher is the next step.
+* ``fuse`` — one track on the map's own rows whose evidence per place comes from every
+  experience (matchers with ``reset_experiences``: FMPR's belief, SeqSLAM's difference matrix).
+  Each experience's distances to the query become z-scores against its own sample (a night
+  experience's distances are not a day one's), are carried to the map's rows of the same places
+  (:func:`experience_rows`), and a place's z-scores are fused (:func:`fuse_z`: ``mix``, the
+  likelihood of "the query looks like one of them", default; ``min``; ``mean``). FMPR's default
+  (``experiences_combine = "fuse"``): chosen on synthetic routes of seeds 1 and 2, four pairs of
+  added experience and query (mean ±2 precision: fuse mix 0.955, min 0.955, mean 0.952, one
+  track per experience 0.935, day map alone 0.886), checked on GardensPoint day_left +
+  day_right -> night_right (mix 0.755 against day_right alone 0.745; results §12.4).
+* ``select`` — one track per experience: a copy of the matcher per experience, each reset on
+  that experience's own map (built by the same builder, so FMPR has its motion model and key
+  frames per experience, tubing its tube, SeqSLAM its sequence), all fed the same query
+  frames. Per query the answer comes from one experience (:class:`ExperienceConfig`: by default
+  the one of highest mean score over the last 10 frames among those that answered a place;
+  ``select=frame``: the highest score of this frame; ties: the lower experience id), translated
+  from the experience's frame index into the map's place index; its candidates come first, then
+  the other experiences' (places, each once) up to the longest list. The scores compared
+  across tracks are each matcher's own confidence (a probability for fmpr's belief, a
+  uniqueness ratio for nn). The default of every matcher but FMPR (a pooled reference set was
+  not used: the sequence matchers need a reference set that is one traversal in order).
+
+Either way the answer names its experience (``Match.extra["experience"]``; with fusion the one
+whose z-score at the answered place is lowest). Measured in docs/results.md §12.
 """
 
 from __future__ import annotations
@@ -132,8 +139,8 @@ class ExperienceConfig:
     select: Literal["recent", "frame"] = "recent"
     # Frames the mean of select=recent covers (a frame without a placed answer counts 0); ours.
     window: int = 10
-    # select: one track per experience; fuse: one track on fused evidence (fmpr; others select).
-    combine: Literal["select", "fuse"] = "select"
+    # auto: each matcher's measured default (fmpr fuse, others select; results §12.4).
+    combine: Literal["auto", "select", "fuse"] = "auto"
     # How fuse merges a place's z-scores: mix (mixture likelihood), min, mean (results §12.4).
     fuse: Literal["mix", "min", "mean"] = "mix"
 
@@ -141,8 +148,10 @@ class ExperienceConfig:
         require_at_least(self, window=1)
         if self.select not in ("recent", "frame"):
             raise ConfigError(f"experiences.select {self.select!r}: expected recent or frame")
-        if self.combine not in ("select", "fuse"):
-            raise ConfigError(f"experiences.combine {self.combine!r}: expected select or fuse")
+        if self.combine not in ("auto", "select", "fuse"):
+            raise ConfigError(
+                f"experiences.combine {self.combine!r}: expected auto, select or fuse"
+            )
         if self.fuse not in ("mix", "min", "mean"):
             raise ConfigError(f"experiences.fuse {self.fuse!r}: expected mix, min or mean")
 
@@ -155,13 +164,18 @@ def experience_config(overrides: Mapping[str, Mapping[str, Any]] | None = None) 
 
 
 def bind(matcher: Any, route: RouteMap, config: ExperienceConfig | None = None) -> Any:
-    """``matcher`` reset on ``route``: itself for a one-experience map, else an
-    :class:`ExperienceMatcher` over copies of it (``matcher`` must not have been stepped)."""
+    """``matcher`` reset on ``route``: itself for a one-experience map; on several
+    experiences itself with their evidence fused (``combine`` fuse, or auto and the matcher's
+    ``experiences_combine`` is fuse) or else an :class:`ExperienceMatcher` over copies of it
+    (``matcher`` must not have been stepped)."""
     if route.n_experiences == 1:
         matcher.reset(route)
         return matcher
     cfg = config or ExperienceConfig()
-    if cfg.combine == "fuse" and hasattr(matcher, "reset_experiences"):
+    combine = cfg.combine
+    if combine == "auto":
+        combine = getattr(matcher, "experiences_combine", "select")
+    if combine == "fuse" and hasattr(matcher, "reset_experiences"):
         matcher.reset_experiences(route, cfg.fuse)
         return matcher
     wrapped = ExperienceMatcher(matcher, route, config)

@@ -202,6 +202,8 @@ class FmprMatcher(MatcherBase):
 
     uses_frame: ClassVar[bool] = True
     builder: ClassVar[str] = "fmpr"
+    # several experiences: fused into one belief (chosen on synthetic routes, results §12.4)
+    experiences_combine: ClassVar[str] = "fuse"
 
     def __init__(
         self, config: FmprConfig | None = None, descriptor: DescriptorBase | None = None
@@ -528,7 +530,7 @@ class FmprMatcher(MatcherBase):
             weight = 0.0  # a dead-slow frame moves, a tunnel frame shows nothing: held as is
         if belief is None or journey.lost or journey.challenger is not None or weight < 1e-3:
             return Match(last.ref_index, last.score, state, query_index, last.candidates,
-                         last.distance)  # fmt: skip
+                         last.distance, last.extra)  # fmt: skip
         route = self._route
         query = np.ascontiguousarray(query, None if self.generic else np.uint8)
         apd = self._dist(query, self._gather([belief.rows(), route.sample_rows]))
