@@ -7,11 +7,18 @@
 * Synthetic (preset ``small``): night_stops against the day reference, and against the day
   reference + the dusk_stops rendering of the same route (placed by its ground-truth file).
 
-Every method of ``tubeloc.match.MATCHERS`` runs on the map of its builder; the metrics are the
-eval harness's (precision at full recall and Recall@1, tolerance ±2). Usage::
+* ``--choose-seeds 1,2``: the choosing set of the fusion rule: synthetic routes of other seeds,
+  four pairs of (experience added to the day reference, query) (``CHOOSING_PAIRS``).
+
+Every method of ``tubeloc.match.MATCHERS`` (or ``--methods``) runs on the map of its builder, for
+each combination of ``--select`` (the defaults; one track per experience chosen by recent or
+frame score; fusion inside the matcher with a rule); the metrics are the eval harness's
+(precision at full recall and Recall@1, tolerance ±2). Usage::
 
     PYTHONPATH=src python benchmarks/experiences.py [--data-root ../shared/data]
-        [--cache benchmarks/.cache] [--skip-synthetic] [--out out/experiences.json]
+        [--cache benchmarks/.cache] [--skip-synthetic] [--skip-gardens] [--choose-seeds 1,2]
+        [--methods fmpr,seqslam] [--select default,recent,frame,fuse:mix]
+        [--out out/experiences.json]
 """
 
 from __future__ import annotations
@@ -90,10 +97,13 @@ def _evaluate(
 ) -> dict:
     from tubeloc.eval.run import evaluate
 
-    if select.startswith("fuse"):  # fuse:RULE, one track on fused evidence (fmpr)
+    ov: dict[str, dict[str, Any]]
+    if select == "default":  # every matcher's default (experiences.combine=auto)
+        ov = {}
+    elif select.startswith("fuse"):  # fuse:RULE, one track on fused evidence (fmpr, seqslam)
         ov = {"experiences": {"combine": "fuse", "fuse": select.partition(":")[2] or "mix"}}
-    else:
-        ov = {"experiences": {"select": select}}
+    else:  # one track per experience, chosen by select=recent|frame
+        ov = {"experiences": {"combine": "select", "select": select}}
     run = evaluate(
         reference, query, gt, methods, overrides=ov, route_map=route, init_starts=0, plots=False
     )
@@ -117,9 +127,10 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=REPO / "out" / "experiences.json")
     ap.add_argument(
         "--select",
-        default="recent,frame,fuse:mix",
-        help="combinations to run: experiences.select modes (recent, frame) and fuse:RULE "
-        "(experiences.combine=fuse with experiences.fuse=RULE; matchers without fusion select)",
+        default="default,recent,frame,fuse:mix",
+        help="combinations to run: default (experiences.combine=auto: each matcher's own), "
+        "recent / frame (combine=select with that select) and fuse:RULE (combine=fuse, "
+        "experiences.fuse=RULE; matchers without fusion select)",
     )
     ap.add_argument(
         "--choose-seeds",
@@ -160,7 +171,7 @@ def main() -> int:
                     table[row].update(
                         _evaluate(
                             case["reference"], query, gt, case["maps"][builder], methods,
-                            "recent" if select == "-" else select,
+                            "default" if select == "-" else select,
                         )
                     )  # fmt: skip
                 print(row, json.dumps(table[row]), flush=True)

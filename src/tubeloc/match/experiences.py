@@ -13,7 +13,7 @@ matcher (nothing changes, answers bit-identical). With several, two designs
   (``experiences_combine = "fuse"``): chosen on synthetic routes of seeds 1 and 2, four pairs of
   added experience and query (mean ±2 precision: fuse mix 0.955, min 0.955, mean 0.952, one
   track per experience 0.935, day map alone 0.886), checked on GardensPoint day_left +
-  day_right -> night_right (mix 0.755 against day_right alone 0.745; results §12.4).
+  day_right -> night_right (mix 0.755 against day_right alone 0.745; results §12.6).
 * ``select`` — one track per experience: a copy of the matcher per experience, each reset on
   that experience's own map (built by the same builder, so FMPR has its motion model and key
   frames per experience, tubing its tube, SeqSLAM its sequence), all fed the same query
@@ -139,9 +139,9 @@ class ExperienceConfig:
     select: Literal["recent", "frame"] = "recent"
     # Frames the mean of select=recent covers (a frame without a placed answer counts 0); ours.
     window: int = 10
-    # auto: each matcher's measured default (fmpr fuse, others select; results §12.4).
+    # auto: each matcher's measured default (fmpr fuse, others select; results §12.6).
     combine: Literal["auto", "select", "fuse"] = "auto"
-    # How fuse merges a place's z-scores: mix (mixture likelihood), min, mean (results §12.4).
+    # How fuse merges a place's z-scores: mix (mixture likelihood), min, mean (results §12.6).
     fuse: Literal["mix", "min", "mean"] = "mix"
 
     def __post_init__(self) -> None:

@@ -202,7 +202,7 @@ class FmprMatcher(MatcherBase):
 
     uses_frame: ClassVar[bool] = True
     builder: ClassVar[str] = "fmpr"
-    # several experiences: fused into one belief (chosen on synthetic routes, results §12.4)
+    # several experiences: fused into one belief (chosen on synthetic routes, results §12.6)
     experiences_combine: ClassVar[str] = "fuse"
 
     def __init__(
