@@ -74,7 +74,19 @@ def _combined(base: Any, sub: Any, place: Any, name: str, info: dict[str, Any]) 
     return multi
 
 
-def _self_aligned(base: Any, sub: Any, source: Any, builder: str) -> tuple[Any, dict[str, Any]]:
+def _middle(gt: Any) -> Any:
+    """The middle accepted reference frame of each query frame of ``gt`` (-1: none)."""
+    import numpy as np
+
+    o, v = gt.offsets, gt.values
+    return np.array(
+        [v[(o[q] + o[q + 1]) // 2] if o[q + 1] > o[q] else -1 for q in range(len(o) - 1)]
+    )
+
+
+def _self_aligned(
+    base: Any, sub: Any, source: Any, builder: str, truth: Any = None
+) -> tuple[Any, dict[str, Any]]:
     from tubeloc.match import create_matcher, default_min_confidence
     from tubeloc.match.experiences import localize_for_alignment, places_from_answers
 
@@ -86,8 +98,10 @@ def _self_aligned(base: Any, sub: Any, source: Any, builder: str) -> tuple[Any, 
     )
     # how right the alignment is (GardensPoint is synchronized: place i is frame i)
     fi = sub.frames.frame_index
+    want = fi if truth is None else truth[fi]
     ok = place >= 0
-    stats["correct_within_2"] = float((abs(place[ok] - fi[ok]) <= 2).mean()) if ok.any() else 0.0
+    right = abs(place[ok] - want[ok]) <= 2
+    stats["correct_within_2"] = float(right.mean()) if ok.any() else 0.0
     stats["method"] = method
     return place, stats
 
@@ -136,6 +150,11 @@ def main() -> int:
         "--choose-seeds",
         default="",
         help="also run the fusion rule's choosing set: synthetic routes of these seeds (e.g. 1,2)",
+    )
+    ap.add_argument(
+        "--choose-self-aligned",
+        action="store_true",
+        help="the choosing set also adds each experience placed by localizing it (no ground truth)",
     )
     ap.add_argument("--methods", default="", help="comma-separated matchers (default: all)")
     args = ap.parse_args()
@@ -271,6 +290,17 @@ def main() -> int:
                     },
                 },
             }  # fmt: skip
+            if args.choose_self_aligned:
+                truth = _middle(gt_extra)
+                aligned = {b: _self_aligned(m_ref[b], m_extra[b], src, b, truth) for b in m_ref}
+                cases[f"day + {extra} (self-aligned)"] = {
+                    "reference": ref,
+                    "maps": {
+                        b: _combined(m_ref[b], m_extra[b], aligned[b][0], extra, aligned[b][1])
+                        for b in m_ref
+                    },
+                    "info": {b: aligned[b][1] for b in m_ref},
+                }
             key = f"choose_seed{seed}_{extra}_{query_name}"
             results[key] = run_cases(cases, qsrc, gt_q)
     results["seconds"] = round(time.time() - t_start, 1)

@@ -305,3 +305,38 @@ def test_fmpr_hub_correction_records_unrelated_rows_only() -> None:
     z = robust_z(window)
     assert off is not None and np.allclose(off[far], z[far]) and (off[~far] == 0).all()
     assert create_matcher("fmpr", {})._hub_offset(rows, window, 10) is None  # off by default
+
+
+def test_fmpr_jump_ramp_lowers_the_confidence_after_a_jump_only(tmp_path) -> None:
+    """belief_jump_ramp: same answers; every score at most the plain one, the factor 0 at the
+    jump rising by 1/ramp per matched frame; frames long after a jump keep their score."""
+    from tubeloc.io.frames import open_source
+    from tubeloc.match import create_matcher
+    from tubeloc.match.fmpr.matcher import FmprMatcher
+    from tubeloc.route.builders import build_maps
+    from tubeloc.synth import tiny_dataset
+
+    street = tiny_dataset(tmp_path).parent
+    ref, query = open_source(street / "reference"), open_source(street / "night_stops")
+    route = build_maps(ref, {"fmpr": create_matcher("fmpr")})["fmpr"]
+    frames = [f.image for f in query]
+    out = {}
+    for ramp in (0, 10):
+        m = create_matcher("fmpr", {"fmpr": {"belief_jump_ramp": ramp}})
+        assert isinstance(m, FmprMatcher)
+        m.reset(route)
+        answers, jumps = [], []
+        for f in frames:
+            answers.append(m.step(f))
+            jumps.append((m._journey.jumped, m._journey.clock))
+        out[ramp] = (answers, jumps)
+    plain, ramped = out[0][0], out[10][0]
+    assert [a.ref_index for a in plain] == [a.ref_index for a in ramped]
+    for a, b, (jumped, clock) in zip(plain, ramped, out[10][1], strict=True):
+        assert b.score <= a.score + 1e-12
+        if jumped is None or clock - 1 - jumped >= 10:
+            assert b.score == a.score
+    assert any(j is not None for j, _ in out[10][1])  # the night drive has jumps
+    assert any(b.score < a.score for a, b in zip(plain, ramped, strict=True))
+    with pytest.raises(ConfigError):
+        create_matcher("fmpr", {"fmpr": {"belief_jump_ramp": -1}})

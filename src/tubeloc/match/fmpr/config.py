@@ -90,6 +90,8 @@ class FmprConfig:
     belief_scale: Literal["band", "sample"] = "band"
     # belief: matched frames a challenger runs beside the track; ours
     belief_challenge: int = 10
+    # belief: frames over which confidence regrows after the answer jumps off the track; §9.10
+    belief_jump_ramp: int = 0
     # belief: mean evidence over chance a challenger needs to win; results §9
     belief_challenge_evidence: float = 0.5
     # belief: per-frame probability of leaving the route; ours
@@ -226,6 +228,7 @@ class FmprConfig:
             verify_margin=0,
             verify_frames=1,
             lost_window=1,
+            belief_jump_ramp=0,
             lost_offset=1,
             lost_margin=0,
             reloc_length=2,

@@ -181,6 +181,8 @@ class JourneyState:
     seq: deque[tuple[int, np.ndarray]] = field(default_factory=deque)
     hub_sum: np.ndarray | None = None  # per reference row: sum of its unrelated z-scores
     hub_n: np.ndarray | None = None  # per reference row: how many
+    # the clock of the answer's last jump off the track (belief_jump_ramp); None: none yet
+    jumped: int | None = None
     # experience fusion: the rows last compared and, per row, the best experience (0 = the map)
     fused_best: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -546,7 +548,7 @@ class FmprMatcher(MatcherBase):
         lo = belief.lo
         apd_final = float(window[final - lo])
         score = (
-            belief.confidence(final, cfg.score_tolerance)
+            belief.confidence(final, cfg.score_tolerance) * self._jump_factor(journey.clock)
             if cfg.score == "belief"
             else self._score(apd_final)
         )
@@ -838,13 +840,26 @@ class FmprMatcher(MatcherBase):
             if rec is not None:
                 rec["relocalization"] = {"best": best, "challenge": journey.challenger is not None}
         cands = self._answer_first(final, lo + np.argsort(window, kind="stable"))
+        if previous is not None and not state.startswith("keyframe"):
+            expected = previous + (slope if math.isfinite(slope) else 0.0)
+            if state == STATE_RELOCALIZED or abs(final - expected) > cfg.belief_reach:
+                journey.jumped = clock  # the answer left the track: it has to earn its confidence
         score = (
-            belief.confidence(final, cfg.score_tolerance)
+            belief.confidence(final, cfg.score_tolerance) * self._jump_factor(clock)
             if cfg.score == "belief"
             else self._score(apd_final)
         )
         return Match(int(route.frames[final]), score, state, query_index, cands, apd_final,
                      self._fused_experience(final))  # fmt: skip
+
+    def _jump_factor(self, clock: int) -> float:
+        """The factor on the belief's confidence after the answer jumped (``belief_jump_ramp``
+        frames: 0 at the jump, rising linearly to 1; 1 without a jump or with the ramp 0)."""
+        ramp = self.config.belief_jump_ramp
+        jumped = self._journey.jumped
+        if ramp <= 0 or jumped is None:
+            return 1.0
+        return min(1.0, (clock - jumped) / ramp)
 
     def _hub_offset(
         self, rows: np.ndarray, window: np.ndarray, centre: int | None
