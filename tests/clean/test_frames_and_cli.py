@@ -226,3 +226,32 @@ def test_cli_errors(route_data, tmp_path, capsys):
         == 1
     )
     assert "keeps no reference frames" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("mode", ["source", "thumbs"])
+def test_recording_passes_on_the_luma_every_other_path_reads(route_data, tmp_path, mode):
+    """A map built through the frame recording (``map build --keep-frames``) holds the same
+    descriptors as one built from the luma source: an image folder decodes JPEG luma straight
+    from the file, which differs from converting the decoded colour frame where colours
+    saturate (the decoded RGB clips)."""
+    from tubeloc.io.frames import SourceOptions
+
+    rng = np.random.default_rng(0)
+    jpegs = tmp_path / "jpegs"
+    jpegs.mkdir()
+    for i in range(12):  # saturated colour blocks with noise: the decoded RGB clips
+        img = np.zeros((120, 160, 3), np.int64)
+        img[:, : 40 + 5 * i] = (255, 0, 0)
+        img[:, 40 + 5 * i :] = (0, 0, 255)
+        img[40:80] = (0, 255, 255)
+        img = np.clip(img + rng.integers(-30, 30, img.shape), 0, 255).astype(np.uint8)
+        assert cv2.imwrite(str(jpegs / f"{i:03d}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    plain = build_route_map(open_source(jpegs), [DESCRIPTORS.create("lowres")])
+    recorded = _build(jpegs, mode, tmp_path / "r.tlmap")
+    key = next(iter(plain.descriptor_sets))
+    a, b = plain.descriptor_sets[key].data, np.asarray(recorded.descriptor_sets[key].data)
+    assert np.array_equal(a, b)
+    # ... which converting the colour frame would not give (the test can fail)
+    colour = next(iter(open_source(jpegs, SourceOptions(luma=False)))).image
+    luma = next(iter(open_source(jpegs))).image
+    assert not np.array_equal(cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY), luma)

@@ -96,12 +96,20 @@ class RecordingSource(FrameSource):
     Args:
         inner: the reference source opened with ``luma=False``.
         config: what to keep.
+        luma: the same source opened as luma, read in step with ``inner``: its frames are the
+            ones passed on, so that a map built through the recording holds the descriptors of
+            the luma frames every other path reads (an image folder decodes luma straight from
+            the file, which differs by a grey level or two from converting the decoded colour
+            frame; a query is read that way). ``None``: the colour frame converted.
     """
 
-    def __init__(self, inner: FrameSource, config: FrameStoreConfig) -> None:
+    def __init__(
+        self, inner: FrameSource, config: FrameStoreConfig, luma: FrameSource | None = None
+    ) -> None:
         super().__init__(inner.name, replace(inner.opts, luma=True))
         self.kind = inner.kind
         self.inner = inner
+        self.luma = luma
         self.config = config
         self.skipped = inner.skipped
         self.digests: dict[int, np.ndarray] = {}
@@ -116,6 +124,7 @@ class RecordingSource(FrameSource):
     def __iter__(self) -> Iterator[Frame]:
         from tubeloc.imageops import to_luma
 
+        lumas = iter(self.luma) if self.luma is not None else None
         for frame in self.inner:
             colour = frame.image
             if colour.ndim == 2:
@@ -131,11 +140,22 @@ class RecordingSource(FrameSource):
                 if not ok:
                     raise DataError(f"{self.name}: cannot encode frame {frame.index} as JPEG")
                 self.jpegs[frame.index] = bytes(buf.tobytes())
-            yield replace(frame, image=np.ascontiguousarray(to_luma(colour)))
+            if lumas is None:
+                image = to_luma(colour)
+            else:
+                luma = next(lumas, None)
+                if luma is None or luma.index != frame.index:
+                    raise DataError(
+                        f"{self.name}: frame {frame.index} reads in colour but not as luma"
+                    )
+                image = luma.image
+            yield replace(frame, image=np.ascontiguousarray(image))
 
     def read(self, index: int) -> Frame:
         from tubeloc.imageops import to_luma
 
+        if self.luma is not None:
+            return self.luma.read(index)
         frame = self.inner.read(index)
         image = frame.image
         return replace(frame, image=to_luma(image) if image.ndim == 3 else image)
@@ -193,12 +213,13 @@ def record_frames(source: FrameSource, config: FrameStoreConfig | None = None) -
 
     config = config or FrameStoreConfig()
     opts = replace(source.opts, luma=False)
-    if isinstance(source, ArraySource):
+    if isinstance(source, ArraySource):  # its luma frames are the colour ones converted
         inner: FrameSource = ArraySource(source.frames, opts, source.name)
         inner.attach_metadata(source._meta)
-    else:
-        inner = open_source(source.name, opts)
-    return RecordingSource(inner, config)
+        return RecordingSource(inner, config)
+    inner = open_source(source.name, opts)
+    luma = source if source.opts.luma else open_source(source.name, replace(source.opts, luma=True))
+    return RecordingSource(inner, config, luma)
 
 
 def store_masks(route: Any, masks: dict[int, np.ndarray]) -> None:
