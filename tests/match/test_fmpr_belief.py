@@ -321,8 +321,10 @@ def test_fmpr_jump_ramp_lowers_the_confidence_after_a_jump_only(tmp_path) -> Non
     route = build_maps(ref, {"fmpr": create_matcher("fmpr")})["fmpr"]
     frames = [f.image for f in query]
     out = {}
-    for ramp in (0, 10):
-        m = create_matcher("fmpr", {"fmpr": {"belief_jump_ramp": ramp}})
+    for ramp, side in ((0, "both"), (10, "both"), (-10, "back")):
+        m = create_matcher(
+            "fmpr", {"fmpr": {"belief_jump_ramp": abs(ramp), "belief_jump_side": side}}
+        )
         assert isinstance(m, FmprMatcher)
         m.reset(route)
         answers, jumps = [], []
@@ -338,5 +340,9 @@ def test_fmpr_jump_ramp_lowers_the_confidence_after_a_jump_only(tmp_path) -> Non
             assert b.score == a.score
     assert any(j is not None for j, _ in out[10][1])  # the night drive has jumps
     assert any(b.score < a.score for a, b in zip(plain, ramped, strict=True))
+    # only the backward jumps: a subset of the jumps, so never a lower confidence than both
+    back = out[-10][0]
+    assert [a.ref_index for a in back] == [a.ref_index for a in plain]
+    assert all(c.score >= b.score - 1e-12 for b, c in zip(ramped, back, strict=True))
     with pytest.raises(ConfigError):
         create_matcher("fmpr", {"fmpr": {"belief_jump_ramp": -1}})

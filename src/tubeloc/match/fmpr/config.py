@@ -92,6 +92,8 @@ class FmprConfig:
     belief_challenge: int = 10
     # belief: frames over which confidence regrows after the answer jumps off the track; §9.10
     belief_jump_ramp: int = 0
+    # belief: jumps that start the ramp: "both" directions or only "back" (vehicles go forward)
+    belief_jump_side: Literal["both", "back"] = "both"
     # belief: mean evidence over chance a challenger needs to win; results §9
     belief_challenge_evidence: float = 0.5
     # belief: per-frame probability of leaving the route; ours

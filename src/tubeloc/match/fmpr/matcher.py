@@ -842,7 +842,8 @@ class FmprMatcher(MatcherBase):
         cands = self._answer_first(final, lo + np.argsort(window, kind="stable"))
         if previous is not None and not state.startswith("keyframe"):
             expected = previous + (slope if math.isfinite(slope) else 0.0)
-            if state == STATE_RELOCALIZED or abs(final - expected) > cfg.belief_reach:
+            off = final - expected if cfg.belief_jump_side == "both" else min(final - expected, 0)
+            if state == STATE_RELOCALIZED or abs(off) > cfg.belief_reach:
                 journey.jumped = clock  # the answer left the track: it has to earn its confidence
         score = (
             belief.confidence(final, cfg.score_tolerance) * self._jump_factor(clock)
