@@ -25,12 +25,7 @@ from tubeloc.errors import ConfigError
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
 from tubeloc.match.experiences import experience_rows, fuse_z
-from tubeloc.match.fmpr.belief import (
-    SequenceBelief,
-    null_evidence,
-    robust_scale,
-    robust_z,
-)
+from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
 from tubeloc.match.fmpr.config import FmprConfig, FmprNoKfConfig
 from tubeloc.match.fmpr.keyframes import (
     KeyFrameState,
