@@ -464,3 +464,22 @@ def test_fusion_needs_the_belief_tracker(maps) -> None:
         bind(m, maps["fmpr"][1], ExperienceConfig(combine="fuse"))
     with pytest.raises(ConfigError, match=r"experiences\.combine"):
         ExperienceConfig(combine="pool")  # type: ignore[arg-type]
+
+
+def test_fused_fmpr_on_a_map_read_on_demand_answers_the_same(street, maps, tmp_path) -> None:
+    """Fusion over experiences whose rows are read on demand (a large map) gives the answers
+    of the map held in memory."""
+    from tubeloc.route.rows import is_lazy
+
+    _, multi = maps["fmpr"]
+    path = multi.save(tmp_path / "m.tlmap")
+    frames = [f.image for f in open_source(street / "night_stops")][:40]
+    got = {}
+    for lazy in (False, True):
+        route = RouteMap.load(path, lazy=lazy)
+        key = create_matcher("fmpr").descriptor.key
+        assert is_lazy(route.experiences[0].route.descriptors(key).data) == lazy
+        m = bind(create_matcher("fmpr"), route)
+        assert not isinstance(m, ExperienceMatcher)  # fused (the default for fmpr)
+        got[lazy] = [(a.ref_index, a.score, a.state) for a in _run(m, frames)]
+    assert got[True] == got[False]
