@@ -152,11 +152,16 @@ class SequenceBelief:
         # frac of old row r - floor(v) - 1 (band coordinates: _base = column - floor(v))
         floor = np.floor(v).astype(np.int64)
         self._frac = (v - floor)[:, None]
+        self._keep = 1.0 - self._frac  # the share staying on the lower row (the same floats)
         self._floor = floor
         self._pad = 2 * self.width + int(floor.max()) + 2
         self._padded = np.zeros((v.size, self.width + 2 * self._pad))
         rows = np.arange(v.size)[:, None] * (self.width + 2 * self._pad)
         self._gather = rows + self._pad + np.arange(self.width)[None, :] - floor[:, None]
+        # per band shift: the gather indices of both rows (a band moves by a few rows)
+        self._gather_at: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._columns = np.arange(self.width, dtype=np.float64)  # expected_row's weights
+        self._upper = np.empty((v.size, self.width))  # predict's work array
         self.off_enter = float(off_enter)
         self.off_leave = float(off_leave)
         self.p_off = 0.0  # probability that the vehicle is off the mapped route (or lost)
@@ -297,9 +302,18 @@ class SequenceBelief:
         padded = self._padded
         padded[:, pad : pad + width] = mixed
         flat = padded.ravel()
-        g0 = np.take(flat, self._gather + shift)
-        g1 = np.take(flat, self._gather + (shift - 1))
-        moved = (1.0 - self._frac) * g0 + self._frac * g1
+        at = self._gather_at.get(shift)
+        if at is None:
+            at = (self._gather + shift, self._gather + (shift - 1))
+            if abs(shift) <= 8:  # the usual steps; a re-seeded band's jump is not kept
+                self._gather_at[shift] = at
+        # (1 - frac) * g0 + frac * g1, the same operations without temporaries (moved is a
+        # new array: it becomes the belief; upper is a private work array)
+        moved = np.take(flat, at[0])
+        upper = np.take(flat, at[1], out=self._upper)
+        np.multiply(self._keep, moved, out=moved)
+        np.multiply(self._frac, upper, out=upper)
+        np.add(moved, upper, out=moved)
         if new_lo + self.width >= self.n_ref:
             # what moves past the route's last row has left the map: it becomes off-route
             # mass ("wall": it stays on the last row instead, the source's clipping)
@@ -406,7 +420,7 @@ class SequenceBelief:
         total = m.sum()
         if not total > 0:
             return float(self.lo + self.width // 2)
-        return float(self.lo + (m @ np.arange(self.width)) / total)
+        return float(self.lo + (m @ self._columns) / total)
 
     def confidence(self, row: int, tolerance: int) -> float:
         """Probability that the vehicle is on the route within ``tolerance`` rows of ``row``:

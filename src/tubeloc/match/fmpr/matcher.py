@@ -43,7 +43,7 @@ from tubeloc.match.fmpr.keyframes import (
 )
 from tubeloc.match.fmpr.motion import OnlineMotion
 from tubeloc.match.fmpr.relocalize import lost_evidence, pool_rows, probe_rows
-from tubeloc.match.fmpr.tube import adaptive_zeta, apd_rows, combine, fit_tube
+from tubeloc.match.fmpr.tube import adaptive_zeta, apd_blocks, apd_rows, combine, fit_tube
 from tubeloc.match.sequence import sequence_scores
 from tubeloc.route.fmpr.model import (
     MOTION_DEAD_SLOW,
@@ -343,8 +343,8 @@ class FmprMatcher(MatcherBase):
                 np.random.default_rng(0).choice(n_ref, min(cfg.belief_sample, n_ref), False)
             ),
         )
-        if is_lazy(data):
-            self._route_state.sample_data = data[self._route_state.sample_rows]
+        # the sample rows, read once (every frame compares them; a large map reads them off disk)
+        self._route_state.sample_data = np.ascontiguousarray(data[self._route_state.sample_rows])
         self._restart()
 
     def _restart(self) -> None:
@@ -533,7 +533,7 @@ class FmprMatcher(MatcherBase):
                          last.distance, last.extra)  # fmt: skip
         route = self._route
         query = np.ascontiguousarray(query, None if self.generic else np.uint8)
-        apd = self._dist(query, self._gather([belief.rows(), route.sample_rows]))
+        apd = self._dist_parts(query, [belief.rows(), route.sample_rows])
         if route.companions:
             rows = np.concatenate([belief.rows(), route.sample_rows])
             apd = self._fused(query, rows, apd, slice(belief.width, len(rows)))
@@ -724,7 +724,7 @@ class FmprMatcher(MatcherBase):
         parts.append(route.sample_rows)
         if tested:
             parts.append(np.array([k.row for k in tested], np.int64))
-        apd = self._dist(query, self._gather(parts))
+        apd = self._dist_parts(query, parts)
         if route.companions:
             n_kf = len(tested)
             head = len(apd) - n_kf  # key frames keep the map's own distances
@@ -1086,6 +1086,23 @@ class FmprMatcher(MatcherBase):
         return np.concatenate(
             [route.sample_data if p is route.sample_rows else route.data[p] for p in parts]
         )
+
+    def _dist_parts(self, query: np.ndarray, parts: list[np.ndarray]) -> np.ndarray:
+        """``self._dist(query, self._gather(parts))`` (the same values), lowres in memory
+        without the gathered copy: a run of consecutive rows (a band) is read in place, the
+        sample rows from their copy (:func:`apd_blocks`)."""
+        route = self._route
+        if self.generic or is_lazy(route.data) or route.sample_data is None:
+            return self._dist(query, self._gather(parts))
+        blocks = []
+        for p in parts:
+            if p is route.sample_rows:
+                blocks.append(route.sample_data)
+            elif p.size > 1 and p[-1] - p[0] == p.size - 1 and bool((np.diff(p) == 1).all()):
+                blocks.append(route.data[int(p[0]) : int(p[-1]) + 1])
+            else:
+                blocks.append(route.data[p])
+        return apd_blocks(query, blocks)
 
     def _pooled_references(self) -> Any:
         if self._route.pooled is None:

@@ -11,12 +11,14 @@
 from __future__ import annotations
 
 import math
+import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-__all__ = ["TubeFit", "adaptive_zeta", "apd_rows", "combine", "fit_tube"]
+__all__ = ["TubeFit", "adaptive_zeta", "apd_blocks", "apd_rows", "combine", "fit_tube"]
 
 
 def combine(i_est: int, i_calc: int, apd_est: float, apd_calc: float) -> int:
@@ -109,13 +111,81 @@ def adaptive_zeta(fit: TubeFit, clock: float, zeta: int, zeta_max: int, kappa: f
     return int(min(zeta_max, zeta + math.ceil(kappa * sigma - 1e-9)))
 
 
+# Reference rows per absdiff call of apd_blocks: a chunk, the query rows repeated and their
+# difference stay in the core's cache, and the work arrays are reused. Fresh ~0.5 MB
+# temporaries per call (the whole block, as apd_rows had) page-fault on every frame: the
+# 81 + 64 rows of the belief took ~1 ms that way against ~0.14 ms here (one core, loaded).
+APD_CHUNK = 64
+_WORK = threading.local()  # per thread: {(n_shift, dim): (query rows, difference, row sums)}
+
+
+def _apd_work(n_shift: int, dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    cache: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] | None = getattr(
+        _WORK, "arrays", None
+    )
+    if cache is None:
+        cache = _WORK.arrays = {}
+    work = cache.get((n_shift, dim))
+    if work is None:
+        if len(cache) > 8:
+            cache.clear()
+        work = cache[(n_shift, dim)] = (
+            np.empty((n_shift, APD_CHUNK, dim), np.uint8),
+            np.empty((APD_CHUNK, dim), np.uint8),
+            np.empty((APD_CHUNK, 1), np.int32),
+        )
+    return work
+
+
+def apd_blocks(query: np.ndarray, blocks: Sequence[np.ndarray]) -> np.ndarray:
+    """:func:`apd_rows` of ``query`` to the rows of several blocks, in order — the same values
+    as ``apd_rows(query, np.concatenate(blocks))`` without building the concatenation (a
+    band of the map is a view of its rows, read in place).
+
+    Exact integer L1 sums per (shift, reference) with OpenCV's ``absdiff`` and ``reduce``,
+    :data:`APD_CHUNK` reference rows at a time against the query rows repeated (filled once
+    per call), in reused work arrays; then ``sums / dim`` in float32 and the minimum over the
+    shifts, as :func:`apd_rows`.
+
+    Args:
+        query: ``(n_shift, dim) uint8``; blocks: ``(m_i, dim) uint8`` arrays.
+
+    Returns:
+        ``(Σ m_i,) float32``.
+    """
+    query = np.ascontiguousarray(query)
+    n_shift, dim = query.shape
+    m = sum(int(b.shape[0]) for b in blocks)
+    if m == 0:
+        return np.zeros(0, np.float32)
+    left, diff, row_sums = _apd_work(n_shift, dim)
+    rows = min(m, APD_CHUNK)
+    for i in range(n_shift):
+        left[i, :rows] = query[i]
+    sums = np.empty((n_shift, m), np.int32)
+    at = 0
+    for block in blocks:
+        block = np.ascontiguousarray(block)
+        for a in range(0, block.shape[0], APD_CHUNK):
+            chunk = block[a : a + APD_CHUNK]
+            k = chunk.shape[0]
+            for i in range(n_shift):
+                d = cv2.absdiff(chunk, left[i, :k], dst=diff[:k])
+                r = cv2.reduce(d, 1, cv2.REDUCE_SUM, dst=row_sums[:k], dtype=cv2.CV_32S)
+                sums[i, at : at + k] = r[:, 0]
+            at += k
+    per_shift = sums.astype(np.float32) / np.float32(dim)
+    return per_shift.min(axis=0)
+
+
 def apd_rows(query: np.ndarray, references: np.ndarray) -> np.ndarray:
     """Whole-frame APD with search window (eq. 3.1–3.3) of one query to a few references.
 
     The same values as ``l1_distances(query, references).min(axis=0)`` (exact integer sums
-    over ``dim``, float32), computed shift by shift with OpenCV's ``absdiff`` against the
-    reference block (which stays in cache): for the ~20–40 references of a search window that
-    is several times faster than the general blocked path, which builds large tiles.
+    over ``dim``, float32), computed shift by shift with OpenCV's ``absdiff`` against blocks
+    of references that stay in cache (:func:`apd_blocks`): for the ~20–150 references of a
+    search window or a belief's band that is several times faster than the general blocked
+    path, which builds large tiles.
 
     Args:
         query: ``(n_shift, dim) uint8``; references: ``(m, dim) uint8``, C-contiguous.
@@ -127,20 +197,16 @@ def apd_rows(query: np.ndarray, references: np.ndarray) -> np.ndarray:
     m = references.shape[0]
     if m == 0:
         return np.zeros(0, np.float32)
+    if m >= n_shift:  # loop over the shifts, each chunk of references stays in cache
+        return apd_blocks(query, [references])
     references = np.ascontiguousarray(references)
     query = np.ascontiguousarray(query)
+    # few references (the motion region: 25 shifts, 1 reference): loop over those
     sums = np.empty((n_shift, m), np.int32)
-    if m >= n_shift:  # loop over the shifts, the reference block stays in cache
-        left = np.empty((m, dim), np.uint8)
-        for i in range(n_shift):
-            left[:] = query[i]
-            diff = cv2.absdiff(references, left)
-            sums[i] = cv2.reduce(diff, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[:, 0]
-    else:  # few references (the motion region: 25 shifts, 1 reference): loop over those
-        right = np.empty((n_shift, dim), np.uint8)
-        for j in range(m):
-            right[:] = references[j]
-            diff = cv2.absdiff(query, right)
-            sums[:, j] = cv2.reduce(diff, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[:, 0]
+    right = np.empty((n_shift, dim), np.uint8)
+    for j in range(m):
+        right[:] = references[j]
+        diff = cv2.absdiff(query, right)
+        sums[:, j] = cv2.reduce(diff, 1, cv2.REDUCE_SUM, dtype=cv2.CV_32S)[:, 0]
     per_shift = sums.astype(np.float32) / np.float32(dim)
     return per_shift.min(axis=0)
