@@ -8,11 +8,12 @@ each kernel on fixed-seed data, including the edge cases a journey rarely reache
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
 
-from tubeloc.match.fmpr.belief import SequenceBelief
+from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
 from tubeloc.match.fmpr.tube import APD_CHUNK, apd_blocks, apd_rows
 
 
@@ -87,3 +88,55 @@ def test_predict_equals_the_formula(rng, start) -> None:
         assert b.lo == lo, step
         assert np.array_equal(b.belief, want), step
         assert b.p_off == p_off, step
+
+
+def make_belief(rng: np.random.Generator) -> SequenceBelief:
+    b = SequenceBelief(400, 0.1 + 0.1 * np.arange(50), 40, 0.1, 0.001, 0.7, 0.05, 0.3,
+                       reversion=0.05)  # fmt: skip
+    b.seed(120.0, 1.3, 0.5, 2.0)
+    b.update(rng.normal(50.0, 5.0, b.width))
+    return b
+
+
+def test_evidence_kernels_equal_the_formulas(rng) -> None:
+    b = make_belief(rng)
+    window = rng.normal(50.0, 5.0, b.width).astype(np.float32)
+    sample = rng.normal(55.0, 8.0, 64).astype(np.float32)
+    d = np.sort(sample.astype(np.float64))
+    med = 0.5 * (d[31] + d[32])
+    dev = np.sort(np.abs(d - med))
+    scale = robust_scale(sample)
+    assert scale == (med, 1.4826 * 0.5 * (dev[31] + dev[32]))
+    ll = -0.7 * ((sample.astype(np.float64) - scale[0]) / scale[1])
+    assert null_evidence(sample, scale, 0.7) == math.log(np.exp(ll - ll.max()).mean()) + ll.max()
+    ll = -b.beta * ((window.astype(np.float64) - scale[0]) / scale[1])
+    want = math.log(float((b.belief * np.exp(ll - ll.max())[None, :]).sum())) + float(ll.max())
+    assert b.predictive(window, scale) == want
+    prior = b.belief.copy()
+    z = robust_z(window) - 0.25
+    loglik = -(b.beta * 0.5) * z
+    post = prior * np.exp(loglik - loglik.max())[None, :]
+    b.update(window, None, 0.5, np.full(b.width, 0.25))
+    assert np.array_equal(b.belief, post / post.sum())
+
+
+@pytest.mark.parametrize("typical", [1.0, 2.0, 0.2])
+def test_observe_moving_and_transition_equal_the_formulas(rng, typical) -> None:
+    b = make_belief(rng)
+    b.typical = typical
+    want = b.belief.copy()
+    slow = b.velocities < 0.3 * typical
+    want[slow] *= 0.1
+    want /= want.sum()
+    b.observe_moving(0.3, 0.1)
+    assert np.array_equal(b.belief, want)
+    v = b.speeds
+    diff = (v + b.reversion * (typical - v))[:, None] - v[None, :]
+
+    def gauss(sd: float) -> np.ndarray:
+        g = np.exp(-0.5 * (diff / sd) ** 2)
+        return g / np.maximum(g.sum(axis=1, keepdims=True), 1e-300)
+
+    trans = 0.95 * gauss(0.1) + 0.05 * gauss(0.3)
+    trans = (1.0 - 0.001) * trans + 0.001 / v.size
+    assert np.array_equal(b._transition(typical), trans.T)

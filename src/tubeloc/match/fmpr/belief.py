@@ -54,7 +54,10 @@ def robust_scale(distances: np.ndarray) -> tuple[float, float]:
     band, where ``np.median`` costs more in call overhead than in work."""
     d = np.sort(np.asarray(distances, np.float64))
     med = _median_sorted(d)
-    mad = 1.4826 * _median_sorted(np.sort(np.abs(d - med)))
+    dev = d - med
+    np.abs(dev, out=dev)
+    dev.sort()
+    mad = 1.4826 * _median_sorted(dev)
     if not mad > 1e-9:
         mad = float(d.std())
     if not mad > 1e-9:
@@ -65,10 +68,13 @@ def robust_scale(distances: np.ndarray) -> tuple[float, float]:
 def null_evidence(distances: np.ndarray, scale: tuple[float, float], beta: float) -> float:
     """``log mean exp(−beta · z)`` over ``distances`` (a random sample of map rows): what a
     belief spread over unrelated places would predict for this frame."""
-    z = (np.asarray(distances, np.float64) - scale[0]) / scale[1]
-    ll = -beta * z
+    ll = np.subtract(distances, scale[0], dtype=np.float64)  # z, then −beta · z in place
+    np.divide(ll, scale[1], out=ll)
+    np.multiply(ll, -beta, out=ll)
     top = float(ll.max())
-    return math.log(float(np.exp(ll - top).mean())) + top
+    np.subtract(ll, top, out=ll)
+    np.exp(ll, out=ll)
+    return math.log(float(ll.sum()) / ll.size) + top  # the mean, as np.mean computes it
 
 
 def robust_z(distances: np.ndarray) -> np.ndarray:
@@ -162,6 +168,7 @@ class SequenceBelief:
         self._gather_at: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._columns = np.arange(self.width, dtype=np.float64)  # expected_row's weights
         self._upper = np.empty((v.size, self.width))  # predict's work array
+        self._work = np.empty((v.size, self.width))  # predictive's
         self.off_enter = float(off_enter)
         self.off_leave = float(off_leave)
         self.p_off = 0.0  # probability that the vehicle is off the mapped route (or lost)
@@ -183,9 +190,14 @@ class SequenceBelief:
         target = v + self.reversion * (typical - v)
         diff = target[:, None] - v[None, :]
 
-        def gauss(sd: float) -> np.ndarray:
-            g = np.exp(-0.5 * (diff / sd) ** 2)
-            return g / np.maximum(g.sum(axis=1, keepdims=True), 1e-300)
+        def gauss(sd: float) -> np.ndarray:  # exp(−0.5 (diff / sd)²), rows normalized
+            g = np.divide(diff, sd)
+            np.square(g, out=g)
+            np.multiply(g, -0.5, out=g)
+            np.exp(g, out=g)
+            norm = g.sum(axis=1, keepdims=True)
+            np.maximum(norm, 1e-300, out=norm)
+            return np.divide(g, norm, out=g)
 
         trans = gauss(self._drift)
         if self._tail_weight > 0:
@@ -205,8 +217,15 @@ class SequenceBelief:
         end) while the vehicle drives on."""
         if floor <= 0 or factor >= 1:
             return
-        slow = self.velocities < floor * self.typical
-        if slow.any():
+        limit = floor * self.typical
+        if self.modes == 1 and limit == limit:  # an ascending grid: slow = its first rows
+            n_slow = int(np.searchsorted(self.velocities, limit, side="left"))
+            slow: slice | np.ndarray = slice(0, n_slow)
+            some = n_slow > 0
+        else:
+            slow = self.velocities < limit
+            some = bool(slow.any())
+        if some:
             self.belief[slow] *= factor
             total = self.belief.sum()
             if total > 0:
@@ -336,10 +355,14 @@ class SequenceBelief:
         """``log Σ prior · exp(−beta · z)``: how well the (predicted) belief explains a frame,
         its APDs to the band rows as z-scores against ``scale`` (no state changes). Minus
         :func:`null_evidence` of the same frame and scale, > 0 = better than chance."""
-        z = (np.asarray(distances, np.float64) - scale[0]) / scale[1]
-        ll = -self.beta * z
+        ll = np.subtract(distances, scale[0], dtype=np.float64)  # z, −beta · z in place
+        np.divide(ll, scale[1], out=ll)
+        np.multiply(ll, -self.beta, out=ll)
         top = float(ll.max())
-        total = float((self.belief * np.exp(ll - top)[None, :]).sum())
+        np.subtract(ll, top, out=ll)
+        np.exp(ll, out=ll)
+        work = self._work if self._work.shape == self.belief.shape else None
+        total = float(np.multiply(self.belief, ll[None, :], out=work).sum())
         return math.log(total) + top if total > 0 else -math.inf
 
     def update(
@@ -367,11 +390,14 @@ class SequenceBelief:
         z = robust_z(d) if scale is None else (d - scale[0]) / scale[1]
         if offset is not None:
             z = z - offset
-        loglik = -(self.beta * weight) * z
-        post = self.belief * np.exp(loglik - loglik.max())[None, :]
+        loglik = np.multiply(z, -(self.beta * weight), out=z)  # z is ours: in place
+        np.subtract(loglik, loglik.max(), out=loglik)
+        np.exp(loglik, out=loglik)
+        post = self.belief * loglik[None, :]
         total = float(post.sum())
         if total > 0 and math.isfinite(total):
-            self.belief = post / total
+            post /= total
+            self.belief = post
         # else underflow: the evidence contradicts the belief everywhere; keep the prior
 
     def observe_route(self, ratio: float) -> float:
