@@ -13,8 +13,15 @@ import math
 import numpy as np
 import pytest
 
+from tubeloc.describe.lowres import (
+    RegionSpec,
+    region_descriptors,
+    region_descriptors_permuted,
+    shift_grid,
+)
 from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
 from tubeloc.match.fmpr.tube import APD_CHUNK, apd_blocks, apd_rows
+from tubeloc.route.fmpr.motion import MOTION_REGION
 
 
 def straight_apd(query: np.ndarray, references: np.ndarray) -> np.ndarray:
@@ -140,3 +147,21 @@ def test_observe_moving_and_transition_equal_the_formulas(rng, typical) -> None:
     trans = 0.95 * gauss(0.1) + 0.05 * gauss(0.3)
     trans = (1.0 - 0.001) * trans + 0.001 / v.size
     assert np.array_equal(b._transition(typical), trans.T)
+
+
+@pytest.mark.parametrize("region", [MOTION_REGION, RegionSpec.whole_frame()], ids=["box", "int"])
+def test_permuted_descriptors_give_the_same_apd(rng, region) -> None:
+    """The online motion stage compares frames in one fixed pixel order (no reordering copy):
+    every image is the row-major one permuted the same way, so the APD is the same."""
+    shifts = shift_grid(4, 2)
+    frames = [rng.integers(0, 256, (480, 640), dtype=np.uint8) for _ in range(3)]
+    full = [region_descriptors(f, region, shifts) for f in frames]
+    perm = [region_descriptors_permuted(f, region, shifts) for f in frames]
+    for a, b in zip(full, perm, strict=True):
+        assert b.shape == a.shape and b.dtype == np.uint8
+        assert np.array_equal(np.sort(a, axis=1), np.sort(b, axis=1))
+        assert not np.array_equal(a, b)  # it is a permutation, not the identity
+    zero = len(shifts) // 2
+    for i in (1, 2):
+        want = apd_rows(full[i], full[i - 1][zero : zero + 1])
+        assert np.array_equal(apd_rows(perm[i], perm[i - 1][zero : zero + 1]), want)

@@ -436,9 +436,12 @@ def _box_means(frame: np.ndarray, region: RegionSpec, plan: tuple[Any, ...]) -> 
     return out
 
 
-def _normalize_tiles(tiles: np.ndarray, out_height: int, out_width: int) -> np.ndarray:
+def _normalize_tiles(
+    tiles: np.ndarray, out_height: int, out_width: int, row_major: bool = True
+) -> np.ndarray:
     """:func:`patch_normalize` of images given in patch-tile layout (the same float32
-    arithmetic, so the same bytes), back to row-major images ``(n, out_height · out_width)``."""
+    arithmetic, so the same bytes), back to row-major images ``(n, out_height · out_width)``
+    (``row_major=False``: left in patch-tile layout, the same values permuted)."""
     n, ty, tx, pp = tiles.shape
     p = out_height // ty
     flat = tiles.reshape(-1, pp)
@@ -448,6 +451,8 @@ def _normalize_tiles(tiles: np.ndarray, out_height: int, out_width: int) -> np.n
     values = np.subtract(flat, low)
     np.multiply(values, gain, out=values)
     rounded = cv2.convertScaleAbs(values)  # round half to even, like np.rint; values >= 0
+    if not row_major:
+        return rounded.reshape(n, out_height * out_width)
     images = rounded.reshape(n, ty, tx, p, p).transpose(0, 1, 3, 2, 4)
     return np.ascontiguousarray(images).reshape(n, out_height * out_width)
 
@@ -497,6 +502,35 @@ def region_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray
         return _float_descriptors(frame, region, shifts)
     sampler, order = plan
     grid = _normalize_tiles(_int_means(frame, region, sampler), region.out_height, region.out_width)
+    return grid if order is None else grid[order]
+
+
+def region_descriptors_permuted(
+    frame: np.ndarray, region: RegionSpec, shifts: np.ndarray
+) -> np.ndarray:
+    """:func:`region_descriptors` with every image's values in one fixed order that depends
+    only on the frame size, the region and the shifts (patch-tile order on the exact paths,
+    row-major on the float fallback): for comparisons that sum over the pixels (APD), which
+    give the same values in any common order, without the final reordering copy.
+
+    Returns:
+        ``(n_shift, out_height · out_width) uint8``.
+    """
+    check_luma(frame)
+    shifts = np.asarray(shifts)
+    if shifts.ndim != 2 or shifts.shape[1] != 2 or not np.issubdtype(shifts.dtype, np.integer):
+        raise ValueError(f"shifts must be an (n_shift, 2) integer array, got shape {shifts.shape}")
+    if len(shifts) == 0:
+        raise ValueError("at least one shift is needed (the zero shift is [[0, 0]])")
+    shifts = shifts.astype(np.int64, copy=False)
+    kind, plan = _plan(frame.shape, region, shifts.tobytes())
+    oh, ow = region.out_height, region.out_width
+    if kind == "box":
+        return _normalize_tiles(_box_means(frame, region, plan), oh, ow, row_major=False)
+    if kind == "float":
+        return _float_descriptors(frame, region, shifts)
+    sampler, order = plan
+    grid = _normalize_tiles(_int_means(frame, region, sampler), oh, ow, row_major=False)
     return grid if order is None else grid[order]
 
 

@@ -892,8 +892,9 @@ class FmprMatcher(MatcherBase):
         """``top_k`` candidates (original frame indices): the reported row first (so recall@1
         equals the answer's precision), then ``ranked`` (rows, best first) without it."""
         cfg: FmprConfig = self.config
-        rest = ranked[ranked != answer][: max(cfg.top_k - 1, 0)]
-        return self._route.frames[np.concatenate([[answer], rest]).astype(np.int64)]
+        k = max(cfg.top_k - 1, 0)  # the answer is once at most among the first k + 1 ranked
+        rest = [r for r in ranked[: k + 1].tolist() if r != answer][:k]
+        return self._route.frames[np.array([answer, *rest], np.int64)]
 
     def _dist(self, query: np.ndarray, references: np.ndarray) -> np.ndarray:
         """``(m,) float32`` distances of the query (its rows: shifts) to ``references``:

@@ -9,7 +9,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from tubeloc.describe.lowres import RegionSpec, region_descriptors, shift_grid
+from tubeloc.describe.lowres import RegionSpec, region_descriptors_permuted, shift_grid
 from tubeloc.match.fmpr.config import FmprConfig
 from tubeloc.match.fmpr.tube import apd_rows
 from tubeloc.route.fmpr.model import MOTION_DEAD_SLOW, MOTION_NORMAL, MOTION_STOP, MOTION_TUNNEL
@@ -43,7 +43,8 @@ class OnlineMotion:
     def step(self, work: np.ndarray) -> tuple[str, float, float]:
         """Motion type of one working-size frame against the previous one: ``(type, d,
         d_tube)``."""
-        current = region_descriptors(work, self.region, self.shifts)
+        # the APD sums over the pixels: any fixed order of them gives the same d
+        current = region_descriptors_permuted(work, self.region, self.shifts)
         d = math.nan
         if self.previous is not None:
             d = float(apd_rows(current, self.previous)[0])

@@ -113,9 +113,10 @@ def adaptive_zeta(fit: TubeFit, clock: float, zeta: int, zeta_max: int, kappa: f
 
 # Reference rows per absdiff call of apd_blocks: a chunk, the query rows repeated and their
 # difference stay in the core's cache, and the work arrays are reused. Fresh ~0.5 MB
-# temporaries per call (the whole block, as apd_rows had) page-fault on every frame: the
-# 81 + 64 rows of the belief took ~1 ms that way against ~0.14 ms here (one core, loaded).
-APD_CHUNK = 64
+# temporaries per call (the whole block, as apd_rows had) can page-fault on every frame: the
+# 81 + 64 rows of the belief took ~1 ms that way in a loop against ~0.19 ms here (one core,
+# loaded machine, benchmarks/fmpr_timing.py's results §9.9).
+APD_CHUNK = 96  # the belief's band (81 rows) and its sample (64) are one chunk each
 _WORK = threading.local()  # per thread: {(n_shift, dim): (query rows, difference, row sums)}
 
 
