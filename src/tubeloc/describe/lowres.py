@@ -43,6 +43,7 @@ __all__ = [
     "check_luma",
     "patch_normalize",
     "region_descriptors",
+    "region_descriptors_permuted",
     "resize_to",
     "shift_grid",
 ]
