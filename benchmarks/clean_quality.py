@@ -188,12 +188,28 @@ REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {
     "reference, 3 views 6 apart": {"views": 3, "view_step": 6},
     "reference, 5 views 2 apart": {"views": 5, "view_step": 2},
     "reference, 5 views 3 apart": {"views": 5, "view_step": 3},
+    "reference, membrane hole flow": {"align": {"hole_flow": "membrane"}},
+    "reference, membrane hole flow, margin 6": {
+        "align": {"hole_flow": "membrane", "hole_margin_px": 6}
+    },
+    "reference, plane hole flow": {"align": {"hole_flow": "plane"}},
+    "reference, ECC": {"align": {"ecc": True}},
     "reference, 3 views 3 apart, best band first": {
         "views": 3,
         "view_step": 3,
         "primary_first": False,
     },
 }
+
+
+def variant_config(base: Any, name: str) -> Any:
+    """``base`` (a ``ReferenceFillConfig``) with the overrides of variant ``name``; the key
+    ``align`` holds overrides of the nested ``AlignConfig``."""
+    from dataclasses import replace
+
+    overrides = dict(REFERENCE_VARIANTS[name])
+    align_overrides = overrides.pop("align", {})
+    return replace(base, align=replace(base.align, **align_overrides), **overrides)
 
 
 def fill_quality(
@@ -208,8 +224,6 @@ def fill_quality(
     """PSNR / SSIM of ``methods`` on ``per_query`` frames per query (evenly spread over the
     frames whose true mask covers 1–35 % of the image); ``part`` ``even`` / ``odd`` keeps every
     other of them (a tuning half and a check half), ``all`` all."""
-    from dataclasses import replace
-
     from tubeloc.clean.fill import ReferenceFill
     from tubeloc.clean.frames import ReferenceFrames
     from tubeloc.clean.stream import neighbour_views
@@ -219,9 +233,7 @@ def fill_quality(
     frames = ReferenceFrames(route)
     base = ReferenceFill().config
     fillers = {
-        m: ReferenceFill(replace(base, **REFERENCE_VARIANTS[m]))
-        for m in methods
-        if m in REFERENCE_VARIANTS
+        m: ReferenceFill(variant_config(base, m)) for m in methods if m in REFERENCE_VARIANTS
     }
     scores: dict[str, dict[str, list[float]]] = {
         m: {"psnr_hole": [], "psnr": [], "ssim_hole": [], "ssim": []} for m in methods

@@ -36,6 +36,9 @@ log = logging.getLogger(__name__)
 _cv: Any = cv2  # OpenCV's stubs lack some contrib names and overloads
 
 
+HOLE_FLOWS = ("spread", "membrane", "plane")
+
+
 @dataclass(frozen=True)
 class AlignConfig:
     """How a reference frame is aligned to a query frame (module docstring)."""
@@ -49,6 +52,9 @@ class AlignConfig:
     flow: bool = True  # dense residual flow after the homography (parallax)
     flow_preset: Literal["ultrafast", "fast", "medium"] = "medium"  # DIS preset (OpenCV)
     normalize_sigma: float = 4.0  # local contrast normalization window (px at working width)
+    hole_flow: Literal["spread", "membrane", "plane"] = "spread"  # flow carried into masked px
+    hole_margin_px: int = 2  # masked pixels grown by this (working width) before the flow fill
+    ecc: bool = False  # refine the homography by ECC on the unmasked pixels (after RANSAC)
 
     def __post_init__(self) -> None:
         if self.width < 32:
@@ -63,6 +69,10 @@ class AlignConfig:
             raise ValueError(f"unknown flow_preset {self.flow_preset!r}")
         if self.ransac_px <= 0 or self.normalize_sigma <= 0:
             raise ValueError("ransac_px and normalize_sigma must be > 0")
+        if self.hole_flow not in HOLE_FLOWS:
+            raise ValueError(f"hole_flow must be one of {HOLE_FLOWS}, got {self.hole_flow!r}")
+        if self.hole_margin_px < 0:
+            raise ValueError(f"hole_margin_px must be >= 0, got {self.hole_margin_px}")
 
 
 @dataclass
@@ -188,6 +198,87 @@ def fill_field(
     return out
 
 
+def membrane_fill(field: np.ndarray, known: np.ndarray, iterations: int = 40) -> np.ndarray:
+    """Harmonic (membrane) interpolation: unknown pixels of ``field`` solve Laplace's equation
+    with the known pixels as boundary values (coarse to fine: the solution of a 2x smaller
+    problem starts each level, then ``iterations`` Jacobi sweeps).
+
+    Unlike :func:`fill_field` (a weighted mean whose scale jumps with the distance to the
+    boundary), the membrane varies linearly between opposite sides of a hole, as the flow of a
+    slanted plane (the road, a facade) seen across a parallax does.
+
+    Args:
+        field: ``(H, W)`` or ``(H, W, c)`` float32.
+        known: ``bool (H, W)``.
+
+    Returns:
+        float32 array like ``field``; known pixels unchanged.
+    """
+    field = np.asarray(field, np.float32)
+    known = np.asarray(known, bool)
+    if known.all():
+        return field.copy()
+    if not known.any():
+        return np.zeros_like(field)
+    squeeze = field.ndim == 2
+    values = field[..., None] if squeeze else field
+    out = _membrane(values, known, iterations)
+    return out[..., 0] if squeeze else out
+
+
+def _membrane(values: np.ndarray, known: np.ndarray, iterations: int) -> np.ndarray:
+    h, w = known.shape
+    unknown = ~known
+    if min(h, w) > 16 and unknown.mean() > 0.002:
+        # the coarser problem: known where any known pixel falls in the 2x2 block
+        size = ((w + 1) // 2, (h + 1) // 2)
+        weight = known.astype(np.float32)
+        sv = cv2.resize(values * weight[..., None], size, interpolation=cv2.INTER_AREA)
+        sw = cv2.resize(weight, size, interpolation=cv2.INTER_AREA)
+        sv = sv.reshape(size[1], size[0], -1)
+        small_known = sw > 0.2
+        small = np.zeros_like(sv)
+        small[small_known] = sv[small_known] / sw[small_known, None]
+        coarse = _membrane(small, small_known, iterations)
+        start = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR).reshape(h, w, -1)
+    else:
+        start = np.broadcast_to(values[known].mean(axis=0), values.shape).copy()
+    out = np.where(known[..., None], values, start).astype(np.float32)
+    kernel = np.array([[0, 0.25, 0], [0.25, 0, 0.25], [0, 0.25, 0]], np.float32)
+    fixed = known[..., None]
+    for _ in range(iterations):
+        avg = cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        out = np.where(fixed, values, avg.reshape(out.shape))
+    return out
+
+
+def _plane_fill(mapped: np.ndarray, known: np.ndarray, ring_px: int = 8) -> np.ndarray:
+    """Per unknown region (connected component), the reference positions of a homography
+    fitted (RANSAC) to the known positions in a ring of ``ring_px`` around it; the membrane
+    where the fit fails. ``mapped`` ``(h, w, 2)`` float32 absolute positions."""
+    out = membrane_fill(mapped, known)
+    unknown = (~known).astype(np.uint8)
+    n, found = cv2.connectedComponents(unknown, connectivity=8)
+    labels = np.asarray(found, np.int32)
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
+    for k in range(1, n):
+        region = labels == k
+        ring = (cv2.dilate(region.astype(np.uint8), disk) > 0) & known
+        rows, cols = np.nonzero(ring)
+        if len(rows) < 12:
+            continue
+        step = max(1, len(rows) // 600)
+        src = np.stack([cols[::step], rows[::step]], axis=1).astype(np.float32)
+        dst = mapped[rows[::step], cols[::step]].astype(np.float32)
+        H, inl = cv2.findHomography(src, dst, cv2.RANSAC, 1.0)
+        if H is None or inl is None or inl.sum() < 0.5 * len(src):
+            continue
+        rr, cc = np.nonzero(region)
+        pts = np.stack([cc, rr], axis=1).astype(np.float32)[:, None]
+        out[rr, cc] = cv2.perspectiveTransform(pts, H)[:, 0]
+    return out
+
+
 def _working(image: np.ndarray, width: int) -> tuple[np.ndarray, float]:
     gray = to_gray(image)
     h, w = gray.shape
@@ -256,6 +347,31 @@ def _homography(
     return H, n_in
 
 
+def _ecc(
+    query: np.ndarray,
+    reference: np.ndarray,
+    H: np.ndarray,
+    query_mask: np.ndarray | None,
+    sigma: float,
+) -> np.ndarray:
+    """``H`` refined by ECC (Evangelidis & Psarakis 2008) on the contrast-normalized pair, over
+    the unmasked query pixels; ``H`` itself when ECC does not converge."""
+    q = local_normalize(query, sigma)
+    r = local_normalize(reference, sigma)
+    mask = None if query_mask is None else (~query_mask).astype(np.uint8)
+    # ECC warps its input into the template's grid by the inverse map: template = query.
+    warp = np.asarray(H, np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-5)
+    try:
+        _, refined = _cv.findTransformECC(q, r, warp, cv2.MOTION_HOMOGRAPHY, criteria, mask, 5)
+    except cv2.error:
+        return H
+    refined = np.asarray(refined, np.float64)
+    if not np.isfinite(refined).all():
+        return H
+    return refined / refined[2, 2]
+
+
 _DIS_PRESETS = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
     "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
@@ -301,6 +417,8 @@ def align(
     qm = _mask_at(query_mask, q.shape)
     rm = _mask_at(reference_mask, r.shape)
     H, inliers = _homography(q, r, qm, rm, config)
+    if config.ecc:
+        H = _ecc(q, r, H, qm, config.normalize_sigma)
     hq, wq = q.shape
     cols, rows = np.meshgrid(np.arange(wq, dtype=np.float32), np.arange(hq, dtype=np.float32))
     pts = np.stack([cols, rows], axis=-1).reshape(-1, 1, 2)
@@ -321,9 +439,14 @@ def align(
                 cv2.remap(rm.astype(np.uint8), mapped[..., 0], mapped[..., 1], cv2.INTER_NEAREST)
                 > 0
             )
-        if unknown.any():
-            grown = cv2.dilate(unknown.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        if unknown.any() and config.hole_flow == "spread":
+            m = config.hole_margin_px
+            grown = cv2.dilate(unknown.astype(np.uint8), np.ones((2 * m + 1,) * 2, np.uint8)) > 0
             flow = fill_field(flow, ~grown)
+        elif unknown.any():
+            m = config.hole_margin_px
+            grown = cv2.dilate(unknown.astype(np.uint8), np.ones((2 * m + 1,) * 2, np.uint8)) > 0
+            flow = membrane_fill(flow, ~grown)
         # mapped(p + flow(p)): the residual moves the point in the warped reference's grid.
         total_x = cv2.remap(
             mapped[..., 0],
@@ -340,6 +463,8 @@ def align(
             borderMode=cv2.BORDER_REPLICATE,
         )
         mapped = np.stack([total_x, total_y], axis=-1).astype(np.float32)
+        if config.hole_flow == "plane" and unknown.any():
+            mapped = _plane_fill(mapped, ~grown)
     # Working grid → full query grid; working reference grid → the reference's own grid.
     sx_ref, sy_ref = w_ref / wq, h_ref / hq
     if (hq, wq) != (H_full, W_full):
