@@ -194,6 +194,16 @@ REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {
     },
     "reference, plane hole flow": {"align": {"hole_flow": "plane"}},
     "reference, ECC": {"align": {"ecc": True}},
+    "reference, ECC, membrane hole flow, margin 6": {
+        "align": {"ecc": True, "hole_flow": "membrane", "hole_margin_px": 6}
+    },
+    "reference, edge hole flow": {"align": {"hole_flow": "edge"}},
+    "reference, ECC, edge hole flow, margin 6": {
+        "align": {"ecc": True, "hole_flow": "edge", "hole_margin_px": 6}
+    },
+    "reference, alignment at 640 px, ECC, membrane, margin 12": {
+        "align": {"width": 640, "ecc": True, "hole_flow": "membrane", "hole_margin_px": 12}
+    },
     "reference, 3 views 3 apart, best band first": {
         "views": 3,
         "view_step": 3,

@@ -10,9 +10,15 @@ objects, as ``clean_quality.py``'s first row) on the **first half of the day and
 halves**, beside the old defaults. (The intensity term's second gain pass uses the default
 intensity threshold throughout: the search varies the threshold after it.)
 
+With ``--align-variants JSON`` (``{"name": {AlignConfig field: value}}``) no search is run:
+each alignment variant is compared with the default alignment under the default mask settings,
+on the same halves (choose on the first, check on the second).
+
 Usage::
 
     python benchmarks/mapdiff_grid.py --data out/cq/occluded --out out/mapdiff_grid
+    python benchmarks/mapdiff_grid.py --data out/cq/occluded --out out/mapdiff_align \\
+        --align-variants '{"ECC": {"ecc": true}}'
 """
 
 from __future__ import annotations
@@ -45,12 +51,17 @@ GRID: dict[str, list[Any]] = {
 }
 
 
-def precompute(data: Path, query: str) -> list[dict[str, Any] | None]:
-    """Per query frame: working-resolution differences and coverage, full-resolution truth."""
+def precompute(
+    data: Path, query: str, align_overrides: dict[str, Any] | None = None
+) -> list[dict[str, Any] | None]:
+    """Per query frame: working-resolution differences and coverage, full-resolution truth
+    (the default alignment, or the default with ``align_overrides``)."""
     from tubeloc.clean.align import align
     from tubeloc.clean.mapdiff import MapDiffConfig, _differences
 
     cfg = MapDiffConfig()
+    if align_overrides:
+        cfg = dataclasses.replace(cfg, align=dataclasses.replace(cfg.align, **align_overrides))
     gt = _gt(data / "gt" / f"{query}.csv")
     out: list[dict[str, Any] | None] = []
     for j, r in enumerate(gt.tolist()):
@@ -97,15 +108,49 @@ def evaluate(frames: list[dict[str, Any] | None], cfg: Any) -> float:
     return tp / max(tp + fp + fn, 1)
 
 
+def compare_alignments(args: argparse.Namespace, variants: dict[str, Any], t0: float) -> int:
+    """IoU of the default mask settings with each alignment variant, per query and half."""
+    from tubeloc.clean.mapdiff import MapDiffConfig
+
+    cfg = MapDiffConfig()
+    result: dict[str, Any] = {}
+    rows = []
+    for label, overrides in {"default alignment": {}, **variants}.items():
+        per: dict[str, float] = {}
+        for q in ("day", "dusk"):
+            frames = precompute(args.data, q, overrides)
+            half = len(frames) // 2
+            per[f"{q} choose"] = evaluate(frames[:half], cfg)
+            per[f"{q} check"] = evaluate(frames[half:], cfg)
+        print(label, per, file=sys.stderr)
+        result[label] = {"overrides": overrides, **per}
+        rows.append([label, *per.values()])
+    result |= {
+        "machine": machine(),
+        "commit": git_hash(),
+        "date": time.strftime("%Y-%m-%d"),
+        "seconds": time.perf_counter() - t0,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    tmp = args.out / "align.json.tmp"
+    tmp.write_text(json.dumps(result, indent=1))
+    tmp.replace(args.out / "align.json")
+    print(table(["alignment", *per], rows))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, required=True, help="rendered occluded dataset")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--align-variants", default=None, help="JSON: compare alignments, no search")
     args = p.parse_args(argv)
     from tubeloc.clean.mapdiff import MapDiffConfig
 
     t0 = time.perf_counter()
+    if args.align_variants:
+        return compare_alignments(args, json.loads(args.align_variants), t0)
     halves: dict[str, dict[str, list[Any]]] = {}
     for q in ("day", "dusk"):
         frames = precompute(args.data, q)

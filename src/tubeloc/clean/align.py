@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 _cv: Any = cv2  # OpenCV's stubs lack some contrib names and overloads
 
 
-HOLE_FLOWS = ("spread", "membrane", "plane")
+HOLE_FLOWS = ("spread", "membrane", "plane", "edge")
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ class AlignConfig:
     flow: bool = True  # dense residual flow after the homography (parallax)
     flow_preset: Literal["ultrafast", "fast", "medium"] = "medium"  # DIS preset (OpenCV)
     normalize_sigma: float = 4.0  # local contrast normalization window (px at working width)
-    hole_flow: Literal["spread", "membrane", "plane"] = "spread"  # flow carried into masked px
+    hole_flow: Literal["spread", "membrane", "plane", "edge"] = "spread"  # flow into masked px
     hole_margin_px: int = 2  # masked pixels grown by this (working width) before the flow fill
     ecc: bool = False  # refine the homography by ECC on the unmasked pixels (after RANSAC)
 
@@ -153,6 +153,19 @@ def local_normalize(gray: np.ndarray, sigma: float) -> np.ndarray:
     return centred / np.sqrt(var + 4.0)  # ε: a std of 2 grey levels (sensor noise)
 
 
+def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    """A Gaussian blur; one of ``sigma >= 8`` on a 4x smaller copy (a blur that wide has no
+    detail a 4x grid loses; ~10x faster). Shape and channels as ``image``."""
+    h, w = image.shape[:2]
+    if sigma < 8.0 or min(h, w) < 32:
+        out = cv2.GaussianBlur(image, (0, 0), sigma)
+    else:
+        small = cv2.resize(image, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA)
+        out = cv2.resize(cv2.GaussianBlur(small, (0, 0), sigma / 4), (w, h))
+    out = np.asarray(out, np.float32)
+    return out[..., None] if out.ndim == 2 and image.ndim == 3 else out
+
+
 def fill_field(
     field: np.ndarray, known: np.ndarray, sigmas: tuple[float, ...] = (2.0, 6.0, 18.0, 54.0)
 ) -> np.ndarray:
@@ -182,8 +195,8 @@ def fill_field(
     values = field * (weight[..., None] if field.ndim == 3 else weight)
     todo = ~known
     for sigma in sigmas:
-        w = cv2.GaussianBlur(weight, (0, 0), sigma)
-        v = cv2.GaussianBlur(values, (0, 0), sigma)
+        w = _blur(weight, sigma)
+        v = _blur(values, sigma)
         if v.ndim == 2 and field.ndim == 3:
             v = v[..., None]
         ok = todo & (w > 0.05)
@@ -277,6 +290,42 @@ def _plane_fill(mapped: np.ndarray, known: np.ndarray, ring_px: int = 8) -> np.n
         pts = np.stack([cc, rr], axis=1).astype(np.float32)[:, None]
         out[rr, cc] = cv2.perspectiveTransform(pts, H)[:, 0]
     return out
+
+
+def _edge_fill(
+    mapped: np.ndarray, known: np.ndarray, guide: np.ndarray, step: int = 3, sweeps: int = 8
+) -> np.ndarray:
+    """Hole positions from the *reference's* edges (EpicFlow's edge-aware interpolation,
+    Revaud et al. 2015, OpenCV ``ximgproc``): the known query → reference correspondences are
+    interpolated over the reference image as a reference → query displacement, geodesically
+    along its edges (a tree trunk half hidden by a bus takes the parallax of its visible half,
+    not that of the facade around the bus), then inverted for the hole pixels by fixed-point
+    iteration ``p_r ← p_q − D(p_r)`` started at ``mapped``. ``guide``: the reference at the
+    working size (uint8, 1 or 3 channels)."""
+    hq, wq = known.shape
+    rows, cols = np.mgrid[0:hq:step, 0:wq:step]
+    rows, cols = rows.ravel(), cols.ravel()
+    pos = mapped[rows, cols]
+    ok = known[rows, cols] & (pos[:, 0] >= 0) & (pos[:, 0] <= wq - 1)
+    ok &= (pos[:, 1] >= 0) & (pos[:, 1] <= hq - 1)
+    if ok.sum() < 16:
+        return mapped
+    ref_points = np.ascontiguousarray(pos[ok], np.float32)
+    query_points = np.stack([cols[ok], rows[ok]], axis=1).astype(np.float32)
+    interpolator = _cv.ximgproc.createEdgeAwareInterpolator()
+    interpolator.setUsePostProcessing(False)
+    guide = np.ascontiguousarray(guide)
+    forward = interpolator.interpolate(guide, ref_points, guide, query_points)  # D(p_r)
+    unknown = ~known[..., None]
+    cols_f, rows_f = np.meshgrid(np.arange(wq, dtype=np.float32), np.arange(hq, dtype=np.float32))
+    target = np.stack([cols_f, rows_f], axis=-1)
+    p = mapped.copy()
+    for _ in range(sweeps):
+        d = cv2.remap(
+            forward, p[..., 0], p[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
+        p = np.where(unknown, 0.5 * p + 0.5 * (target - d), mapped)  # damped: small folds
+    return p.astype(np.float32)
 
 
 def _working(image: np.ndarray, width: int) -> tuple[np.ndarray, float]:
@@ -465,6 +514,10 @@ def align(
         mapped = np.stack([total_x, total_y], axis=-1).astype(np.float32)
         if config.hole_flow == "plane" and unknown.any():
             mapped = _plane_fill(mapped, ~grown)
+        elif config.hole_flow == "edge" and unknown.any():
+            guide = reference if reference.ndim == 2 else reference[:, :, :3]
+            guide = cv2.resize(guide, (wq, hq), interpolation=cv2.INTER_AREA)
+            mapped = _edge_fill(mapped, ~grown, guide)
     # Working grid → full query grid; working reference grid → the reference's own grid.
     sx_ref, sy_ref = w_ref / wq, h_ref / hq
     if (hq, wq) != (H_full, W_full):

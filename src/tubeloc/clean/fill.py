@@ -69,6 +69,7 @@ class ReferenceFillConfig:
 
     align: AlignConfig = field(default_factory=AlignConfig)  # reference-to-query alignment
     harmonize: Literal["smooth", "colour", "select"] = "select"  # gain field (module docstring)
+    harmonize_width: int = 320  # working width of the gain fields (px; was align.width)
     gain_sigma: float = 6.0  # px at working width: scale of the smooth gain field
     ring_px: int = 12  # px around the hole (working width) where the smooth gain is measured
     colour_clusters: int = 8  # clusters of reference colour for the colour-guided gain
@@ -84,6 +85,8 @@ class ReferenceFillConfig:
     grow_px: int = 2  # the hole is grown by this before aligning (object fringes)
 
     def __post_init__(self) -> None:
+        if self.harmonize_width < 32:
+            raise ValueError(f"harmonize_width must be >= 32, got {self.harmonize_width}")
         if self.gain_sigma <= 0 or self.ring_px < 1:
             raise ValueError("gain_sigma must be > 0 and ring_px >= 1")
         if self.seam_px < 0 or self.grow_px < 0:
@@ -265,7 +268,7 @@ class ReferenceFill:
         """The warped reference with the query's light (module docstring, step 2)."""
         cfg = self.config
         H, W = query.shape[:2]
-        width = min(cfg.align.width, W)
+        width = min(cfg.harmonize_width, W)
         size = (width, max(8, round(H * width / W)))
         q = _channels(cv2.resize(query, size, interpolation=cv2.INTER_AREA))
         r = _channels(cv2.resize(warped, size, interpolation=cv2.INTER_AREA))
