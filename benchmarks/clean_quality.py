@@ -192,12 +192,15 @@ REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {
     "reference, membrane hole flow, margin 6": {
         "align": {"hole_flow": "membrane", "hole_margin_px": 6}
     },
-    "reference, plane hole flow": {"align": {"hole_flow": "plane"}},
     "reference, ECC": {"align": {"ecc": True}},
     "reference, ECC, membrane hole flow, margin 6": {
         "align": {"ecc": True, "hole_flow": "membrane", "hole_margin_px": 6}
     },
     "reference, edge hole flow": {"align": {"hole_flow": "edge"}},
+    "reference, ECC, margin 6": {"align": {"ecc": True, "hole_margin_px": 6}},
+    "reference, ECC, edge hole flow, margin 10": {
+        "align": {"ecc": True, "hole_flow": "edge", "hole_margin_px": 10}
+    },
     "reference, ECC, edge hole flow, margin 6": {
         "align": {"ecc": True, "hole_flow": "edge", "hole_margin_px": 6}
     },

@@ -2,14 +2,24 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
-from tubeloc.clean.align import AlignConfig, align, fill_field, local_normalize
+from tubeloc.clean.align import (
+    HOLE_FLOWS,
+    AlignConfig,
+    align,
+    fill_field,
+    local_normalize,
+    membrane_fill,
+)
 from tubeloc.clean.fill import ReferenceFill, ReferenceFillConfig
 from tubeloc.clean.mapdiff import MapDiffConfig, MapDiffMasker, map_difference
 from tubeloc.inpaint.api import inpaint
 from tubeloc.inpaint.metrics import psnr
+
+from .conftest import scene
 
 
 def test_fill_field_keeps_known_and_fills_unknown(rng):
@@ -197,3 +207,83 @@ def test_second_view_fills_what_the_first_views_own_object_hides(pair):
         ReferenceFill()(query, hole, [first, second], [own])
     with pytest.raises(ValueError):
         ReferenceFillConfig(views=0)
+
+
+# ---- viewpoint-aware warping: ECC, hole flow (docs/results.md §16.5) --------------------------
+
+
+def test_membrane_reproduces_a_ramp_that_the_spread_flattens():
+    rows, cols = np.mgrid[0:60, 0:80].astype(np.float32)
+    field = np.stack([0.1 * cols + 0.05 * rows, -0.2 * rows], axis=-1)
+    known = np.ones((60, 80), bool)
+    known[15:45, 20:60] = False
+    membrane = membrane_fill(field, known)
+    spread = fill_field(field, known)
+    assert np.array_equal(membrane[known], field[known])
+    err_membrane = np.abs(membrane - field)[~known].max()
+    err_spread = np.abs(spread - field)[~known].max()
+    assert err_membrane < 0.05 and err_spread > 0.5, (err_membrane, err_spread)
+    assert np.allclose(membrane_fill(field[..., 0], known)[~known], membrane[..., 0][~known])
+
+
+def test_ecc_recovers_a_known_shift_the_features_missed():
+    """With the feature fit forced to fail (identity), ECC alone recovers the true shift."""
+    reference = scene(5, (320, 240))
+    shift = np.array([[1.0, 0.0, 3.0], [0.0, 1.0, -2.0], [0.0, 0.0, 1.0]])  # query -> reference
+    query = cv2.warpPerspective(
+        reference, shift, (320, 240), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    )
+    blind = {"width": 320, "flow": False, "min_inliers": 10**6}
+    without = align(query, reference, AlignConfig(**blind))
+    with_ecc = align(query, reference, AlignConfig(**blind, ecc=True))
+    assert np.allclose(without.homography, np.eye(3))
+    assert np.abs(with_ecc.homography - shift).max() < 0.1, with_ecc.homography
+    cols = with_ecc.map_x[40:200, 40:280] - np.arange(40, 280)[None, :]
+    assert abs(float(np.median(cols)) - 3.0) < 0.1
+
+
+def _trunk_pair(shift: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A near bar (a tree trunk) moves ``shift`` px against the background between reference
+    and query (parallax); the query's object hides the trunk's lower part and the background
+    around it. Returns query, hole, reference, truth."""
+    background = scene(7, (320, 240))
+    bar = (scene(8, (320, 240)) * 0.45).astype(np.uint8)[20:220, 140:164]
+    reference = background.copy()
+    reference[20:220, 140:164] = bar
+    truth = background.copy()
+    truth[20:220, 140 + shift : 164 + shift] = bar
+    hole = np.zeros((240, 320), bool)
+    hole[120:200, 110:210] = True
+    query = truth.copy()
+    query[hole] = (30, 30, 200)
+    return query, hole, reference, truth
+
+
+def test_edge_aware_hole_flow_keeps_the_parallax_of_a_half_hidden_trunk():
+    query, hole, reference, truth = _trunk_pair()
+    scores = {}
+    for name, cfg in {
+        "spread": AlignConfig(),
+        "edge": AlignConfig(hole_flow="edge", hole_margin_px=6, ecc=True),
+    }.items():
+        fill = ReferenceFill(ReferenceFillConfig(align=cfg, harmonize="smooth"))
+        out = fill(query, hole, reference).image
+        assert np.array_equal(out[~hole], query[~hole])
+        scores[name] = psnr(out / 255.0, truth / 255.0, hole)
+    assert scores["edge"] > scores["spread"] + 1.0, scores
+
+
+def test_hole_flow_config_errors():
+    with pytest.raises(ValueError, match="hole_flow"):
+        AlignConfig(hole_flow="plane")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="hole_margin_px"):
+        AlignConfig(hole_margin_px=-1)
+    assert set(HOLE_FLOWS) == {"spread", "membrane", "edge"}
+
+
+def test_fill_default_alignment_is_viewpoint_aware_and_masks_keep_the_plain_one():
+    from tubeloc.clean.fill import fill_alignment
+
+    assert ReferenceFillConfig().align == fill_alignment()
+    assert (fill_alignment().hole_flow, fill_alignment().ecc) == ("edge", True)
+    assert MapDiffConfig().align == AlignConfig()

@@ -226,3 +226,34 @@ def test_cli_errors(route_data, tmp_path, capsys):
         == 1
     )
     assert "keeps no reference frames" in capsys.readouterr().err
+
+
+def test_cli_fill_alignment_options(route_data, tmp_path, monkeypatch, capsys):
+    """``--fill-hole-flow / --fill-hole-margin / --[no-]fill-ecc`` reach the fill's alignment;
+    their defaults are those of ``fill_alignment()``; a bad choice is a usage error."""
+    from tubeloc.clean import stream
+    from tubeloc.clean.fill import fill_alignment
+    from tubeloc.cli import build_parser
+    from tubeloc.cli.clean_cmd import _scene_cleaner
+
+    assert _run("map", "build", route_data / "reference", "-o", tmp_path / "m.tlmap",
+                "--methods", "nn") == 0  # fmt: skip
+    capsys.readouterr()
+    seen = {}
+
+    class Spy:
+        def __init__(self, *args, fill=None, **kwargs):
+            seen["fill"] = fill
+
+    monkeypatch.setattr(stream, "SceneCleaner", Spy)
+    base = ["clean", str(route_data / "day_beyond"), "--route", str(tmp_path / "m.tlmap")]
+    base += ["--mapdiff", "--model", "reference", "-o", str(tmp_path / "o")]
+    _scene_cleaner(build_parser().parse_args(base))
+    assert seen["fill"].align == fill_alignment()
+    args = build_parser().parse_args(
+        [*base, "--fill-hole-flow", "membrane", "--fill-hole-margin", "3", "--no-fill-ecc"]
+    )
+    _scene_cleaner(args)
+    a = seen["fill"].align
+    assert (a.hole_flow, a.hole_margin_px, a.ecc) == ("membrane", 3, False)
+    assert _run(*base, "--fill-hole-flow", "plane") == 2

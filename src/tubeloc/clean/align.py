@@ -6,15 +6,30 @@ The alignment works on a low-resolution pair (``width`` px wide) in two steps:
 
 1. a **homography** from binary features (ORB or AKAZE, OpenCV) on contrast-equalized luma,
    ratio-tested and fitted by RANSAC (USAC MAGSAC where OpenCV has it); it takes out the yaw
-   and the bulk of the forward offset;
+   and the bulk of the forward offset; optionally (``ecc``) refined by ECC (Evangelidis &
+   Psarakis 2008, :func:`cv2.findTransformECC`) on the contrast-normalized pair over the
+   unmasked pixels — all pixels vote, not only the features that survive the hole;
 2. a **dense residual flow** (OpenCV's DIS optical flow) between the query and the
    homography-warped reference, both *locally contrast-normalized* so that a change of light
    looks like no motion; it takes out the parallax a plane cannot (near facades, kerbs, poles).
 
 Pixels the caller marks as unreliable (a hole to fill, known objects of the reference) are left
-out of the feature fit, and their flow is replaced by the flow of their surroundings
-(normalized convolution at growing scales), so a removed car is filled with the background that
-*surrounds* it in the reference, not with whatever DIS matched the car to.
+out of the feature fit, and their flow — grown by ``hole_margin_px``, where DIS patches still
+see the object — is replaced by one carried in from their surroundings (``hole_flow``), so a
+removed car is filled with the background that *surrounds* it in the reference, not with
+whatever DIS matched the car to:
+
+* ``spread`` — normalized convolution at growing scales (:func:`fill_field`): a weighted mean
+  of the nearest known flow;
+* ``membrane`` — harmonic interpolation (:func:`membrane_fill`): linear between the sides of
+  the hole, as the parallax of a slanted plane is;
+* ``edge`` — the known correspondences are interpolated over the *reference* image, along its
+  edges (EpicFlow's edge-aware interpolation, Revaud et al. 2015, OpenCV ``ximgproc``), and the
+  result is inverted for the hole by fixed-point iteration: a tree trunk half hidden by a bus
+  keeps the parallax of its visible half instead of taking that of the facade around the bus.
+
+The defaults here are the map-difference masks' (:mod:`tubeloc.clean.mapdiff`); the
+reference fill sets its own (:class:`tubeloc.clean.fill.ReferenceFillConfig`).
 
 The result maps every query pixel to a reference position at full resolution
 (:class:`Alignment`: ``map_x``, ``map_y`` for :func:`cv2.remap`) and says where the reference
@@ -30,13 +45,23 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-__all__ = ["AlignConfig", "Alignment", "align", "fill_field", "local_normalize", "to_gray"]
+__all__ = [
+    "HOLE_FLOWS",
+    "AlignConfig",
+    "Alignment",
+    "align",
+    "fill_field",
+    "local_normalize",
+    "membrane_fill",
+    "to_gray",
+]
 
 log = logging.getLogger(__name__)
 _cv: Any = cv2  # OpenCV's stubs lack some contrib names and overloads
 
 
-HOLE_FLOWS = ("spread", "membrane", "plane", "edge")
+HoleFlow = Literal["spread", "membrane", "edge"]
+HOLE_FLOWS = ("spread", "membrane", "edge")
 
 
 @dataclass(frozen=True)
@@ -52,7 +77,7 @@ class AlignConfig:
     flow: bool = True  # dense residual flow after the homography (parallax)
     flow_preset: Literal["ultrafast", "fast", "medium"] = "medium"  # DIS preset (OpenCV)
     normalize_sigma: float = 4.0  # local contrast normalization window (px at working width)
-    hole_flow: Literal["spread", "membrane", "plane", "edge"] = "spread"  # flow into masked px
+    hole_flow: HoleFlow = "spread"  # how the flow is carried into masked pixels (see module)
     hole_margin_px: int = 2  # masked pixels grown by this (working width) before the flow fill
     ecc: bool = False  # refine the homography by ECC on the unmasked pixels (after RANSAC)
 
@@ -262,33 +287,6 @@ def _membrane(values: np.ndarray, known: np.ndarray, iterations: int) -> np.ndar
     for _ in range(iterations):
         avg = cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REPLICATE)
         out = np.where(fixed, values, avg.reshape(out.shape))
-    return out
-
-
-def _plane_fill(mapped: np.ndarray, known: np.ndarray, ring_px: int = 8) -> np.ndarray:
-    """Per unknown region (connected component), the reference positions of a homography
-    fitted (RANSAC) to the known positions in a ring of ``ring_px`` around it; the membrane
-    where the fit fails. ``mapped`` ``(h, w, 2)`` float32 absolute positions."""
-    out = membrane_fill(mapped, known)
-    unknown = (~known).astype(np.uint8)
-    n, found = cv2.connectedComponents(unknown, connectivity=8)
-    labels = np.asarray(found, np.int32)
-    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * ring_px + 1, 2 * ring_px + 1))
-    for k in range(1, n):
-        region = labels == k
-        ring = (cv2.dilate(region.astype(np.uint8), disk) > 0) & known
-        rows, cols = np.nonzero(ring)
-        if len(rows) < 12:
-            continue
-        step = max(1, len(rows) // 600)
-        src = np.stack([cols[::step], rows[::step]], axis=1).astype(np.float32)
-        dst = mapped[rows[::step], cols[::step]].astype(np.float32)
-        H, inl = cv2.findHomography(src, dst, cv2.RANSAC, 1.0)
-        if H is None or inl is None or inl.sum() < 0.5 * len(src):
-            continue
-        rr, cc = np.nonzero(region)
-        pts = np.stack([cc, rr], axis=1).astype(np.float32)[:, None]
-        out[rr, cc] = cv2.perspectiveTransform(pts, H)[:, 0]
     return out
 
 
@@ -512,9 +510,7 @@ def align(
             borderMode=cv2.BORDER_REPLICATE,
         )
         mapped = np.stack([total_x, total_y], axis=-1).astype(np.float32)
-        if config.hole_flow == "plane" and unknown.any():
-            mapped = _plane_fill(mapped, ~grown)
-        elif config.hole_flow == "edge" and unknown.any():
+        if config.hole_flow == "edge" and unknown.any():
             guide = reference if reference.ndim == 2 else reference[:, :, :3]
             guide = cv2.resize(guide, (wq, hq), interpolation=cv2.INTER_AREA)
             mapped = _edge_fill(mapped, ~grown, guide)

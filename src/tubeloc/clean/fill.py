@@ -53,9 +53,19 @@ import numpy as np
 
 from tubeloc.clean.align import AlignConfig, align, fill_field
 
-__all__ = ["ReferenceFill", "ReferenceFillConfig", "ReferenceFillResult"]
+__all__ = ["ReferenceFill", "ReferenceFillConfig", "ReferenceFillResult", "fill_alignment"]
 
 log = logging.getLogger(__name__)
+
+
+def fill_alignment() -> AlignConfig:
+    """The reference fill's alignment: :class:`AlignConfig` with ECC refinement, the hole's flow
+    from edge-aware interpolation on the reference and a 6 px hole margin. Chosen on the
+    ``occluded`` preset's tuning half (10 frames: +0.22 dB hole PSNR, +0.008 hole SSIM over
+    the plain alignment, the best of 9 alignment variants) and checked on the other half
+    (10 other frames: +0.89 dB, +0.016), ``benchmarks/clean_quality.py --fill-part
+    even|odd``, docs/results.md §16.5. The map-difference masks keep the plain alignment."""
+    return AlignConfig(ecc=True, hole_flow="edge", hole_margin_px=6)
 
 
 @dataclass(frozen=True)
@@ -64,10 +74,11 @@ class ReferenceFillConfig:
     synthetic preset, ``benchmarks/clean_quality.py``). ``views > 1`` (the matched frame and
     its map neighbours ``view_step`` apart) is an option: on that preset it was within
     −0.2 … +0.02 dB of one view at 3–5 × the cost (docs/results.md §16), so ``views = 1``.
-    ``harmonize = "select"`` gained +0.5 dB over ``"smooth"`` there but costs ~15 × its time.
+    ``harmonize = "select"`` gained +0.5 dB over ``"smooth"`` there. The alignment:
+    :func:`fill_alignment` (viewpoint-aware warping, docs/results.md §16.5).
     """
 
-    align: AlignConfig = field(default_factory=AlignConfig)  # reference-to-query alignment
+    align: AlignConfig = field(default_factory=fill_alignment)  # see fill_alignment()
     harmonize: Literal["smooth", "colour", "select"] = "select"  # gain field (module docstring)
     harmonize_width: int = 320  # working width of the gain fields (px; was align.width)
     gain_sigma: float = 6.0  # px at working width: scale of the smooth gain field

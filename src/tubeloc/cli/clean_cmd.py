@@ -265,6 +265,32 @@ def _add_route_options(p: argparse.ArgumentParser) -> None:
         default=harmonize,
         help=f"illumination gain of the reference fill (default {harmonize})",
     )
+    from tubeloc.clean.align import HOLE_FLOWS
+    from tubeloc.clean.fill import fill_alignment
+
+    alignment = fill_alignment()
+    g.add_argument(
+        "--fill-hole-flow",
+        choices=HOLE_FLOWS,
+        default=alignment.hole_flow,
+        help="how the reference's alignment is carried into the hole: spread (mean of the "
+        "surroundings), membrane (harmonic), edge (along the reference's edges; "
+        f"default {alignment.hole_flow})",
+    )
+    g.add_argument(
+        "--fill-hole-margin",
+        type=number_in(0, 99, integer=True),
+        default=alignment.hole_margin_px,
+        help=f"px (at 320 px wide) around the hole whose flow is not trusted "
+        f"(default {alignment.hole_margin_px})",
+    )
+    g.add_argument(
+        "--fill-ecc",
+        action=argparse.BooleanOptionalAction,
+        default=alignment.ecc,
+        help="refine the reference's homography by ECC "
+        f"(default {'on' if alignment.ecc else 'off'})",
+    )
 
 
 def _check_route_options(args: argparse.Namespace) -> None:
@@ -298,10 +324,21 @@ def _scene_cleaner(args: argparse.Namespace) -> Any:
     frames = ReferenceFrames(route, source=args.reference_source)
     matcher = create_matcher(args.method, checked_overrides(args))
     matcher.reset(route)
-    from tubeloc.clean.fill import ReferenceFillConfig
+    from dataclasses import replace
 
+    from tubeloc.clean.fill import ReferenceFillConfig, fill_alignment
+
+    alignment = replace(
+        fill_alignment(),
+        hole_flow=args.fill_hole_flow,
+        hole_margin_px=args.fill_hole_margin,
+        ecc=args.fill_ecc,
+    )
     fill = ReferenceFillConfig(
-        views=args.fill_views, view_step=args.fill_view_step, harmonize=args.fill_harmonize
+        align=alignment,
+        views=args.fill_views,
+        view_step=args.fill_view_step,
+        harmonize=args.fill_harmonize,
     )
     return SceneCleaner(
         frames,
