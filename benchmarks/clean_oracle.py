@@ -13,7 +13,10 @@ the exact occluder masks of query and reference), for frames picked evenly along
      where the reference's objects were): the loss that comes from the reference's objects;
   4. *clean reference, oracle light* — the same alignment, with the log-gain fitted *inside the
      hole against the truth* (smooth, σ = ``--oracle-sigma`` px): what is left is geometry
-     (parallax, misalignment) and shadows finer than σ;
+     (parallax, misalignment) and shadows finer than σ; beside it the same with the plain
+     alignment (before the viewpoint-aware one, docs/results.md §16.5) and with the alignment
+     computed on the truth itself, the hole not masked (*oracle geometry*: an upper bound of
+     what a better alignment of the hole can give);
   5. best of 1 over the reference frames ``r − k … r + k`` chosen with the truth (an upper bound
      for choosing among views);
 
@@ -51,17 +54,23 @@ def _psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float
 
 
 def oracle_fill(
-    query: np.ndarray, hole: np.ndarray, clean_ref: np.ndarray, truth: np.ndarray, sigma: float
+    query: np.ndarray,
+    hole: np.ndarray,
+    clean_ref: np.ndarray,
+    truth: np.ndarray,
+    sigma: float,
+    alignment: Any = None,
 ) -> np.ndarray:
-    """The clean reference aligned as ours is, lit by a smooth log-gain fitted inside the hole
-    against the truth; Telea where the reference does not cover."""
+    """The clean reference aligned as ours is (or by ``alignment``, an ``AlignConfig``), lit by
+    a smooth log-gain fitted inside the hole against the truth; Telea where the reference does
+    not cover."""
     from tubeloc.clean.align import align
     from tubeloc.clean.fill import ReferenceFillConfig
     from tubeloc.inpaint.api import inpaint
 
-    cfg = ReferenceFillConfig()
+    how = alignment or ReferenceFillConfig().align
     grown = cv2.dilate(hole.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    warped, covered = align(query, clean_ref, cfg.align, query_mask=grown).warp(clean_ref)
+    warped, covered = align(query, clean_ref, how, query_mask=grown).warp(clean_ref)
     w = warped.astype(np.float32) + 2
     t = truth.astype(np.float32) + 2
     use = (hole & covered).astype(np.float32)[..., None]
@@ -79,10 +88,12 @@ def oracle_fill(
 
 
 def study(data: Path, frames: int, k: int, sigma: float) -> dict[str, Any]:
+    from tubeloc.clean.align import AlignConfig
     from tubeloc.clean.fill import ReferenceFill, ReferenceFillConfig
     from tubeloc.clean.mapdiff import MapDiffMasker
 
     single = ReferenceFill()
+    plain = ReferenceFill(ReferenceFillConfig(align=AlignConfig()))  # before §16.5
     multi = ReferenceFill(ReferenceFillConfig(views=2 * k + 1))
     ref_dir, ref_bg_dir = data / "reference", data / "truth" / "reference" / "background"
     ref_mask_dir = data / "truth" / "reference" / "masks"
@@ -117,6 +128,8 @@ def study(data: Path, frames: int, k: int, sigma: float) -> dict[str, Any]:
             clean_ref = _img(ref_bg_dir, r)
             ours = single(image, hole, ref, rmask).image
             add("fill 1: ours", _psnr(ours, truth, hole))
+            plain_out = plain(image, hole, ref, rmask).image
+            add("fill 1b: ours, plain alignment (before 16.5)", _psnr(plain_out, truth, hole))
             views = [refs[d] for d in sorted(refs, key=abs)]
             mv = multi(image, hole, [v[0] for v in views], [v[1] for v in views]).image
             add("fill 2: ours, multi-view", _psnr(mv, truth, hole))
@@ -126,6 +139,13 @@ def study(data: Path, frames: int, k: int, sigma: float) -> dict[str, Any]:
             )
             orc = oracle_fill(image, hole, clean_ref, truth, sigma)
             add("fill 4: clean reference, oracle light", _psnr(orc, truth, hole))
+            orc_plain = oracle_fill(image, hole, clean_ref, truth, sigma, AlignConfig())
+            add("fill 4b: that, plain alignment", _psnr(orc_plain, truth, hole))
+            geometry = oracle_fill(truth, hole, clean_ref, truth, sigma, AlignConfig())
+            add(
+                "fill 4c: that, aligned on the truth (oracle geometry)",
+                _psnr(geometry, truth, hole),
+            )
             best = max(
                 _psnr(single(image, hole, *refs[d]).image, truth, hole) if d else -1e9 for d in refs
             )

@@ -166,6 +166,7 @@ def mask_quality(data: Path, route: Any, queries: list[str]) -> dict[str, Any]:
 
 FILL_METHODS = (
     "reference",
+    "reference, plain alignment (before §16.5)",
     "reference, 3 views 3 apart",
     "reference, 3 views 3 apart, smooth gain",
     "reference, no reference masks",
@@ -181,6 +182,7 @@ REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {
     "reference, 3 views 3 apart": {"views": 3, "view_step": 3},
     "reference, 3 views 3 apart, smooth gain": {"views": 3, "view_step": 3, "harmonize": "smooth"},
     "reference, no reference masks": {},
+    "reference, plain alignment (before §16.5)": {"align": {}},
     # tuning only (--fill-methods), not in the report's table
     "reference, smooth gain": {"harmonize": "smooth"},
     "reference, colour gain": {"harmonize": "colour"},
@@ -216,13 +218,17 @@ REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {
 
 
 def variant_config(base: Any, name: str) -> Any:
-    """``base`` (a ``ReferenceFillConfig``) with the overrides of variant ``name``; the key
-    ``align`` holds overrides of the nested ``AlignConfig``."""
+    """``base`` (a ``ReferenceFillConfig``) with the overrides of variant ``name``. A variant
+    with the key ``align`` gets the *plain* ``AlignConfig()`` with those overrides (so the
+    names stay true whatever the fill's default alignment is); the others keep ``base``'s."""
     from dataclasses import replace
 
+    from tubeloc.clean.align import AlignConfig
+
     overrides = dict(REFERENCE_VARIANTS[name])
-    align_overrides = overrides.pop("align", {})
-    return replace(base, align=replace(base.align, **align_overrides), **overrides)
+    if "align" in overrides:
+        overrides["align"] = replace(AlignConfig(), **overrides["align"])
+    return replace(base, **overrides)
 
 
 def fill_quality(
