@@ -12,7 +12,10 @@ intensity threshold throughout: the search varies the threshold after it.)
 
 With ``--align-variants JSON`` (``{"name": {AlignConfig field: value}}``) no search is run:
 each alignment variant is compared with the default alignment under the default mask settings,
-on the same halves (choose on the first, check on the second).
+on the same halves (choose on the first, check on the second). With ``--mapdiff-variants
+JSON`` (``{"name": {MapDiffConfig field: value, "align": {...}}}``) the full streaming masker
+runs with each variant instead (settings the precomputed differences cannot show, such as
+``refine``).
 
 Usage::
 
@@ -108,6 +111,65 @@ def evaluate(frames: list[dict[str, Any] | None], cfg: Any) -> float:
     return tp / max(tp + fp + fn, 1)
 
 
+def stream_iou(data: Path, query: str, cfg: Any) -> dict[str, float]:
+    """Pooled IoU of the full streaming ``MapDiffMasker(cfg)`` (true reference frames) on the
+    first and the second half of ``query`` (history reset between the halves)."""
+    from tubeloc.clean.mapdiff import MapDiffMasker
+
+    gt = _gt(data / "gt" / f"{query}.csv")
+    half = len(gt) // 2
+    out: dict[str, float] = {}
+    for part, frames in (("choose", range(half)), ("check", range(half, len(gt)))):
+        masker = MapDiffMasker(cfg)
+        tp = fp = fn = 0
+        for j in frames:
+            r = int(gt[j])
+            if r < 0:
+                masker.reset()
+                continue
+            res = masker(_img(data / query, j), _img(data / "reference", r))
+            assert res is not None
+            t = _img(data / "truth" / query / "masks", j, cv2.IMREAD_GRAYSCALE) > 127
+            t |= _img(data / "truth" / query / "masks_reference", j, cv2.IMREAD_GRAYSCALE) > 127
+            m = res.mask
+            tp += int((m & t).sum())
+            fp += int((m & ~t).sum())
+            fn += int((~m & t).sum())
+        out[f"{query} {part}"] = tp / max(tp + fp + fn, 1)
+    return out
+
+
+def compare_mask_settings(args: argparse.Namespace, variants: dict[str, Any], t0: float) -> int:
+    """IoU of ``MapDiffConfig`` variants (key ``align``: ``AlignConfig`` overrides), full
+    streaming pipeline, per query and half."""
+    from tubeloc.clean.mapdiff import MapDiffConfig
+
+    result: dict[str, Any] = {}
+    rows = []
+    for label, overrides in {"defaults": {}, **variants}.items():
+        o = dict(overrides)
+        base = MapDiffConfig()
+        cfg = dataclasses.replace(
+            base, align=dataclasses.replace(base.align, **o.pop("align", {})), **o
+        )
+        per = {k: v for q in ("day", "dusk") for k, v in stream_iou(args.data, q, cfg).items()}
+        print(label, per, file=sys.stderr)
+        result[label] = {"overrides": overrides, **per}
+        rows.append([label, *per.values()])
+    result |= {
+        "machine": machine(),
+        "commit": git_hash(),
+        "date": time.strftime("%Y-%m-%d"),
+        "seconds": time.perf_counter() - t0,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    tmp = args.out / "masks.json.tmp"
+    tmp.write_text(json.dumps(result, indent=1))
+    tmp.replace(args.out / "masks.json")
+    print(table(["settings", *per], rows))
+    return 0
+
+
 def compare_alignments(args: argparse.Namespace, variants: dict[str, Any], t0: float) -> int:
     """IoU of the default mask settings with each alignment variant, per query and half."""
     from tubeloc.clean.mapdiff import MapDiffConfig
@@ -145,12 +207,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--align-variants", default=None, help="JSON: compare alignments, no search")
+    p.add_argument(
+        "--mapdiff-variants", default=None, help="JSON: compare MapDiffConfig overrides, no search"
+    )
     args = p.parse_args(argv)
     from tubeloc.clean.mapdiff import MapDiffConfig
 
     t0 = time.perf_counter()
     if args.align_variants:
         return compare_alignments(args, json.loads(args.align_variants), t0)
+    if args.mapdiff_variants:
+        return compare_mask_settings(args, json.loads(args.mapdiff_variants), t0)
     halves: dict[str, dict[str, list[Any]]] = {}
     for q in ("day", "dusk"):
         frames = precompute(args.data, q)
