@@ -60,17 +60,20 @@ def oracle_fill(
     truth: np.ndarray,
     sigma: float,
     alignment: Any = None,
+    see_hole: bool = False,
 ) -> np.ndarray:
     """The clean reference aligned as ours is (or by ``alignment``, an ``AlignConfig``), lit by
     a smooth log-gain fitted inside the hole against the truth; Telea where the reference does
-    not cover."""
+    not cover. ``see_hole``: the hole is not masked from the alignment (pass the truth as
+    ``query``: the oracle geometry)."""
     from tubeloc.clean.align import align
     from tubeloc.clean.fill import ReferenceFillConfig
     from tubeloc.inpaint.api import inpaint
 
     how = alignment or ReferenceFillConfig().align
     grown = cv2.dilate(hole.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-    warped, covered = align(query, clean_ref, how, query_mask=grown).warp(clean_ref)
+    mask = None if see_hole else grown
+    warped, covered = align(query, clean_ref, how, query_mask=mask).warp(clean_ref)
     w = warped.astype(np.float32) + 2
     t = truth.astype(np.float32) + 2
     use = (hole & covered).astype(np.float32)[..., None]
@@ -141,7 +144,7 @@ def study(data: Path, frames: int, k: int, sigma: float) -> dict[str, Any]:
             add("fill 4: clean reference, oracle light", _psnr(orc, truth, hole))
             orc_plain = oracle_fill(image, hole, clean_ref, truth, sigma, AlignConfig())
             add("fill 4b: that, plain alignment", _psnr(orc_plain, truth, hole))
-            geometry = oracle_fill(truth, hole, clean_ref, truth, sigma, AlignConfig())
+            geometry = oracle_fill(truth, hole, clean_ref, truth, sigma, AlignConfig(), True)
             add(
                 "fill 4c: that, aligned on the truth (oracle geometry)",
                 _psnr(geometry, truth, hole),
