@@ -6,7 +6,8 @@ frame's hole in four steps:
 
 1. **align** the reference to the query (:func:`tubeloc.clean.align.align`) leaving the hole
    (and the reference's own known objects) out, so the flow inside the hole is the flow of the
-   background around it;
+   background around it — by default (:func:`fill_alignment`) with an ECC-refined homography
+   and the hole's flow interpolated along the reference's own edges (viewpoint-aware warping);
 2. **harmonize** colour and illumination with a per-channel log-gain field
    ``log(query + 2) − log(reference + 2)`` measured on the valid pixels and carried into the
    hole, in one of two ways:
@@ -62,7 +63,7 @@ def fill_alignment() -> AlignConfig:
     """The reference fill's alignment: :class:`AlignConfig` with ECC refinement, the hole's flow
     from edge-aware interpolation on the reference and a 6 px hole margin. Chosen on the
     ``occluded`` preset's tuning half (10 frames: +0.22 dB hole PSNR, +0.008 hole SSIM over
-    the plain alignment, the best of 9 alignment variants) and checked on the other half
+    the plain alignment, the best of 10 alignment variants) and checked on the other half
     (10 other frames: +0.89 dB, +0.016), ``benchmarks/clean_quality.py --fill-part
     even|odd``, docs/results.md §16.5. The map-difference masks keep the plain alignment."""
     return AlignConfig(ecc=True, hole_flow="edge", hole_margin_px=6)
