@@ -14,7 +14,7 @@ Layering: ``clean`` sits beside ``eval``: it uses ``match``, ``route``, ``descri
 """
 
 from tubeloc.clean.align import AlignConfig, align
-from tubeloc.clean.fill import ReferenceFill, ReferenceFillConfig, reference_fill
+from tubeloc.clean.fill import ReferenceFill, ReferenceFillConfig, fill_alignment, reference_fill
 from tubeloc.clean.frames import FrameStoreConfig, ReferenceFrames, record_frames
 from tubeloc.clean.mapdiff import MapDiffConfig, MapDiffMasker, map_difference
 from tubeloc.clean.stream import SceneCleaner, localize_cleaned, use_clean_descriptors
@@ -29,6 +29,7 @@ __all__ = [
     "ReferenceFrames",
     "SceneCleaner",
     "align",
+    "fill_alignment",
     "localize_cleaned",
     "map_difference",
     "record_frames",
