@@ -287,3 +287,16 @@ def test_fill_default_alignment_is_viewpoint_aware_and_masks_keep_the_plain_one(
     assert ReferenceFillConfig().align == fill_alignment()
     assert (fill_alignment().hole_flow, fill_alignment().ecc) == ("edge", True)
     assert MapDiffConfig().align == AlignConfig()
+
+
+def test_edge_hole_flow_with_few_correspondences_is_finite():
+    """A hole over nearly all of a small frame leaves fewer seeds than the interpolator's K
+    (OpenCV reads K neighbours without checking: it must be capped, or it reads garbage)."""
+    reference = scene(9, (64, 48))
+    query = np.roll(reference, 2, axis=1)
+    hole = np.zeros((48, 64), bool)
+    hole[4:-4, 4:-4] = True
+    for _ in range(3):
+        a = align(query, reference, AlignConfig(hole_flow="edge"), query_mask=hole)
+        assert np.isfinite(a.map_x).all() and np.isfinite(a.map_y).all()
+        assert np.abs(a.map_x).max() < 1000

@@ -306,11 +306,18 @@ def _edge_fill(
     pos = mapped[rows, cols]
     ok = known[rows, cols] & (pos[:, 0] >= 0) & (pos[:, 0] <= wq - 1)
     ok &= (pos[:, 1] >= 0) & (pos[:, 1] <= hq - 1)
-    if ok.sum() < 16:
+    # OpenCV's interpolator keeps one seed per reference pixel and reads the K nearest seeds of
+    # every seed without checking that K exist (fewer: an out-of-bounds read, a crash): one
+    # correspondence per rounded reference pixel, and K no larger than their number.
+    pos, cols, rows = pos[ok], cols[ok], rows[ok]
+    seed = np.minimum((pos + 0.5).astype(np.int64), [wq - 1, hq - 1])
+    _, first = np.unique(seed[:, 1] * wq + seed[:, 0], return_index=True)
+    if len(first) < 16:
         return mapped
-    ref_points = np.ascontiguousarray(pos[ok], np.float32)
-    query_points = np.stack([cols[ok], rows[ok]], axis=1).astype(np.float32)
+    ref_points = np.ascontiguousarray(pos[first], np.float32)
+    query_points = np.stack([cols[first], rows[first]], axis=1).astype(np.float32)
     interpolator = _cv.ximgproc.createEdgeAwareInterpolator()
+    interpolator.setK(min(128, len(first)))  # 128: OpenCV's default
     interpolator.setUsePostProcessing(False)
     guide = np.ascontiguousarray(guide)
     forward = interpolator.interpolate(guide, ref_points, guide, query_points)  # D(p_r)
