@@ -64,7 +64,7 @@ def fill_alignment() -> AlignConfig:
     from edge-aware interpolation on the reference and a 6 px hole margin. Chosen on the
     ``occluded`` preset's tuning half (10 frames: +0.22 dB hole PSNR, +0.008 hole SSIM over
     the plain alignment, the best of 10 alignment variants) and checked on the other half
-    (10 other frames: +0.89 dB, +0.016), ``benchmarks/clean_quality.py --fill-part
+    (10 other frames: +1.09 dB, +0.017), ``benchmarks/clean_quality.py --fill-part
     even|odd``, docs/results.md §16.5. The map-difference masks keep the plain alignment."""
     return AlignConfig(ecc=True, hole_flow="edge", hole_margin_px=6)
 
