@@ -166,6 +166,7 @@ def mask_quality(data: Path, route: Any, queries: list[str]) -> dict[str, Any]:
 
 FILL_METHODS = (
     "reference",
+    "reference, plain alignment (before §16.5)",
     "reference, 3 views 3 apart",
     "reference, 3 views 3 apart, smooth gain",
     "reference, no reference masks",
@@ -181,6 +182,7 @@ REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {
     "reference, 3 views 3 apart": {"views": 3, "view_step": 3},
     "reference, 3 views 3 apart, smooth gain": {"views": 3, "view_step": 3, "harmonize": "smooth"},
     "reference, no reference masks": {},
+    "reference, plain alignment (before §16.5)": {"align": {}},
     # tuning only (--fill-methods), not in the report's table
     "reference, smooth gain": {"harmonize": "smooth"},
     "reference, colour gain": {"harmonize": "colour"},
@@ -188,12 +190,45 @@ REFERENCE_VARIANTS: dict[str, dict[str, Any]] = {
     "reference, 3 views 6 apart": {"views": 3, "view_step": 6},
     "reference, 5 views 2 apart": {"views": 5, "view_step": 2},
     "reference, 5 views 3 apart": {"views": 5, "view_step": 3},
+    "reference, membrane hole flow": {"align": {"hole_flow": "membrane"}},
+    "reference, membrane hole flow, margin 6": {
+        "align": {"hole_flow": "membrane", "hole_margin_px": 6}
+    },
+    "reference, ECC": {"align": {"ecc": True}},
+    "reference, ECC, membrane hole flow, margin 6": {
+        "align": {"ecc": True, "hole_flow": "membrane", "hole_margin_px": 6}
+    },
+    "reference, edge hole flow": {"align": {"hole_flow": "edge"}},
+    "reference, ECC, margin 6": {"align": {"ecc": True, "hole_margin_px": 6}},
+    "reference, ECC, edge hole flow, margin 10": {
+        "align": {"ecc": True, "hole_flow": "edge", "hole_margin_px": 10}
+    },
+    "reference, ECC, edge hole flow, margin 6": {
+        "align": {"ecc": True, "hole_flow": "edge", "hole_margin_px": 6}
+    },
+    "reference, alignment at 640 px, ECC, membrane, margin 12": {
+        "align": {"width": 640, "ecc": True, "hole_flow": "membrane", "hole_margin_px": 12}
+    },
     "reference, 3 views 3 apart, best band first": {
         "views": 3,
         "view_step": 3,
         "primary_first": False,
     },
 }
+
+
+def variant_config(base: Any, name: str) -> Any:
+    """``base`` (a ``ReferenceFillConfig``) with the overrides of variant ``name``. A variant
+    with the key ``align`` gets the *plain* ``AlignConfig()`` with those overrides (so the
+    names stay true whatever the fill's default alignment is); the others keep ``base``'s."""
+    from dataclasses import replace
+
+    from tubeloc.clean.align import AlignConfig
+
+    overrides = dict(REFERENCE_VARIANTS[name])
+    if "align" in overrides:
+        overrides["align"] = replace(AlignConfig(), **overrides["align"])
+    return replace(base, **overrides)
 
 
 def fill_quality(
@@ -208,8 +243,6 @@ def fill_quality(
     """PSNR / SSIM of ``methods`` on ``per_query`` frames per query (evenly spread over the
     frames whose true mask covers 1–35 % of the image); ``part`` ``even`` / ``odd`` keeps every
     other of them (a tuning half and a check half), ``all`` all."""
-    from dataclasses import replace
-
     from tubeloc.clean.fill import ReferenceFill
     from tubeloc.clean.frames import ReferenceFrames
     from tubeloc.clean.stream import neighbour_views
@@ -219,9 +252,7 @@ def fill_quality(
     frames = ReferenceFrames(route)
     base = ReferenceFill().config
     fillers = {
-        m: ReferenceFill(replace(base, **REFERENCE_VARIANTS[m]))
-        for m in methods
-        if m in REFERENCE_VARIANTS
+        m: ReferenceFill(variant_config(base, m)) for m in methods if m in REFERENCE_VARIANTS
     }
     scores: dict[str, dict[str, list[float]]] = {
         m: {"psnr_hole": [], "psnr": [], "ssim_hole": [], "ssim": []} for m in methods

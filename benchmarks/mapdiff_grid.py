@@ -10,9 +10,18 @@ objects, as ``clean_quality.py``'s first row) on the **first half of the day and
 halves**, beside the old defaults. (The intensity term's second gain pass uses the default
 intensity threshold throughout: the search varies the threshold after it.)
 
+With ``--align-variants JSON`` (``{"name": {AlignConfig field: value}}``) no search is run:
+each alignment variant is compared with the default alignment under the default mask settings,
+on the same halves (choose on the first, check on the second). With ``--mapdiff-variants
+JSON`` (``{"name": {MapDiffConfig field: value, "align": {...}}}``) the full streaming masker
+runs with each variant instead (settings the precomputed differences cannot show, such as
+``refine``).
+
 Usage::
 
     python benchmarks/mapdiff_grid.py --data out/cq/occluded --out out/mapdiff_grid
+    python benchmarks/mapdiff_grid.py --data out/cq/occluded --out out/mapdiff_align \\
+        --align-variants '{"ECC": {"ecc": true}}'
 """
 
 from __future__ import annotations
@@ -45,12 +54,17 @@ GRID: dict[str, list[Any]] = {
 }
 
 
-def precompute(data: Path, query: str) -> list[dict[str, Any] | None]:
-    """Per query frame: working-resolution differences and coverage, full-resolution truth."""
+def precompute(
+    data: Path, query: str, align_overrides: dict[str, Any] | None = None
+) -> list[dict[str, Any] | None]:
+    """Per query frame: working-resolution differences and coverage, full-resolution truth
+    (the default alignment, or the default with ``align_overrides``)."""
     from tubeloc.clean.align import align
     from tubeloc.clean.mapdiff import MapDiffConfig, _differences
 
     cfg = MapDiffConfig()
+    if align_overrides:
+        cfg = dataclasses.replace(cfg, align=dataclasses.replace(cfg.align, **align_overrides))
     gt = _gt(data / "gt" / f"{query}.csv")
     out: list[dict[str, Any] | None] = []
     for j, r in enumerate(gt.tolist()):
@@ -97,15 +111,113 @@ def evaluate(frames: list[dict[str, Any] | None], cfg: Any) -> float:
     return tp / max(tp + fp + fn, 1)
 
 
+def stream_iou(data: Path, query: str, cfg: Any) -> dict[str, float]:
+    """Pooled IoU of the full streaming ``MapDiffMasker(cfg)`` (true reference frames) on the
+    first and the second half of ``query`` (history reset between the halves)."""
+    from tubeloc.clean.mapdiff import MapDiffMasker
+
+    gt = _gt(data / "gt" / f"{query}.csv")
+    half = len(gt) // 2
+    out: dict[str, float] = {}
+    for part, frames in (("choose", range(half)), ("check", range(half, len(gt)))):
+        masker = MapDiffMasker(cfg)
+        tp = fp = fn = 0
+        for j in frames:
+            r = int(gt[j])
+            if r < 0:
+                masker.reset()
+                continue
+            res = masker(_img(data / query, j), _img(data / "reference", r))
+            assert res is not None
+            t = _img(data / "truth" / query / "masks", j, cv2.IMREAD_GRAYSCALE) > 127
+            t |= _img(data / "truth" / query / "masks_reference", j, cv2.IMREAD_GRAYSCALE) > 127
+            m = res.mask
+            tp += int((m & t).sum())
+            fp += int((m & ~t).sum())
+            fn += int((~m & t).sum())
+        out[f"{query} {part}"] = tp / max(tp + fp + fn, 1)
+    return out
+
+
+def compare_mask_settings(args: argparse.Namespace, variants: dict[str, Any], t0: float) -> int:
+    """IoU of ``MapDiffConfig`` variants (key ``align``: ``AlignConfig`` overrides), full
+    streaming pipeline, per query and half."""
+    from tubeloc.clean.mapdiff import MapDiffConfig
+
+    result: dict[str, Any] = {}
+    rows = []
+    for label, overrides in {"defaults": {}, **variants}.items():
+        o = dict(overrides)
+        base = MapDiffConfig()
+        cfg = dataclasses.replace(
+            base, align=dataclasses.replace(base.align, **o.pop("align", {})), **o
+        )
+        per = {k: v for q in ("day", "dusk") for k, v in stream_iou(args.data, q, cfg).items()}
+        print(label, per, file=sys.stderr)
+        result[label] = {"overrides": overrides, **per}
+        rows.append([label, *per.values()])
+    result |= {
+        "machine": machine(),
+        "commit": git_hash(),
+        "date": time.strftime("%Y-%m-%d"),
+        "seconds": time.perf_counter() - t0,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    tmp = args.out / "masks.json.tmp"
+    tmp.write_text(json.dumps(result, indent=1))
+    tmp.replace(args.out / "masks.json")
+    print(table(["settings", *per], rows))
+    return 0
+
+
+def compare_alignments(args: argparse.Namespace, variants: dict[str, Any], t0: float) -> int:
+    """IoU of the default mask settings with each alignment variant, per query and half."""
+    from tubeloc.clean.mapdiff import MapDiffConfig
+
+    cfg = MapDiffConfig()
+    result: dict[str, Any] = {}
+    rows = []
+    for label, overrides in {"default alignment": {}, **variants}.items():
+        per: dict[str, float] = {}
+        for q in ("day", "dusk"):
+            frames = precompute(args.data, q, overrides)
+            half = len(frames) // 2
+            per[f"{q} choose"] = evaluate(frames[:half], cfg)
+            per[f"{q} check"] = evaluate(frames[half:], cfg)
+        print(label, per, file=sys.stderr)
+        result[label] = {"overrides": overrides, **per}
+        rows.append([label, *per.values()])
+    result |= {
+        "machine": machine(),
+        "commit": git_hash(),
+        "date": time.strftime("%Y-%m-%d"),
+        "seconds": time.perf_counter() - t0,
+    }
+    args.out.mkdir(parents=True, exist_ok=True)
+    tmp = args.out / "align.json.tmp"
+    tmp.write_text(json.dumps(result, indent=1))
+    tmp.replace(args.out / "align.json")
+    print(table(["alignment", *per], rows))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, required=True, help="rendered occluded dataset")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--align-variants", default=None, help="JSON: compare alignments, no search")
+    p.add_argument(
+        "--mapdiff-variants", default=None, help="JSON: compare MapDiffConfig overrides, no search"
+    )
     args = p.parse_args(argv)
     from tubeloc.clean.mapdiff import MapDiffConfig
 
     t0 = time.perf_counter()
+    if args.align_variants:
+        return compare_alignments(args, json.loads(args.align_variants), t0)
+    if args.mapdiff_variants:
+        return compare_mask_settings(args, json.loads(args.mapdiff_variants), t0)
     halves: dict[str, dict[str, list[Any]]] = {}
     for q in ("day", "dusk"):
         frames = precompute(args.data, q)

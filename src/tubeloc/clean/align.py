@@ -6,15 +6,30 @@ The alignment works on a low-resolution pair (``width`` px wide) in two steps:
 
 1. a **homography** from binary features (ORB or AKAZE, OpenCV) on contrast-equalized luma,
    ratio-tested and fitted by RANSAC (USAC MAGSAC where OpenCV has it); it takes out the yaw
-   and the bulk of the forward offset;
+   and the bulk of the forward offset; optionally (``ecc``) refined by ECC (Evangelidis &
+   Psarakis 2008, :func:`cv2.findTransformECC`) on the contrast-normalized pair over the
+   unmasked pixels — all pixels vote, not only the features that survive the hole;
 2. a **dense residual flow** (OpenCV's DIS optical flow) between the query and the
    homography-warped reference, both *locally contrast-normalized* so that a change of light
    looks like no motion; it takes out the parallax a plane cannot (near facades, kerbs, poles).
 
 Pixels the caller marks as unreliable (a hole to fill, known objects of the reference) are left
-out of the feature fit, and their flow is replaced by the flow of their surroundings
-(normalized convolution at growing scales), so a removed car is filled with the background that
-*surrounds* it in the reference, not with whatever DIS matched the car to.
+out of the feature fit, and their flow — grown by ``hole_margin_px``, where DIS patches still
+see the object — is replaced by one carried in from their surroundings (``hole_flow``), so a
+removed car is filled with the background that *surrounds* it in the reference, not with
+whatever DIS matched the car to:
+
+* ``spread`` — normalized convolution at growing scales (:func:`fill_field`): a weighted mean
+  of the nearest known flow;
+* ``membrane`` — harmonic interpolation (:func:`membrane_fill`): linear between the sides of
+  the hole, as the parallax of a slanted plane is;
+* ``edge`` — the known correspondences are interpolated over the *reference* image, along its
+  edges (EpicFlow's edge-aware interpolation, Revaud et al. 2015, OpenCV ``ximgproc``), and the
+  result is inverted for the hole by fixed-point iteration: a tree trunk half hidden by a bus
+  keeps the parallax of its visible half instead of taking that of the facade around the bus.
+
+The defaults here are the map-difference masks' (:mod:`tubeloc.clean.mapdiff`); the
+reference fill sets its own (:class:`tubeloc.clean.fill.ReferenceFillConfig`).
 
 The result maps every query pixel to a reference position at full resolution
 (:class:`Alignment`: ``map_x``, ``map_y`` for :func:`cv2.remap`) and says where the reference
@@ -30,10 +45,23 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-__all__ = ["AlignConfig", "Alignment", "align", "fill_field", "local_normalize", "to_gray"]
+__all__ = [
+    "HOLE_FLOWS",
+    "AlignConfig",
+    "Alignment",
+    "align",
+    "fill_field",
+    "local_normalize",
+    "membrane_fill",
+    "to_gray",
+]
 
 log = logging.getLogger(__name__)
 _cv: Any = cv2  # OpenCV's stubs lack some contrib names and overloads
+
+
+HoleFlow = Literal["spread", "membrane", "edge"]
+HOLE_FLOWS = ("spread", "membrane", "edge")
 
 
 @dataclass(frozen=True)
@@ -49,6 +77,9 @@ class AlignConfig:
     flow: bool = True  # dense residual flow after the homography (parallax)
     flow_preset: Literal["ultrafast", "fast", "medium"] = "medium"  # DIS preset (OpenCV)
     normalize_sigma: float = 4.0  # local contrast normalization window (px at working width)
+    hole_flow: HoleFlow = "spread"  # how the flow is carried into masked pixels (see module)
+    hole_margin_px: int = 2  # masked pixels grown by this (working width) before the flow fill
+    ecc: bool = False  # refine the homography by ECC on the unmasked pixels (after RANSAC)
 
     def __post_init__(self) -> None:
         if self.width < 32:
@@ -63,6 +94,10 @@ class AlignConfig:
             raise ValueError(f"unknown flow_preset {self.flow_preset!r}")
         if self.ransac_px <= 0 or self.normalize_sigma <= 0:
             raise ValueError("ransac_px and normalize_sigma must be > 0")
+        if self.hole_flow not in HOLE_FLOWS:
+            raise ValueError(f"hole_flow must be one of {HOLE_FLOWS}, got {self.hole_flow!r}")
+        if self.hole_margin_px < 0:
+            raise ValueError(f"hole_margin_px must be >= 0, got {self.hole_margin_px}")
 
 
 @dataclass
@@ -143,6 +178,19 @@ def local_normalize(gray: np.ndarray, sigma: float) -> np.ndarray:
     return centred / np.sqrt(var + 4.0)  # ε: a std of 2 grey levels (sensor noise)
 
 
+def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    """A Gaussian blur; one of ``sigma >= 8`` on a 4x smaller copy (a blur that wide has no
+    detail a 4x grid loses; ~10x faster). Shape and channels as ``image``."""
+    h, w = image.shape[:2]
+    if sigma < 8.0 or min(h, w) < 32:
+        out = cv2.GaussianBlur(image, (0, 0), sigma)
+    else:
+        small = cv2.resize(image, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA)
+        out = cv2.resize(cv2.GaussianBlur(small, (0, 0), sigma / 4), (w, h))
+    out = np.asarray(out, np.float32)
+    return out[..., None] if out.ndim == 2 and image.ndim == 3 else out
+
+
 def fill_field(
     field: np.ndarray, known: np.ndarray, sigmas: tuple[float, ...] = (2.0, 6.0, 18.0, 54.0)
 ) -> np.ndarray:
@@ -172,8 +220,8 @@ def fill_field(
     values = field * (weight[..., None] if field.ndim == 3 else weight)
     todo = ~known
     for sigma in sigmas:
-        w = cv2.GaussianBlur(weight, (0, 0), sigma)
-        v = cv2.GaussianBlur(values, (0, 0), sigma)
+        w = _blur(weight, sigma)
+        v = _blur(values, sigma)
         if v.ndim == 2 and field.ndim == 3:
             v = v[..., None]
         ok = todo & (w > 0.05)
@@ -186,6 +234,103 @@ def fill_field(
     mean = field[known].mean(axis=0)
     out[todo] = mean
     return out
+
+
+def membrane_fill(field: np.ndarray, known: np.ndarray, iterations: int = 40) -> np.ndarray:
+    """Harmonic (membrane) interpolation: unknown pixels of ``field`` solve Laplace's equation
+    with the known pixels as boundary values (coarse to fine: the solution of a 2x smaller
+    problem starts each level, then ``iterations`` Jacobi sweeps).
+
+    Unlike :func:`fill_field` (a weighted mean whose scale jumps with the distance to the
+    boundary), the membrane varies linearly between opposite sides of a hole, as the flow of a
+    slanted plane (the road, a facade) seen across a parallax does.
+
+    Args:
+        field: ``(H, W)`` or ``(H, W, c)`` float32.
+        known: ``bool (H, W)``.
+
+    Returns:
+        float32 array like ``field``; known pixels unchanged.
+    """
+    field = np.asarray(field, np.float32)
+    known = np.asarray(known, bool)
+    if known.all():
+        return field.copy()
+    if not known.any():
+        return np.zeros_like(field)
+    squeeze = field.ndim == 2
+    values = field[..., None] if squeeze else field
+    out = _membrane(values, known, iterations)
+    return out[..., 0] if squeeze else out
+
+
+def _membrane(values: np.ndarray, known: np.ndarray, iterations: int) -> np.ndarray:
+    h, w = known.shape
+    unknown = ~known
+    if min(h, w) > 16 and unknown.mean() > 0.002:
+        # the coarser problem: known where any known pixel falls in the 2x2 block
+        size = ((w + 1) // 2, (h + 1) // 2)
+        weight = known.astype(np.float32)
+        sv = cv2.resize(values * weight[..., None], size, interpolation=cv2.INTER_AREA)
+        sw = cv2.resize(weight, size, interpolation=cv2.INTER_AREA)
+        sv = sv.reshape(size[1], size[0], -1)
+        small_known = sw > 0.2
+        small = np.zeros_like(sv)
+        small[small_known] = sv[small_known] / sw[small_known, None]
+        coarse = _membrane(small, small_known, iterations)
+        start = cv2.resize(coarse, (w, h), interpolation=cv2.INTER_LINEAR).reshape(h, w, -1)
+    else:
+        start = np.broadcast_to(values[known].mean(axis=0), values.shape).copy()
+    out = np.where(known[..., None], values, start).astype(np.float32)
+    kernel = np.array([[0, 0.25, 0], [0.25, 0, 0.25], [0, 0.25, 0]], np.float32)
+    fixed = known[..., None]
+    for _ in range(iterations):
+        avg = cv2.filter2D(out, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        out = np.where(fixed, values, avg.reshape(out.shape))
+    return out
+
+
+def _edge_fill(
+    mapped: np.ndarray, known: np.ndarray, guide: np.ndarray, step: int = 3, sweeps: int = 8
+) -> np.ndarray:
+    """Hole positions from the *reference's* edges (EpicFlow's edge-aware interpolation,
+    Revaud et al. 2015, OpenCV ``ximgproc``): the known query → reference correspondences are
+    interpolated over the reference image as a reference → query displacement, geodesically
+    along its edges (a tree trunk half hidden by a bus takes the parallax of its visible half,
+    not that of the facade around the bus), then inverted for the hole pixels by fixed-point
+    iteration ``p_r ← p_q − D(p_r)`` started at ``mapped``. ``guide``: the reference at the
+    working size (uint8, 1 or 3 channels)."""
+    hq, wq = known.shape
+    rows, cols = np.mgrid[0:hq:step, 0:wq:step]
+    rows, cols = rows.ravel(), cols.ravel()
+    pos = mapped[rows, cols]
+    ok = known[rows, cols] & (pos[:, 0] >= 0) & (pos[:, 0] <= wq - 1)
+    ok &= (pos[:, 1] >= 0) & (pos[:, 1] <= hq - 1)
+    # OpenCV's interpolator keeps one seed per reference pixel and reads the K nearest seeds of
+    # every seed without checking that K exist (fewer: an out-of-bounds read, a crash): one
+    # correspondence per rounded reference pixel, and K no larger than their number.
+    pos, cols, rows = pos[ok], cols[ok], rows[ok]
+    seed = np.minimum((pos + 0.5).astype(np.int64), [wq - 1, hq - 1])
+    _, first = np.unique(seed[:, 1] * wq + seed[:, 0], return_index=True)
+    if len(first) < 16:
+        return mapped
+    ref_points = np.ascontiguousarray(pos[first], np.float32)
+    query_points = np.stack([cols[first], rows[first]], axis=1).astype(np.float32)
+    interpolator = _cv.ximgproc.createEdgeAwareInterpolator()
+    interpolator.setK(min(128, len(first)))  # 128: OpenCV's default
+    interpolator.setUsePostProcessing(False)
+    guide = np.ascontiguousarray(guide)
+    forward = interpolator.interpolate(guide, ref_points, guide, query_points)  # D(p_r)
+    unknown = ~known[..., None]
+    cols_f, rows_f = np.meshgrid(np.arange(wq, dtype=np.float32), np.arange(hq, dtype=np.float32))
+    target = np.stack([cols_f, rows_f], axis=-1)
+    p = mapped.copy()
+    for _ in range(sweeps):
+        d = cv2.remap(
+            forward, p[..., 0], p[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
+        p = np.where(unknown, 0.5 * p + 0.5 * (target - d), mapped)  # damped: small folds
+    return p.astype(np.float32)
 
 
 def _working(image: np.ndarray, width: int) -> tuple[np.ndarray, float]:
@@ -256,6 +401,31 @@ def _homography(
     return H, n_in
 
 
+def _ecc(
+    query: np.ndarray,
+    reference: np.ndarray,
+    H: np.ndarray,
+    query_mask: np.ndarray | None,
+    sigma: float,
+) -> np.ndarray:
+    """``H`` refined by ECC (Evangelidis & Psarakis 2008) on the contrast-normalized pair, over
+    the unmasked query pixels; ``H`` itself when ECC does not converge."""
+    q = local_normalize(query, sigma)
+    r = local_normalize(reference, sigma)
+    mask = None if query_mask is None else (~query_mask).astype(np.uint8)
+    # ECC warps its input into the template's grid by the inverse map: template = query.
+    warp = np.asarray(H, np.float32)
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 50, 1e-5)
+    try:
+        _, refined = _cv.findTransformECC(q, r, warp, cv2.MOTION_HOMOGRAPHY, criteria, mask, 5)
+    except cv2.error:
+        return H
+    refined = np.asarray(refined, np.float64)
+    if not np.isfinite(refined).all():
+        return H
+    return refined / refined[2, 2]
+
+
 _DIS_PRESETS = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
     "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
@@ -301,6 +471,8 @@ def align(
     qm = _mask_at(query_mask, q.shape)
     rm = _mask_at(reference_mask, r.shape)
     H, inliers = _homography(q, r, qm, rm, config)
+    if config.ecc:
+        H = _ecc(q, r, H, qm, config.normalize_sigma)
     hq, wq = q.shape
     cols, rows = np.meshgrid(np.arange(wq, dtype=np.float32), np.arange(hq, dtype=np.float32))
     pts = np.stack([cols, rows], axis=-1).reshape(-1, 1, 2)
@@ -321,9 +493,14 @@ def align(
                 cv2.remap(rm.astype(np.uint8), mapped[..., 0], mapped[..., 1], cv2.INTER_NEAREST)
                 > 0
             )
-        if unknown.any():
-            grown = cv2.dilate(unknown.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        if unknown.any() and config.hole_flow == "spread":
+            m = config.hole_margin_px
+            grown = cv2.dilate(unknown.astype(np.uint8), np.ones((2 * m + 1,) * 2, np.uint8)) > 0
             flow = fill_field(flow, ~grown)
+        elif unknown.any():
+            m = config.hole_margin_px
+            grown = cv2.dilate(unknown.astype(np.uint8), np.ones((2 * m + 1,) * 2, np.uint8)) > 0
+            flow = membrane_fill(flow, ~grown)
         # mapped(p + flow(p)): the residual moves the point in the warped reference's grid.
         total_x = cv2.remap(
             mapped[..., 0],
@@ -340,6 +517,10 @@ def align(
             borderMode=cv2.BORDER_REPLICATE,
         )
         mapped = np.stack([total_x, total_y], axis=-1).astype(np.float32)
+        if config.hole_flow == "edge" and unknown.any():
+            guide = reference if reference.ndim == 2 else reference[:, :, :3]
+            guide = cv2.resize(guide, (wq, hq), interpolation=cv2.INTER_AREA)
+            mapped = _edge_fill(mapped, ~grown, guide)
     # Working grid → full query grid; working reference grid → the reference's own grid.
     sx_ref, sy_ref = w_ref / wq, h_ref / hq
     if (hq, wq) != (H_full, W_full):

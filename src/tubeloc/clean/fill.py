@@ -6,7 +6,8 @@ frame's hole in four steps:
 
 1. **align** the reference to the query (:func:`tubeloc.clean.align.align`) leaving the hole
    (and the reference's own known objects) out, so the flow inside the hole is the flow of the
-   background around it;
+   background around it — by default (:func:`fill_alignment`) with an ECC-refined homography
+   and the hole's flow interpolated along the reference's own edges (viewpoint-aware warping);
 2. **harmonize** colour and illumination with a per-channel log-gain field
    ``log(query + 2) − log(reference + 2)`` measured on the valid pixels and carried into the
    hole, in one of two ways:
@@ -53,9 +54,19 @@ import numpy as np
 
 from tubeloc.clean.align import AlignConfig, align, fill_field
 
-__all__ = ["ReferenceFill", "ReferenceFillConfig", "ReferenceFillResult"]
+__all__ = ["ReferenceFill", "ReferenceFillConfig", "ReferenceFillResult", "fill_alignment"]
 
 log = logging.getLogger(__name__)
+
+
+def fill_alignment() -> AlignConfig:
+    """The reference fill's alignment: :class:`AlignConfig` with ECC refinement, the hole's flow
+    from edge-aware interpolation on the reference and a 6 px hole margin. Chosen on the
+    ``occluded`` preset's tuning half (10 frames: +0.22 dB hole PSNR, +0.008 hole SSIM over
+    the plain alignment, the best of 10 alignment variants) and checked on the other half
+    (10 other frames: +1.09 dB, +0.017), ``benchmarks/clean_quality.py --fill-part
+    even|odd``, docs/results.md §16.5. The map-difference masks keep the plain alignment."""
+    return AlignConfig(ecc=True, hole_flow="edge", hole_margin_px=6)
 
 
 @dataclass(frozen=True)
@@ -64,11 +75,13 @@ class ReferenceFillConfig:
     synthetic preset, ``benchmarks/clean_quality.py``). ``views > 1`` (the matched frame and
     its map neighbours ``view_step`` apart) is an option: on that preset it was within
     −0.2 … +0.02 dB of one view at 3–5 × the cost (docs/results.md §16), so ``views = 1``.
-    ``harmonize = "select"`` gained +0.5 dB over ``"smooth"`` there but costs ~15 × its time.
+    ``harmonize = "select"`` gained +0.5 dB over ``"smooth"`` there. The alignment:
+    :func:`fill_alignment` (viewpoint-aware warping, docs/results.md §16.5).
     """
 
-    align: AlignConfig = field(default_factory=AlignConfig)  # reference-to-query alignment
+    align: AlignConfig = field(default_factory=fill_alignment)  # see fill_alignment()
     harmonize: Literal["smooth", "colour", "select"] = "select"  # gain field (module docstring)
+    harmonize_width: int = 320  # working width of the gain fields (px; was align.width)
     gain_sigma: float = 6.0  # px at working width: scale of the smooth gain field
     ring_px: int = 12  # px around the hole (working width) where the smooth gain is measured
     colour_clusters: int = 8  # clusters of reference colour for the colour-guided gain
@@ -84,6 +97,8 @@ class ReferenceFillConfig:
     grow_px: int = 2  # the hole is grown by this before aligning (object fringes)
 
     def __post_init__(self) -> None:
+        if self.harmonize_width < 32:
+            raise ValueError(f"harmonize_width must be >= 32, got {self.harmonize_width}")
         if self.gain_sigma <= 0 or self.ring_px < 1:
             raise ValueError("gain_sigma must be > 0 and ring_px >= 1")
         if self.seam_px < 0 or self.grow_px < 0:
@@ -265,7 +280,7 @@ class ReferenceFill:
         """The warped reference with the query's light (module docstring, step 2)."""
         cfg = self.config
         H, W = query.shape[:2]
-        width = min(cfg.align.width, W)
+        width = min(cfg.harmonize_width, W)
         size = (width, max(8, round(H * width / W)))
         q = _channels(cv2.resize(query, size, interpolation=cv2.INTER_AREA))
         r = _channels(cv2.resize(warped, size, interpolation=cv2.INTER_AREA))
