@@ -101,6 +101,13 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         "--init-weights",
         help="start the encoder from these weights (shipped name or .pt): fine-tuning",
     )
+    d.add_argument(
+        "--prune-conv2",
+        type=int,
+        metavar="K",
+        help="prune-aware training: keep only the K conv2 channels (of 128) that matter most "
+        "to conv3 at the start, the rest held at 0 (export with --prune-conv2 K)",
+    )
     d.add_argument("--threads", type=int, help="torch CPU threads (default 1)")
     d.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default auto")
     d.add_argument("--max-steps", type=int, help="stop after this many steps in total")
@@ -142,7 +149,8 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         type=int,
         metavar="K",
         help="keep only the K conv2 channels (of 128) that matter most to conv3 on the "
-        "calibration frames: faster, approximate (needs --calibration; tubeloc.nn.prune)",
+        "calibration frames: faster, approximate (needs --calibration; tubeloc.nn.prune); "
+        "weights from prune-aware training keep the channels they were trained with",
     )
     e.set_defaults(func=run_export)
 
@@ -211,6 +219,7 @@ def run_descriptor(args: argparse.Namespace) -> int:
         "hard_range": tuple(args.hard_range) if args.hard_range else None,
         "val_every": args.val_every,
         "init_weights": args.init_weights,
+        "prune_conv2": args.prune_conv2,
     }
     overrides: dict[str, Any] = {k: v for k, v in fields.items() if v is not None}
     if args.optimizer == "sgd" and args.lr is None:
@@ -262,15 +271,27 @@ def run_descriptor(args: argparse.Namespace) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from tubeloc.fsutil import check_writable, write_bytes
     from tubeloc.nn.export import export_onnx, parity
     from tubeloc.nn.weights import load_encoder, resolve_weights
 
     prune = args.prune_conv2 is not None
-    if bool(args.calibration) != (args.int8 or prune):
-        raise ConfigError("--calibration DATA goes with --int8 or --prune-conv2 K (both need it)")
     path = resolve_weights(args.weights, ".pt")
-    encoder, _ = load_encoder(path)
+    encoder, meta = load_encoder(path)
+    trained_keep = meta.get("conv2_keep")  # prune-aware training chose these channels
+    if trained_keep is not None and prune and args.prune_conv2 != len(trained_keep):
+        raise ConfigError(
+            f"{path} was trained with {len(trained_keep)} conv2 channels; "
+            f"--prune-conv2 {args.prune_conv2} differs"
+        )
+    need_calibration = args.int8 or (prune and trained_keep is None)
+    if bool(args.calibration) != need_calibration:
+        raise ConfigError(
+            "--calibration DATA goes with --int8 or --prune-conv2 K (both need it; not for "
+            "weights from prune-aware training, which carry their channels)"
+        )
     if not args.int8 and not prune:
         out = export_onnx(encoder, args.out, overwrite=args.overwrite)
         diff = parity(encoder, out)
@@ -284,14 +305,22 @@ def run_export(args: argparse.Namespace) -> int:
 
         if not 1 <= args.prune_conv2 <= CONV2_CHANNELS:
             raise ConfigError(f"--prune-conv2 must be in [1, {CONV2_CHANNELS}]")
-    inputs = calibration_inputs(args.calibration, args.calibration_frames)
     fp32 = onnx_bytes(encoder)
     model = fp32
-    info: dict[str, Any] = {"from": str(path), "calibration_frames": len(inputs)}
+    info: dict[str, Any] = {"from": str(path)}
+    if args.calibration:
+        inputs = calibration_inputs(args.calibration, args.calibration_frames)
+        info["calibration_frames"] = len(inputs)
+    else:  # weights from prune-aware training: the check runs on seeded inputs
+        inputs = np.random.default_rng(0).random((4, 1, 120, 160), dtype=np.float32)
     if prune:
         from tubeloc.nn.prune import conv2_importance, prune_conv2
 
-        keep = keep_top(conv2_importance(encoder, inputs), args.prune_conv2)
+        if trained_keep is not None:
+            keep = np.asarray(trained_keep, np.int64)
+            info["conv2_from"] = "training"
+        else:
+            keep = keep_top(conv2_importance(encoder, inputs), args.prune_conv2)
         model = prune_conv2(fp32, keep)
         info["conv2_channels"] = keep.tolist()
     if args.int8:

@@ -183,8 +183,14 @@ class CalcDescriptor(DescriptorBase):
             from tubeloc.nn.weights import load_encoder
 
             path = resolve_weights(name, ".pt")
-            encoder, _ = load_encoder(path)
+            encoder, meta = load_encoder(path)
             model = onnx_bytes(encoder)
+            if meta.get("conv2_keep") is not None:
+                # prune-aware training's weights: the dropped channels are 0, so the pruned
+                # graph is the same function at K / 128 of conv2's cost (tubeloc.nn.prune)
+                from tubeloc.nn.prune import prune_conv2
+
+                model = prune_conv2(model, np.asarray(meta["conv2_keep"], np.int64))
         self.source = str(path)
         session = ort_session(model, cfg.threads)
         input_name = check_onnx_input(session, (1, INPUT_SIZE[1], INPUT_SIZE[0]), self.source)

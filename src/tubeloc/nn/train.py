@@ -114,6 +114,8 @@ class TrainConfig:
     val_every: int = 0
     # encoder weights to fine-tune from (shipped name or .pt, same input_norm; "" = fresh); ours
     init_weights: str = ""
+    # keep only this many conv2 channels (of 128; 0 = all): prune-aware training, tubeloc.nn.prune
+    prune_conv2: int = 0
     # random seed of weights, order, pairs.
     seed: int = 0
 
@@ -143,6 +145,8 @@ class TrainConfig:
         self._check_hard_negatives()
         if self.val_every < 0:
             raise ConfigError(f"val_every must be >= 0, got {self.val_every}")
+        if not 0 <= self.prune_conv2 <= 128:
+            raise ConfigError(f"prune_conv2 must be in [0, 128] (0 = off), got {self.prune_conv2}")
         self.pairs  # noqa: B018  # builds (and so validates) the pair settings
 
     def _check_hard_negatives(self) -> None:
@@ -257,6 +261,7 @@ _ADDED_LATER: dict[str, Any] = {
     "hard_range": (3, 10),
     "val_every": 0,
     "init_weights": "",
+    "prune_conv2": 0,
 }
 
 
@@ -434,7 +439,7 @@ def _train(
     if not (out / "encoder.pt").exists() or not finished:
         from tubeloc.nn.weights import save_encoder
 
-        meta = {**_meta_base(config, device, data_), "step": run.step}
+        meta = {**_meta_base(config, device, data_, run), "step": run.step}
         save_encoder(out / "encoder.pt", run.model.encoder, meta, overwrite=True)
     return TrainResult(
         out,
@@ -476,6 +481,8 @@ class _Run:
     history: dict[str, Any] = dataclasses.field(default_factory=lambda: {"loss": [], "val": []})
     step: int = 0
     best: float = -1.0
+    # the conv2 channels kept by prune-aware training (None = all): re-applied after every step
+    conv2_keep: np.ndarray | None = None
 
 
 def _checkpoint_path(out: Path, resume: bool, overwrite: bool) -> Path:
@@ -531,6 +538,7 @@ def _make_model(config: TrainConfig, device: str, data: _Data) -> _Run:
     model = CalcAutoencoder(input_norm=config.input_norm).to(device)
     if config.init_weights:
         _load_init(model, config)
+    keep = _prune_at_start(model, config, data, device) if config.prune_conv2 else None
     model = model.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     if config.optimizer == "adam":
         optimizer: torch.optim.Optimizer = torch.optim.Adam(
@@ -551,7 +559,53 @@ def _make_model(config: TrainConfig, device: str, data: _Data) -> _Run:
         partners = data.sampler.batch(sample, init_rng)[1]
         mean_hog = hog_targets(partners, config.hog_backend).mean(axis=0)
         model.decoder.init_output(torch.from_numpy(mean_hog).to(device))
-    return _Run(model, optimizer, dataclasses.asdict(config))
+    run = _Run(model, optimizer, dataclasses.asdict(config), conv2_keep=keep)
+    if keep is not None:
+        run.history["conv2_keep"] = keep.tolist()
+    return run
+
+
+def _prune_at_start(model: Any, config: TrainConfig, data: _Data, device: str) -> np.ndarray:
+    """Prune-aware training (issue 13; not in the source): choose the ``prune_conv2`` conv2
+    channels that matter most to conv3 (:func:`tubeloc.nn.prune.conv2_importance`) on 64
+    training images spread over the training set, from the starting weights, and zero the
+    others (:func:`_apply_conv2_mask`, after every step too), so the network trains as the
+    pruned network it will be exported as (``tubeloc train export --prune-conv2 K`` then reads
+    the kept channels from the weights file). Returns the kept channels, sorted."""
+    import cv2
+
+    from tubeloc.nn.prune import conv2_importance, keep_top
+
+    size = config.pairs.output_size
+    n = len(data.train)
+    pick = np.unique(np.linspace(0, n - 1, num=min(64, n)).round().astype(int))
+    small = np.stack(
+        [cv2.resize(data.train.images[i], size, interpolation=cv2.INTER_AREA) for i in pick]
+    )
+    inputs = (small.astype(np.float32) / 255.0)[:, None]
+    encoder = model.encoder.cpu()
+    keep = keep_top(conv2_importance(encoder, inputs), config.prune_conv2)
+    model.to(device)
+    _apply_conv2_mask(model.encoder, keep)
+    log.info("prune-aware training: %d conv2 channels kept", len(keep))
+    return keep
+
+
+def _apply_conv2_mask(encoder: Any, keep: np.ndarray) -> None:
+    """Zero conv2's weights and bias of every channel outside ``keep`` and conv3's weights that
+    read them: the network is then exactly the pruned one (:func:`tubeloc.nn.prune.
+    masked_forward`). Applied after every optimizer step, so neither Adam's moments nor weight
+    decay revive a dropped channel."""
+    import torch
+
+    drop = np.setdiff1d(np.arange(encoder.conv2.out_channels), keep)
+    if len(drop) == 0:
+        return
+    index = torch.from_numpy(drop).to(encoder.conv2.weight.device)
+    with torch.no_grad():
+        encoder.conv2.weight.index_fill_(0, index, 0.0)
+        encoder.conv2.bias.index_fill_(0, index, 0.0)
+        encoder.conv3.weight.index_fill_(1, index, 0.0)
 
 
 def _load_init(model: Any, config: TrainConfig) -> None:
@@ -598,6 +652,8 @@ def _restore(ckpt_path: Path, out: Path, config: TrainConfig, run: _Run, n_train
     run.step = int(ckpt["step"])
     run.history = json.loads(ckpt["history"])
     run.best = float(ckpt["best"])
+    if "conv2_keep" in run.history:  # the channels chosen when the run started
+        run.conv2_keep = np.asarray(run.history["conv2_keep"], np.int64)
     old_lr = float(run.optimizer.param_groups[0]["lr"])
     if old_lr != config.lr:
         for group in run.optimizer.param_groups:
@@ -628,8 +684,13 @@ def _write_run_info(out: Path, config: TrainConfig, device: str, data: _Data) ->
     write_text(out / "config.json", json.dumps(run_info, indent=2) + "\n", overwrite=True)
 
 
-def _meta_base(config: TrainConfig, device: str, data: _Data) -> dict[str, Any]:
-    return {"data": data.loaded.sources, "config": dataclasses.asdict(config), "device": device}
+def _meta_base(
+    config: TrainConfig, device: str, data: _Data, run: _Run | None = None
+) -> dict[str, Any]:
+    meta = {"data": data.loaded.sources, "config": dataclasses.asdict(config), "device": device}
+    if run is not None and run.conv2_keep is not None:
+        meta["conv2_keep"] = run.conv2_keep.tolist()  # read by export and the calc plug-in
+    return meta
 
 
 def _loop(
@@ -688,6 +749,8 @@ def _loop(
         run.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         run.optimizer.step()
+        if run.conv2_keep is not None:
+            _apply_conv2_mask(run.model.encoder, run.conv2_keep)
         run.step += 1
         step = run.step
         value = float(loss.detach())
@@ -780,7 +843,7 @@ def _end_epoch(
     log.info("epoch %d: loss %.4f, val recall@1 %.3f, active %.3f", epoch, value, recall, active)
     if active == 0:
         log.warning("the encoder is dead (every descriptor value is 0): lower the lr")
-    meta = {**_meta_base(config, device, data), "step": step, "val_recall_at_1": recall}
+    meta = {**_meta_base(config, device, data, run), "step": step, "val_recall_at_1": recall}
     save_encoder(out / "encoder.pt", run.model.encoder, meta, overwrite=True)
     if not math.isnan(recall) and recall > run.best:
         run.best = recall
