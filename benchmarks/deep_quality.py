@@ -59,6 +59,10 @@ from _common import REPO, command_line, header, machine, single_thread, table
 
 TOL = 5
 TOL_PFR = 2  # precision at full recall: VPR-Bench's GardensPoint tolerance
+# issue 13's initialization target: the mean over *all* the deep_quality sets (10 starts, +-5)
+# at least 0.10 above the best mean of the time (0.67), with a mean of at most 30 frames
+ALL_SETS = 10  # GardensPoint test half x 3, full x 3, Corridor, synthetic x 3
+INIT_TARGET, INIT_FRAMES_TARGET = 0.77, 30.0
 
 
 def _variants(
@@ -354,6 +358,39 @@ def _mean_ci(values: list[Any], draws: list[Any]) -> str:
     return bs.fmt(mean, np.mean([d for _, d in ok], axis=0))
 
 
+def _init_acceptance(
+    results: dict[str, dict[str, Any]],
+    boots: dict[str, dict[str, dict[str, Any]]],
+    data: list[str],
+    labels: list[str],
+) -> str:
+    """Issue 13's initialization point as it is defined: per method, the mean initialization
+    precision and frames over the data sets it ran on, with the count of sets; only a mean
+    over all ten sets is the acceptance's figure."""
+    rows = []
+    for lab in labels:
+        sets = [d for d in data if results[d].get(lab, {}).get("init_precision") is not None]
+        if not sets:
+            continue
+        ps = [results[d][lab]["init_precision"] for d in sets]
+        fs = [results[d][lab]["init_frames"] for d in sets]
+        mean_p = _mean_ci(ps, [boots.get(d, {}).get(lab, {}).get("init_precision") for d in sets])
+        mean_f = _mean(fs)
+        full = len(sets) == ALL_SETS
+        met = float(np.mean(ps)) >= INIT_TARGET and (
+            isinstance(mean_f, float) and mean_f <= INIT_FRAMES_TARGET
+        )
+        verdict = ("yes" if met else "no") if full else f"n/a ({len(sets)} of {ALL_SETS} sets)"
+        frames = mean_f if isinstance(mean_f, str) else f"{mean_f:.1f}"
+        rows.append([lab, str(len(sets)), mean_p, frames, verdict])
+    return (
+        f"#### Initialization, issue 13's acceptance: mean over the data sets (target >= "
+        f"{INIT_TARGET:.2f} with <= {INIT_FRAMES_TARGET:.0f} frames, over all {ALL_SETS} sets)"
+        "\n\n"
+        + table(["method", "sets", "mean init precision [95 %]", "mean frames", "target met"], rows)
+    )
+
+
 def _tables(
     results: dict[str, dict[str, Any]],
     boots: dict[str, dict[str, dict[str, Any]]],
@@ -406,6 +443,7 @@ def _tables(
         "(tolerance 5; source table 3.5)"
         "\n\n" + table(head, rows)
     )
+    text += "\n\n" + _init_acceptance(results, boots, data, labels)
     rows = []
     for lab in labels:
         ex = [results[d][lab]["ms_per_frame"]["extract"] for d in data if lab in results[d]]

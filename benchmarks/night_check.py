@@ -13,6 +13,10 @@ on GardensPoint ``--pair`` (default day_right → night_right), map = frames ``-
   (``benchmarks/_bootstrap.py``: the query frames resampled, the same draws for every encoder
   and start, so differences are paired);
 * SeqSLAM (defaults) and ``seqslam_peer`` (the C++ peer's settings) on the same queries;
+* with ``--fmpr``, FMPR's tracker (its defaults: belief tracker, a *known start* = the
+  reference frame of the first query, which the other methods are not given) over each encoder
+  and, among the sequence baselines, over its own ``lowres`` (issue 13's "or FMPR's tracker";
+  as ``deep_quality.py``'s ``fmpr`` rows);
 * with ``--baseline NAME`` (one of the encoders), the paired difference encoder − baseline of
   every figure with its interval (the acceptance's "beats its untrained network");
 * three properties of the centred, normalized descriptors (reference mean subtracted):
@@ -24,7 +28,7 @@ Run::
 
     .venv/bin/python benchmarks/night_check.py [--weights random,ours,X.pt] [--baseline random]
         [--pair day_left:night_right] [--data-root ../shared/data] [--out out/bench/nc.md]
-        [--cache out/cache/night_check | --no-cache]   # .json beside --out
+        [--cache out/cache/night_check | --no-cache] [--fmpr]   # .json beside --out
 
 Each encoder's results are cached by its weights' hash and the settings, so a later run that
 adds one encoder computes only that one (and the paired differences stay paired: the bootstrap
@@ -171,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
         help="per-encoder results by weights hash and settings (reused when they match)",
     )
     ap.add_argument("--no-cache", dest="cache", action="store_const", const=None)
+    ap.add_argument(
+        "--fmpr", action="store_true", help="also FMPR's tracker (known start) per encoder"
+    )
     args = ap.parse_args(argv)
     lo, hi = (int(x) for x in args.range.split(":"))
     ref_name, query_name = args.pair.split(":")
@@ -214,6 +221,8 @@ def main(argv: list[str] | None = None) -> int:
                     "pair": args.pair, "range": args.range, "starts": list(starts),
                     "boot": args.boot, "seed": args.seed, "centers": centers, "v": 1,
                 }  # fmt: skip
+                if args.fmpr:  # only then: the caches of runs without it stay valid
+                    key["fmpr"] = True
                 digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()
                 cache = args.cache / f"{digest[:16]}.npz"
                 if cache.is_file():
@@ -227,8 +236,11 @@ def main(argv: list[str] | None = None) -> int:
                 q = ds.open(query_name, start=start, stop=hi)
                 gt = ds.ground_truth(pair, ref, q)
                 calls: list[tuple[str, list[str], dict]] = []
+                known = {"fmpr": {"start_index": start}}  # GardensPoint: frame i <-> frame i
                 if name == "(sequence baselines)":
                     calls.append(("", ["seqslam", "seqslam_peer"], {}))
+                    if args.fmpr:
+                        calls.append(("", ["fmpr"], known))
                 else:
                     for k, center in enumerate(centers):
                         ov = {
@@ -237,6 +249,11 @@ def main(argv: list[str] | None = None) -> int:
                             "tubing": {"descriptor": "calc", "center": center},
                         }
                         calls.append((center, ["tubing"] + (["nn"] if k == 0 else []), ov))
+                    if args.fmpr:
+                        ov = {"calc": {"weights": weights}}
+                        calls.append(
+                            ("", ["fmpr"], {**ov, "fmpr": {**known["fmpr"], "descriptor": "calc"}})
+                        )
                 for center, methods, ov in calls:
                     run = evaluate(
                         ref, q, gt, methods, overrides=ov, tolerances=(TOL_PFR, TOL),
@@ -244,6 +261,10 @@ def main(argv: list[str] | None = None) -> int:
                     )  # fmt: skip
                     for method, res in run.results.items():
                         label = f"tubing, center={center}" if method == "tubing" else method
+                        if method == "fmpr":
+                            label = "fmpr tracker (known start)"
+                            if name == "(sequence baselines)":
+                                label += ", lowres"
                         runs.setdefault(label, []).append(score(res, gt, start))
             figures[name] = {label: _figures(r) for label, r in runs.items()}
             if name != "(sequence baselines)":
