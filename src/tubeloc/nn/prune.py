@@ -16,6 +16,11 @@ that matter most to conv3 and drops the rest from the ONNX graph:
   set to 0 (:func:`masked_forward`, tested), at ``k / 128`` of conv2's cost; the descriptor
   keeps its 1 064 values. Its accuracy cost is measured, not assumed (results §17).
 
+Pruned *after* training the cost is large (tubing r→night 0.692 → 0.540, results §17.1); the
+training option ``prune_conv2`` (``tubeloc train descriptor --prune-conv2 K``) prunes at the
+start and trains the pruned network (:func:`tubeloc.nn.train._prune_at_start`), which
+recovered it (0.699, results §17.5-17.6); export then reads the kept channels from the file.
+
 Not in the source (which runs the full CALC network); our choice for the speed target.
 """
 
