@@ -488,13 +488,7 @@ def region_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray
     Raises:
         ValueError: on a bad frame or shifts, or a shifted window that leaves the frame.
     """
-    check_luma(frame)
-    shifts = np.asarray(shifts)
-    if shifts.ndim != 2 or shifts.shape[1] != 2 or not np.issubdtype(shifts.dtype, np.integer):
-        raise ValueError(f"shifts must be an (n_shift, 2) integer array, got shape {shifts.shape}")
-    if len(shifts) == 0:
-        raise ValueError("at least one shift is needed (the zero shift is [[0, 0]])")
-    shifts = shifts.astype(np.int64, copy=False)
+    shifts = _checked_shifts(frame, shifts)
     kind, plan = _plan(frame.shape, region, shifts.tobytes())
     if kind == "box":
         tiles = _box_means(frame, region, plan)
@@ -504,6 +498,17 @@ def region_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray
     sampler, order = plan
     grid = _normalize_tiles(_int_means(frame, region, sampler), region.out_height, region.out_width)
     return grid if order is None else grid[order]
+
+
+def _checked_shifts(frame: np.ndarray, shifts: np.ndarray) -> np.ndarray:
+    """``shifts`` as ``(n_shift, 2) int64`` after checking them and the luma ``frame``."""
+    check_luma(frame)
+    shifts = np.asarray(shifts)
+    if shifts.ndim != 2 or shifts.shape[1] != 2 or not np.issubdtype(shifts.dtype, np.integer):
+        raise ValueError(f"shifts must be an (n_shift, 2) integer array, got shape {shifts.shape}")
+    if len(shifts) == 0:
+        raise ValueError("at least one shift is needed (the zero shift is [[0, 0]])")
+    return shifts.astype(np.int64, copy=False)
 
 
 def region_descriptors_permuted(
@@ -517,13 +522,7 @@ def region_descriptors_permuted(
     Returns:
         ``(n_shift, out_height · out_width) uint8``.
     """
-    check_luma(frame)
-    shifts = np.asarray(shifts)
-    if shifts.ndim != 2 or shifts.shape[1] != 2 or not np.issubdtype(shifts.dtype, np.integer):
-        raise ValueError(f"shifts must be an (n_shift, 2) integer array, got shape {shifts.shape}")
-    if len(shifts) == 0:
-        raise ValueError("at least one shift is needed (the zero shift is [[0, 0]])")
-    shifts = shifts.astype(np.int64, copy=False)
+    shifts = _checked_shifts(frame, shifts)
     kind, plan = _plan(frame.shape, region, shifts.tobytes())
     oh, ow = region.out_height, region.out_width
     if kind == "box":
