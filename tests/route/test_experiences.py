@@ -302,6 +302,13 @@ def test_map_add_info_remove_eval_localize_update(street, tmp_path, capsys) -> N
     assert set(metrics["methods"]) == {"nn", "tubing"}
     # the night query against a map holding that night: nearly perfect
     assert metrics["methods"]["nn"]["precision_at_full_recall"]["2"] > 0.9
+    # an `unknown` answer (below --min-confidence) matched no place: no experience named
+    res2 = tmp_path / "loc2.jsonl"
+    assert _cli("localize", str(route), str(street / "day_beyond"), "--method", "nn", "--out",
+                str(res2), "--min-confidence", "0.15") == 0  # fmt: skip
+    lines2 = [json.loads(x) for x in res2.read_text().splitlines()]
+    assert any(x["state"] == "unknown" for x in lines2) and any("experience" in x for x in lines2)
+    assert all("experience" not in x for x in lines2 if x["state"] == "unknown")
     # localize names the experience; --update-map appends the drive
     res = tmp_path / "loc.jsonl"
     assert _cli("localize", str(route), str(street / "day_beyond"), "--method", "nn", "--out",
@@ -310,6 +317,7 @@ def test_map_add_info_remove_eval_localize_update(street, tmp_path, capsys) -> N
     assert {x.get("experience") for x in lines if x["reference"] is not None} <= {
         "reference", "night_stops",
     }  # fmt: skip
+    assert any("experience" in x for x in lines)
     grown_map = RouteMap.load(route)
     assert grown_map.n_experiences == 3 and grown_map.experiences[-1].name == "day_beyond"
     assert grown_map.experiences[-1].info["alignment"] == "localized:nn"

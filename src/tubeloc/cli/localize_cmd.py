@@ -157,7 +157,8 @@ def run(args: argparse.Namespace) -> int:
         # matcher-specific values (tubing: tube size, ratio-test value)
         extra = dict(getattr(m, "extra", None) or {})
         exp = extra.pop("experience", None)
-        if exp is not None and route.n_experiences > 1:  # which experience matched (issue 14)
+        if exp is not None and route.n_experiences > 1 and not unknown and m.ref_index >= 0:
+            # which experience matched (issue 14; an `unknown` answer matched none)
             rec["experience"] = route.experience_name(int(exp))
         rec.update({k: _clean(float(v)) for k, v in extra.items()})
         if args.update_map and not unknown and m.ref_index >= 0:
