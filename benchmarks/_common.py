@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import statistics
@@ -123,3 +124,19 @@ def first_matches(path: Path) -> np.ndarray:
         q, r = line.split(",")
         rows.setdefault(int(q), int(r) if r else -1)
     return np.array([rows[q] for q in range(len(rows))], np.int64)
+
+
+def save_json(out: Path, name: str, result: dict, t0: float) -> dict:
+    """``result`` with the run's provenance (machine, commit, date, seconds since ``t0``),
+    written atomically to ``out/name`` (the folder made); returns the provenance."""
+    meta = {
+        "machine": machine(),
+        "commit": git_hash(),
+        "date": time.strftime("%Y-%m-%d"),
+        "seconds": time.perf_counter() - t0,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / f"{name}.tmp"
+    tmp.write_text(json.dumps({**result, **meta}, indent=1))
+    tmp.replace(out / name)
+    return meta

@@ -32,7 +32,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -44,7 +43,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import first_matches as _gt
 from _common import frame_image as _img
-from _common import git_hash, machine, table
+from _common import save_json, table
 
 
 def _psnr(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None) -> float:
@@ -192,16 +191,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     t0 = time.perf_counter()
     res = study(args.data, args.frames, args.views, args.oracle_sigma)
-    meta = {
-        "machine": machine(),
-        "commit": git_hash(),
-        "date": time.strftime("%Y-%m-%d"),
-        "seconds": time.perf_counter() - t0,
-    }
-    args.out.mkdir(parents=True, exist_ok=True)
-    tmp = args.out / "oracle.json.tmp"
-    tmp.write_text(json.dumps({**meta, **res}, indent=1))
-    tmp.replace(args.out / "oracle.json")
+    meta = save_json(args.out, "oracle.json", res, t0)
     names = [n for n in res["day"] if n != "frames"]
     print(f"Machine: {meta['machine']}. Commit: {meta['commit']}. Date: {meta['date']}.")
     print(

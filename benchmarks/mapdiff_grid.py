@@ -40,7 +40,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import first_matches as _gt
 from _common import frame_image as _img
-from _common import git_hash, machine, table
+from _common import save_json, table
 
 GRID: dict[str, list[Any]] = {
     "structure_threshold": [0.5, 0.6, 0.7, 0.85, 1.0, 1.2],
@@ -156,16 +156,7 @@ def compare_mask_settings(args: argparse.Namespace, variants: dict[str, Any], t0
         print(label, per, file=sys.stderr)
         result[label] = {"overrides": overrides, **per}
         rows.append([label, *per.values()])
-    result |= {
-        "machine": machine(),
-        "commit": git_hash(),
-        "date": time.strftime("%Y-%m-%d"),
-        "seconds": time.perf_counter() - t0,
-    }
-    args.out.mkdir(parents=True, exist_ok=True)
-    tmp = args.out / "masks.json.tmp"
-    tmp.write_text(json.dumps(result, indent=1))
-    tmp.replace(args.out / "masks.json")
+    save_json(args.out, "masks.json", result, t0)
     print(table(["settings", *per], rows))
     return 0
 
@@ -187,16 +178,7 @@ def compare_alignments(args: argparse.Namespace, variants: dict[str, Any], t0: f
         print(label, per, file=sys.stderr)
         result[label] = {"overrides": overrides, **per}
         rows.append([label, *per.values()])
-    result |= {
-        "machine": machine(),
-        "commit": git_hash(),
-        "date": time.strftime("%Y-%m-%d"),
-        "seconds": time.perf_counter() - t0,
-    }
-    args.out.mkdir(parents=True, exist_ok=True)
-    tmp = args.out / "align.json.tmp"
-    tmp.write_text(json.dumps(result, indent=1))
-    tmp.replace(args.out / "align.json")
+    save_json(args.out, "align.json", result, t0)
     print(table(["alignment", *per], rows))
     return 0
 
@@ -251,16 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         per = {f"{q} {part}": evaluate(halves[q][part], cfg) for q in halves for part in halves[q]}
         result[label] = per
         rows.append([label, *per.values()])
-    result |= {
-        "machine": machine(),
-        "commit": git_hash(),
-        "date": time.strftime("%Y-%m-%d"),
-        "seconds": time.perf_counter() - t0,
-    }
-    args.out.mkdir(parents=True, exist_ok=True)
-    tmp = args.out / "grid.json.tmp"
-    tmp.write_text(json.dumps(result, indent=1))
-    tmp.replace(args.out / "grid.json")
+    save_json(args.out, "grid.json", result, t0)
     print(json.dumps(result["chosen"]))
     print(table(["settings", *per], rows))
     return 0
