@@ -15,7 +15,8 @@ Each pairing is a name, a label and a function returning ``(reference, query, gr
 
 And the two "beyond the map" pairings of the confidence check (:func:`beyond_pairings`): the
 ``tiny`` preset's ``day_beyond`` query (runs 15 m past the reference's end) and GardensPoint
-day_right -> night_right with the map cut to its first 150 frames.
+day_right -> night_right with the map cut to its first 150 frames; and, to choose settings
+on, other maps cut short (:func:`beyond_choosing_pairings`).
 
 Synthetic and resampled data are rendered into ``cache`` on first use.
 """
@@ -134,6 +135,49 @@ def pairings(data_root: Path, cache: Path, synthetic: bool = True) -> list[Pairi
                                    _synthetic(cache, "nordland", q)))  # fmt: skip
         out.append(Pairing("seasons", "synthetic seasons, summer->winter, 64x32", False,
                            _synthetic(cache, "seasons", "winter", (64, 32))))  # fmt: skip
+    return out
+
+
+def _cut(manifest: Path, ref: str, query: str, root: Path | None, keep: float) -> Opener:
+    """A pairing whose map is the reference's first ``keep`` share of frames: the queries of
+    the rest have no true match (they lie beyond the map's end)."""
+
+    def opener():
+        from tubeloc.io.dataset import load_manifest
+        from tubeloc.io.groundtruth import GroundTruth
+
+        ds = load_manifest(manifest, root=root)
+        full, q = ds.open(ref), ds.open(query)
+        gt = ds.ground_truth(ds.pair(ref, query), full, q)
+        n = round(keep * full.require_total())
+        accepted = [gt.values[gt.offsets[i] : gt.offsets[i + 1]] for i in range(gt.n_query)]
+        return ds.open(ref, stop=n), q, GroundTruth.from_lists([a[a < n] for a in accepted], n)
+
+    return opener
+
+
+def beyond_choosing_pairings(data_root: Path, cache: Path) -> list[Pairing]:
+    """Maps cut short that are *not* the acceptance's beyond pairings, to choose the
+    confidence's settings on (results §9.12): GardensPoint day_left cut at 150 with day_right
+    and night_right as queries, Corridor cut at 75 %, the synthetic ``demo`` reference cut at
+    70 % with its four queries."""
+    out = []
+    folder = cache / "synth_demo"
+    if not (folder / "manifest.toml").is_file():
+        _synthetic(cache, "demo", "day_varying")()  # renders it once
+    for q in ("day_varying", "dusk_stops", "night_stops", "winter_offset"):
+        cut = _cut(folder / "manifest.toml", "reference", q, None, 0.7)
+        label = f"synthetic demo: reference (first 70 %)->{q}"
+        out.append(Pairing(f"demo_cut70_{q}", label, False, cut))
+    if (data_root / "vpr").is_dir():
+        gp = REPO / "datasets" / "gardens_point.toml"
+        for q in ("day_right", "night_right"):
+            out.append(Pairing(f"gp_cut150_day_left_{q}",
+                               f"GardensPoint day_left (first 150) -> {q}", True,
+                               _cut(gp, "day_left", q, data_root, 0.75)))  # fmt: skip
+        out.append(Pairing("corridor_cut75", "Corridor (first 75 %)", True,
+                           _cut(REPO / "datasets" / "corridor.toml", "ref", "query", data_root,
+                                0.75)))  # fmt: skip
     return out
 
 

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from _common import REPO, command_line, emit, header, single_thread, table
-from _pairings import beyond_pairings, pairings
+from _pairings import beyond_choosing_pairings, beyond_pairings, pairings
 
 BASELINES = ("nn", "seqslam", "seqslam_peer", "ablem", "tubing")
 
@@ -112,6 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=REPO / "benchmarks" / ".cache")
     ap.add_argument("--skip-synthetic", action="store_true")
     ap.add_argument("--skip-beyond", action="store_true")
+    ap.add_argument("--beyond", choices=("acceptance", "choosing"), default="acceptance",
+                    help="the beyond-the-map pairings: the acceptance's two, or the maps cut "
+                    "short to choose settings on")  # fmt: skip
     ap.add_argument("--only", default="", help="comma-separated pairing names")
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument("--out", type=Path, default=None, help="also write the markdown here")
@@ -163,8 +166,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{above} of {len(acc)} (two thirds: {int(np.ceil(2 * len(acc) / 3))}).\n"
         )
     if not args.skip_beyond:
-        urows = _unknown(beyond_pairings(args.data_root, args.cache), methods, overrides, tols,
-                         args)  # fmt: skip
+        which = beyond_pairings if args.beyond == "acceptance" else beyond_choosing_pairings
+        urows = _unknown(which(args.data_root, args.cache), methods, overrides, tols, args)
         text += (
             "\n#### Answers beyond the map's end (queries with no true match)\n\n"
             "`unknown` = share of those answers whose confidence is below the method's default "

@@ -346,3 +346,89 @@ def test_fmpr_jump_ramp_lowers_the_confidence_after_a_jump_only(tmp_path) -> Non
     assert all(c.score >= b.score - 1e-12 for b, c in zip(ramped, back, strict=True))
     with pytest.raises(ConfigError):
         create_matcher("fmpr", {"fmpr": {"belief_jump_ramp": -1}})
+
+
+def test_fuse_row_narrows_an_agreeing_belief_and_reseeds_a_lost_one() -> None:
+    """keyframe_belief = "fuse": a recognition a few rows off an agreeing belief only narrows
+    it (the mode stays between the two, nearer the sharper); with no mass near the row the
+    belief is re-seeded there, as reseed_row does."""
+    b = belief(band=20)
+    b.seed(100.0, 1.0, 0.2, row_sd=1.0)
+    speed_before = b.velocity()
+    assert b.fuse_row(103.0, 3.0, 2.0) is False  # agrees: fused
+    assert 100 <= b.map_row() <= 101  # the sharp belief keeps its place
+    assert b.velocity() == pytest.approx(speed_before, abs=1e-9)
+    assert b.p_off == 0.0
+    wide = belief(band=20)
+    wide.seed(100.0, 1.0, 0.2, row_sd=6.0)
+    wide.fuse_row(106.0, 1.0, 2.0)  # a sharp recognition moves a vague belief onto itself
+    assert 105 <= wide.map_row() <= 106
+    far = belief(band=20)
+    far.seed(40.0, 1.0, 0.2, row_sd=1.0)
+    reseeded = belief(band=20)
+    reseeded.seed(40.0, 1.0, 0.2, row_sd=1.0)
+    assert far.fuse_row(150.0, 3.0, 2.0) is True  # nothing near 150: re-seeded
+    reseeded.reseed_row(150.0, 2.0)
+    assert far.lo == reseeded.lo and np.array_equal(far.belief, reseeded.belief)
+
+
+def test_fmpr_keyframe_fuse_option_reaches_the_answers(tmp_path) -> None:
+    """The option (on by default) is validated, and it changes the answers from a recognition on."""
+    from tubeloc.io.frames import open_source
+    from tubeloc.match import create_matcher
+    from tubeloc.route.builders import build_maps
+    from tubeloc.synth import tiny_dataset
+
+    assert create_matcher("fmpr").config.keyframe_belief == "fuse"
+    for bad in ({"keyframe_belief": "x"}, {"keyframe_fuse_sd": 0}):
+        with pytest.raises((ValueError, ConfigError)):
+            create_matcher("fmpr", {"fmpr": bad})
+    street = tiny_dataset(tmp_path).parent
+    ref, query = open_source(street / "reference"), open_source(street / "day_beyond")
+    route = build_maps(ref, {"fmpr": create_matcher("fmpr")})["fmpr"]
+    frames = [f.image for f in query]
+    states, answers = {}, {}
+    for mode in ("reseed", "fuse"):
+        m = create_matcher("fmpr", {"fmpr": {"keyframe_belief": mode}})
+        m.reset(route)
+        got = [m.step(f) for f in frames]
+        states[mode] = [a.state for a in got]
+        answers[mode] = [a.ref_index for a in got]
+    kf = [i for i, s in enumerate(states["reseed"]) if s.startswith("keyframe:")]
+    assert kf and [i for i, s in enumerate(states["fuse"]) if s.startswith("keyframe:")] == kf
+    first = kf[0]
+    assert answers["fuse"][:first] == answers["reseed"][:first]  # same until the first one
+    assert answers["fuse"][first] != answers["reseed"][first]  # the fused answer moves
+    # fused: the belief's own row, within the fusion's reach of the re-seeded one
+    assert abs(answers["fuse"][first] - answers["reseed"][first]) <= 3
+
+
+def test_exit_state_holds_what_drove_past_the_end() -> None:
+    """belief_exit_leave: mass across the map's end becomes p_exit (not p_off); look-alike
+    evidence afterwards lowers both, but p_exit is not also left by off_leave per frame, so
+    the confidence stays lower; without the option p_exit stays 0."""
+    runs = {}
+    for leave in (None, 0.0, 0.5):
+        b = belief(n_ref=60, band=10, drift=1e-6, off_enter=0.01, off_leave=0.1,
+                   exit_leave=leave)  # fmt: skip
+        b.seed(57.0, 2.0, 1e-3, row_sd=0.5)
+        b.predict()
+        b.predict()  # 57 -> 61: past the last row (59)
+        after_end = (b.p_off, b.p_exit)
+        for _ in range(10):
+            b.observe_route(1.0)  # frames explained better than chance (a look-alike)
+        runs[leave] = (after_end, b.p_off, b.p_exit, b.confidence(b.map_row(), 2))
+    (off0, exit0), _, p_exit, _ = runs[None]
+    assert off0 > 0.5 and exit0 == 0.0 and p_exit == 0.0
+    (off1, exit1), p_off1, p_exit1, conf1 = runs[0.0]
+    assert off1 == 0.0 and exit1 == pytest.approx(off0)  # the same mass, in its own state
+    # no way back but the evidence (Bayes): it lowers p_exit, a leaving rate lowers it more
+    assert runs[0.5][2] < p_exit1 < exit1 and p_off1 < 0.01
+    assert conf1 < runs[None][3] and conf1 < runs[0.5][3]
+    b = belief(exit_leave=0.0)
+    b.seed(50.0, 1.0, 0.1)
+    b.p_exit = 0.7
+    b.reseed_row(80.0)  # a recognition: back on the route
+    assert b.p_exit == 0.0 and b.p_off == 0.0
+    with pytest.raises(ValueError):
+        belief(exit_leave=1.5)

@@ -123,12 +123,15 @@ class SequenceBelief:
         reversion_ramp: int = 0,
         cruise_drift: float = 0.0,
         cruise_switch: float = 0.05,
+        exit_leave: float | None = None,
     ) -> None:
         if n_ref < 1:
             raise ValueError("the map has no reference rows")
         v = np.asarray(velocities, np.float64)
         if v.ndim != 1 or v.size < 1 or (v < 0).any() or np.any(np.diff(v) <= 0):
             raise ValueError("velocities must be a non-empty ascending grid of speeds >= 0")
+        if exit_leave is not None and not 0.0 <= exit_leave <= 1.0:
+            raise ValueError(f"exit_leave must be in [0, 1], got {exit_leave}")
         if not 0.0 <= cruise_switch <= 1.0:
             raise ValueError(f"cruise_switch must be in [0, 1], got {cruise_switch}")
         self.n_ref = int(n_ref)
@@ -172,6 +175,10 @@ class SequenceBelief:
         self.off_enter = float(off_enter)
         self.off_leave = float(off_leave)
         self.p_off = 0.0  # probability that the vehicle is off the mapped route (or lost)
+        # with exit_leave: the probability that it drove past the map's last row, a state of its
+        # own that it leaves with exit_leave per frame (None: that mass joins p_off)
+        self.exit_leave = exit_leave
+        self.p_exit = 0.0
         self.lo = 0
         self.belief = np.zeros((v.size, self.width))
 
@@ -239,7 +246,7 @@ class SequenceBelief:
         if self.reversion_full <= 0:
             return
         v = self.velocity()
-        if math.isfinite(v) and self.p_off < 0.5:  # an off-route belief says nothing of it
+        if math.isfinite(v) and self.p_off + self.p_exit < 0.5:  # off-route: says nothing
             self._typical_n += 1
             if self.reversion_ramp > 0:  # learn the journey's speed first, then hold it
                 ramp = min(1.0, self._typical_n / self.reversion_ramp)
@@ -282,6 +289,7 @@ class SequenceBelief:
         self.belief = pv[:, None] * px[None, :]
         self.belief /= self.belief.sum()
         self.p_off = 0.0
+        self.p_exit = 0.0
 
     def reseed_row(self, row: float, row_sd: float = 1.0) -> None:
         """Move the position to ``row ± row_sd``, keeping the speed distribution."""
@@ -290,6 +298,7 @@ class SequenceBelief:
         sd = math.sqrt(max(float(pv @ (self.velocities - mean) ** 2), 0.0)) if pv.sum() > 0 else 1
         self.lo = self._place(row)
         self.p_off = 0.0
+        self.p_exit = 0.0
         x = self.rows().astype(np.float64)
         px = np.exp(-0.5 * ((x - row) / max(row_sd, 1e-3)) ** 2)
         if pv.sum() > 0:
@@ -298,6 +307,27 @@ class SequenceBelief:
             self.seed(row, mean, sd, row_sd)
             return
         self.belief /= self.belief.sum()
+
+    def fuse_row(self, row: float, row_sd: float, seed_sd: float) -> bool:
+        """A recognition says the vehicle is at ``row ± row_sd``: multiply the belief's
+        positions by that Gaussian (the belief's own shape and its speed-position pairing
+        survive where the two agree: a key frame that is a few rows off only narrows the
+        belief). Where the belief holds (almost) no mass near ``row`` — it is lost, or the band
+        is elsewhere — the product carries no information and the belief is re-seeded there
+        (:meth:`reseed_row` with ``seed_sd``). Returns whether it was re-seeded."""
+        x = self.rows().astype(np.float64)
+        px = np.exp(-0.5 * ((x - row) / max(row_sd, 1e-3)) ** 2)
+        post = self.belief * px[None, :]
+        total = float(post.sum())
+        prior = float(self.belief.sum())
+        # the product is informative when the belief puts a share of its mass near the row
+        if prior > 0 and total > 1e-6 * prior and math.isfinite(total):
+            self.belief = post / total
+            self.p_off = 0.0
+            self.p_exit = 0.0
+            return False
+        self.reseed_row(row, seed_sd)
+        return True
 
     # ---- one frame ---------------------------------------------------------------------------
     def predict(self) -> None:
@@ -343,8 +373,11 @@ class SequenceBelief:
             if self.end == "wall":
                 moved[:, last - new_lo] += beyond
             else:
-                share = float(beyond.sum()) / total
-                self.p_off = self.p_off + (1.0 - self.p_off) * min(max(share, 0.0), 1.0)
+                share = min(max(float(beyond.sum()) / total, 0.0), 1.0)
+                if self.exit_leave is None:
+                    self.p_off = self.p_off + (1.0 - self.p_off) * share
+                else:  # the on-route share that crossed the end has driven past it
+                    self.p_exit += (1.0 - self.p_off - self.p_exit) * share
         self.belief = moved
         self.lo = new_lo
         total = self.belief.sum()
@@ -403,7 +436,12 @@ class SequenceBelief:
     def observe_route(self, ratio: float) -> float:
         """Update the off-route probability with one frame's evidence ``ratio`` (predictive
         minus chance, :meth:`predictive`): the off-route state enters with ``off_enter`` and
-        leaves with ``off_leave`` per frame, and its likelihood is chance. Returns it."""
+        leaves with ``off_leave`` per frame, and its likelihood is chance. Returns it. With
+        ``exit_leave`` the past-the-end state (:attr:`p_exit`, likelihood chance as well) is
+        updated beside it: it is only entered across the map's end (:meth:`predict`) and
+        left with ``exit_leave`` per frame."""
+        if self.exit_leave is not None:
+            return self._observe_route_exit(ratio)
         prior = self.p_off * (1.0 - self.off_leave) + (1.0 - self.p_off) * self.off_enter
         if prior <= 0.0 or prior >= 1.0 or not math.isfinite(ratio):
             self.p_off = min(max(prior, 0.0), 1.0) if math.isfinite(ratio) else 1.0
@@ -411,6 +449,28 @@ class SequenceBelief:
         logit = math.log(prior / (1.0 - prior)) - ratio
         self.p_off = 1.0 / (1.0 + math.exp(-max(min(logit, 50.0), -50.0)))
         return self.p_off
+
+    def _observe_route_exit(self, ratio: float) -> float:
+        """:meth:`observe_route` with three states: on the route (likelihood ``exp(ratio)``
+        against chance), off it, past its end (both chance)."""
+        assert self.exit_leave is not None
+        on = 1.0 - self.p_off - self.p_exit
+        off = self.p_off * (1.0 - self.off_leave) + on * self.off_enter
+        gone = self.p_exit * (1.0 - self.exit_leave)
+        on = max(1.0 - off - gone, 0.0)
+        if not math.isfinite(ratio):
+            total = off + gone
+            self.p_off, self.p_exit = (off / total, gone / total) if total > 0 else (1.0, 0.0)
+            return self.p_off
+        like = math.exp(min(ratio, 50.0))
+        total = on * like + off + gone
+        self.p_off, self.p_exit = off / total, gone / total
+        return self.p_off
+
+    @property
+    def p_away(self) -> float:
+        """Probability that the vehicle is not on the mapped route: off it, or past its end."""
+        return self.p_off + self.p_exit
 
     # ---- read-outs ---------------------------------------------------------------------------
     def marginal(self) -> np.ndarray:
@@ -450,8 +510,8 @@ class SequenceBelief:
 
     def confidence(self, row: int, tolerance: int) -> float:
         """Probability that the vehicle is on the route within ``tolerance`` rows of ``row``:
-        ``(1 − p_off) · mass_near(row, tolerance)``."""
-        return (1.0 - self.p_off) * self.mass_near(row, tolerance)
+        ``(1 − p_off − p_exit) · mass_near(row, tolerance)``."""
+        return (1.0 - self.p_off - self.p_exit) * self.mass_near(row, tolerance)
 
     def mass_near(self, row: int, tolerance: int) -> float:
         """Probability (on the route) that the vehicle is within ``tolerance`` rows of ``row``."""

@@ -100,6 +100,9 @@ class FmprConfig:
     belief_off_enter: float = 0.01
     # belief: per-frame probability of coming back; ours
     belief_off_leave: float = 0.1
+    # belief: per-frame probability of coming back from past the map's end (None: that is
+    # off-route, left with belief_off_leave); ours, §9.12
+    belief_exit_leave: float | None = None
     # belief: off-route probability that starts the sequence search; ours
     belief_lost_p: float = 0.5
     # belief: also search every this many matched frames (0 = when lost); §9
@@ -172,6 +175,10 @@ class FmprConfig:
     keyframe_reset: Literal["keyframe", "refined"] = "refined"
     # tube: restart on a recognition (§7) or shift every point (ours)
     keyframe_tube: Literal["restart", "shift"] = "restart"
+    # belief on a recognition: re-seed at its row (§7) or fuse it with the belief (ours); §9.12
+    keyframe_belief: Literal["reseed", "fuse"] = "fuse"
+    # belief, fuse: rows (sd) of the key frame's evidence on the belief's positions; §9.12
+    keyframe_fuse_sd: float = 6.0
     # lost-track detection + whole-map sequence search (ours); results §8.9
     relocalize: bool = True
     # tube: matched frames of the lost-track test (ours); results §8.9
@@ -281,6 +288,10 @@ class FmprConfig:
             )
         if self.belief_cruise_switch > 1:
             raise ValueError(f"belief_cruise_switch must be <= 1, got {self.belief_cruise_switch}")
+        if self.belief_exit_leave is not None and not 0.0 <= self.belief_exit_leave <= 1.0:
+            raise ValueError(f"belief_exit_leave must be in [0, 1], got {self.belief_exit_leave}")
+        if not self.keyframe_fuse_sd > 0:
+            raise ValueError(f"keyframe_fuse_sd must be > 0, got {self.keyframe_fuse_sd}")
         if self.belief_stop_decay > 1:
             raise ValueError(f"belief_stop_decay must be <= 1, got {self.belief_stop_decay}")
         if not 0.0 <= self.min_confidence <= 1.0:

@@ -189,7 +189,7 @@ def new_belief(cfg: FmprConfig, n_ref: int) -> SequenceBelief:
         cfg.belief_beta, cfg.belief_tail, cfg.belief_tail_drift, cfg.belief_off_enter,
         cfg.belief_off_leave, cfg.belief_reversion, cfg.belief_typical, cfg.belief_typical_prior,
         cfg.belief_end, cfg.belief_reversion_ramp, cfg.belief_cruise_drift,
-        cfg.belief_cruise_switch,
+        cfg.belief_cruise_switch, cfg.belief_exit_leave,
     )  # fmt: skip
 
 
@@ -794,7 +794,13 @@ class FmprMatcher(MatcherBase):
                 # the key frame's row is where the vehicle was at the peak; now it is further
                 now = row + belief.velocity() * (clock - peak_clock)
                 final = min(max(math.floor(now + 0.5), 0), n_ref - 1)
-                belief.reseed_row(now, cfg.belief_row_sd)
+                if cfg.keyframe_belief == "fuse":
+                    if not belief.fuse_row(now, cfg.keyframe_fuse_sd, cfg.belief_row_sd):
+                        final = belief.answer(
+                            None, cfg.belief_reach, cfg.belief_switch, cfg.score_tolerance
+                        )
+                else:
+                    belief.reseed_row(now, cfg.belief_row_sd)
                 state = f"keyframe:{kf.id}"
                 journey.expected = route.keyframes.index(kf) + 1
                 journey.detectors = {}
@@ -816,7 +822,7 @@ class FmprMatcher(MatcherBase):
             and journey.challenger is None
             and clock >= journey.next_search
             and len(journey.history) == cfg.reloc_length
-            and (belief.p_off > cfg.belief_lost_p or periodic)
+            and (belief.p_away > cfg.belief_lost_p or periodic)
         ):
             t2 = time.perf_counter()
             journey.next_search = clock + max(1, cfg.reloc_cooldown)
@@ -829,6 +835,7 @@ class FmprMatcher(MatcherBase):
                 challenger.typical = belief.typical
                 challenger.seed(best, speed, cfg.belief_speed_sd, cfg.belief_row_sd)
                 challenger.p_off = belief.p_off  # it has to earn its confidence
+                challenger.p_exit = belief.p_exit
                 journey.challenger = challenger
                 journey.challenge.clear()
             self.timing["relocalize"] = (time.perf_counter() - t2) * 1e3
