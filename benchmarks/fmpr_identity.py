@@ -81,7 +81,7 @@ def run_all(args: argparse.Namespace) -> dict[str, np.ndarray]:
         route = build_fmpr_map(ds.open(ref))
         frames = [f.image for f in ds.open(query)]
         for method in METHODS:
-            m = create_matcher(method)
+            m = create_matcher(method, {method: args.fmpr_overrides})
             m.reset(route)
             out = [m.step(f) for f in frames]
             key = f"{label}|{method}|"
@@ -140,7 +140,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=REPO / "benchmarks" / ".cache")
     ap.add_argument("--data-root", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--only", default=None, help="comma-separated substrings of job labels")
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    help="fmpr.KEY=VALUE, applied to both fmpr and fmpr_nokf (e.g. an option "
+                    "whose 'off' must give the recorded answers)")  # fmt: skip
     args = ap.parse_args(argv)
+    from tubeloc.config import parse_overrides
+
+    args.fmpr_overrides = dict(parse_overrides(args.overrides).get("fmpr", {}))
     single_thread()
     logging.basicConfig(level=logging.ERROR)
     import tubeloc.match.fmpr  # noqa: F401  (registers fmpr, fmpr_nokf)

@@ -432,3 +432,38 @@ def test_exit_state_holds_what_drove_past_the_end() -> None:
     assert b.p_exit == 0.0 and b.p_off == 0.0
     with pytest.raises(ValueError):
         belief(exit_leave=1.5)
+
+
+def test_null_top_is_the_mean_likelihood_of_the_best_rows() -> None:
+    d = np.array([10.0, 20.0, 30.0, 40.0])
+    scale = (25.0, 10.0)
+    z = (d - 25.0) / 10.0
+    assert null_evidence(d, scale, 1.0, top=2) == pytest.approx(math.log(np.mean(np.exp(-z[:2]))))
+    assert null_evidence(d, scale, 1.0, top=0) == null_evidence(d, scale, 1.0)
+    assert null_evidence(d, scale, 1.0, top=9) == null_evidence(d, scale, 1.0)  # all rows
+    assert null_evidence(d, scale, 1.0, top=1) > null_evidence(d, scale, 1.0)
+
+
+def test_fmpr_null_top_lowers_scores_only(tmp_path) -> None:
+    """belief_null_top: the same answers (tracking keeps its chance level); the confidence's
+    off-route share is judged against a look-alike, so no score rises and some fall."""
+    from tubeloc.io.frames import open_source
+    from tubeloc.match import create_matcher
+    from tubeloc.route.builders import build_maps
+    from tubeloc.synth import tiny_dataset
+
+    street = tiny_dataset(tmp_path).parent
+    ref, query = open_source(street / "reference"), open_source(street / "day_beyond")
+    route = build_maps(ref, {"fmpr": create_matcher("fmpr")})["fmpr"]
+    frames = [f.image for f in query]
+    got = {}
+    for top in (0, 8):
+        m = create_matcher("fmpr", {"fmpr": {"belief_null_top": top}})
+        m.reset(route)
+        got[top] = [m.step(f) for f in frames]
+    assert [a.ref_index for a in got[0]] == [a.ref_index for a in got[8]]
+    assert [a.state for a in got[0]] == [a.state for a in got[8]]
+    assert all(b.score <= a.score + 1e-12 for a, b in zip(got[0], got[8], strict=True))
+    assert any(b.score < a.score - 1e-3 for a, b in zip(got[0], got[8], strict=True))
+    with pytest.raises(ConfigError):
+        create_matcher("fmpr", {"fmpr": {"belief_null_top": -1}})

@@ -65,16 +65,34 @@ def robust_scale(distances: np.ndarray) -> tuple[float, float]:
     return med, mad
 
 
-def null_evidence(distances: np.ndarray, scale: tuple[float, float], beta: float) -> float:
+def null_evidence(
+    distances: np.ndarray, scale: tuple[float, float], beta: float, top: int = 0
+) -> float:
     """``log mean exp(−beta · z)`` over ``distances`` (a random sample of map rows): what a
-    belief spread over unrelated places would predict for this frame."""
+    belief spread over unrelated places would predict for this frame. ``top > 0``: the mean
+    over the ``top`` best-matching sample rows only — what a belief on the best *look-alike*
+    among them would predict (a query beyond the map is followed by a belief that settles
+    on look-alikes, which the plain mean ranks above chance)."""
     ll = np.subtract(distances, scale[0], dtype=np.float64)  # z, then −beta · z in place
     np.divide(ll, scale[1], out=ll)
     np.multiply(ll, -beta, out=ll)
+    if 0 < top < ll.size:
+        ll = np.partition(ll, ll.size - top)[ll.size - top :]
     top = float(ll.max())
     np.subtract(ll, top, out=ll)
     np.exp(ll, out=ll)
     return math.log(float(ll.sum()) / ll.size) + top  # the mean, as np.mean computes it
+
+
+def _off_route(p: float, ratio: float, enter: float, leave: float) -> float:
+    """One frame of a two-state (on / off the route) filter: the off state is entered with
+    ``enter`` and left with ``leave`` per frame; ``ratio`` = log likelihood of the frame on
+    the route minus off it."""
+    prior = p * (1.0 - leave) + (1.0 - p) * enter
+    if prior <= 0.0 or prior >= 1.0 or not math.isfinite(ratio):
+        return min(max(prior, 0.0), 1.0) if math.isfinite(ratio) else 1.0
+    logit = math.log(prior / (1.0 - prior)) - ratio
+    return 1.0 / (1.0 + math.exp(-max(min(logit, 50.0), -50.0)))
 
 
 def robust_z(distances: np.ndarray) -> np.ndarray:
@@ -124,6 +142,7 @@ class SequenceBelief:
         cruise_drift: float = 0.0,
         cruise_switch: float = 0.05,
         exit_leave: float | None = None,
+        doubt: bool = False,
     ) -> None:
         if n_ref < 1:
             raise ValueError("the map has no reference rows")
@@ -179,6 +198,10 @@ class SequenceBelief:
         # own that it leaves with exit_leave per frame (None: that mass joins p_off)
         self.exit_leave = exit_leave
         self.p_exit = 0.0
+        # with doubt: the confidence's own off-route probability, whose chance level is a
+        # look-alike (observe_lookalike); tracking keeps p_off
+        self.doubt = bool(doubt)
+        self.p_look = 0.0
         self.lo = 0
         self.belief = np.zeros((v.size, self.width))
 
@@ -290,6 +313,7 @@ class SequenceBelief:
         self.belief /= self.belief.sum()
         self.p_off = 0.0
         self.p_exit = 0.0
+        self.p_look = 0.0
 
     def reseed_row(self, row: float, row_sd: float = 1.0) -> None:
         """Move the position to ``row ± row_sd``, keeping the speed distribution."""
@@ -299,6 +323,7 @@ class SequenceBelief:
         self.lo = self._place(row)
         self.p_off = 0.0
         self.p_exit = 0.0
+        self.p_look = 0.0
         x = self.rows().astype(np.float64)
         px = np.exp(-0.5 * ((x - row) / max(row_sd, 1e-3)) ** 2)
         if pv.sum() > 0:
@@ -325,6 +350,7 @@ class SequenceBelief:
             self.belief = post / total
             self.p_off = 0.0
             self.p_exit = 0.0
+            self.p_look = 0.0
             return False
         self.reseed_row(row, seed_sd)
         return True
@@ -376,6 +402,8 @@ class SequenceBelief:
                 share = min(max(float(beyond.sum()) / total, 0.0), 1.0)
                 if self.exit_leave is None:
                     self.p_off = self.p_off + (1.0 - self.p_off) * share
+                    if self.doubt:
+                        self.p_look = self.p_look + (1.0 - self.p_look) * share
                 else:  # the on-route share that crossed the end has driven past it
                     self.p_exit += (1.0 - self.p_off - self.p_exit) * share
         self.belief = moved
@@ -442,13 +470,16 @@ class SequenceBelief:
         left with ``exit_leave`` per frame."""
         if self.exit_leave is not None:
             return self._observe_route_exit(ratio)
-        prior = self.p_off * (1.0 - self.off_leave) + (1.0 - self.p_off) * self.off_enter
-        if prior <= 0.0 or prior >= 1.0 or not math.isfinite(ratio):
-            self.p_off = min(max(prior, 0.0), 1.0) if math.isfinite(ratio) else 1.0
-            return self.p_off
-        logit = math.log(prior / (1.0 - prior)) - ratio
-        self.p_off = 1.0 / (1.0 + math.exp(-max(min(logit, 50.0), -50.0)))
+        self.p_off = _off_route(self.p_off, ratio, self.off_enter, self.off_leave)
         return self.p_off
+
+    def observe_lookalike(self, ratio: float) -> float:
+        """The confidence's off-route probability (:attr:`p_look`, used with ``doubt``): as
+        :meth:`observe_route`, with ``ratio`` = the frame's predictive likelihood against
+        that of its best-matching sample rows (a look-alike, not an average place). Only the
+        confidence reads it; the lost-track test and the challengers keep :attr:`p_off`."""
+        self.p_look = _off_route(self.p_look, ratio, self.off_enter, self.off_leave)
+        return self.p_look
 
     def _observe_route_exit(self, ratio: float) -> float:
         """:meth:`observe_route` with three states: on the route (likelihood ``exp(ratio)``
@@ -510,8 +541,10 @@ class SequenceBelief:
 
     def confidence(self, row: int, tolerance: int) -> float:
         """Probability that the vehicle is on the route within ``tolerance`` rows of ``row``:
-        ``(1 − p_off − p_exit) · mass_near(row, tolerance)``."""
-        return (1.0 - self.p_off - self.p_exit) * self.mass_near(row, tolerance)
+        ``(1 − p_off − p_exit) · mass_near(row, tolerance)`` (``p_look`` for ``p_off`` with
+        ``doubt``)."""
+        away = self.p_look if self.doubt else self.p_off
+        return (1.0 - away - self.p_exit) * self.mass_near(row, tolerance)
 
     def mass_near(self, row: int, tolerance: int) -> float:
         """Probability (on the route) that the vehicle is within ``tolerance`` rows of ``row``."""

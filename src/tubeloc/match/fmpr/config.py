@@ -103,6 +103,9 @@ class FmprConfig:
     # belief: per-frame probability of coming back from past the map's end (None: that is
     # off-route, left with belief_off_leave); ours, §9.12
     belief_exit_leave: float | None = None
+    # belief: the confidence's chance level: the sample rows' mean likelihood (0, as tracking)
+    # or that of their best N (a look-alike); answers unchanged; §9.12
+    belief_null_top: int = 0
     # belief: off-route probability that starts the sequence search; ours
     belief_lost_p: float = 0.5
     # belief: also search every this many matched frames (0 = when lost); §9
@@ -290,6 +293,8 @@ class FmprConfig:
             raise ValueError(f"belief_cruise_switch must be <= 1, got {self.belief_cruise_switch}")
         if self.belief_exit_leave is not None and not 0.0 <= self.belief_exit_leave <= 1.0:
             raise ValueError(f"belief_exit_leave must be in [0, 1], got {self.belief_exit_leave}")
+        if self.belief_null_top < 0:
+            raise ValueError(f"belief_null_top must be >= 0, got {self.belief_null_top}")
         if not self.keyframe_fuse_sd > 0:
             raise ValueError(f"keyframe_fuse_sd must be > 0, got {self.keyframe_fuse_sd}")
         if self.belief_stop_decay > 1:

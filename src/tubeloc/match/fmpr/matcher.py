@@ -189,7 +189,7 @@ def new_belief(cfg: FmprConfig, n_ref: int) -> SequenceBelief:
         cfg.belief_beta, cfg.belief_tail, cfg.belief_tail_drift, cfg.belief_off_enter,
         cfg.belief_off_leave, cfg.belief_reversion, cfg.belief_typical, cfg.belief_typical_prior,
         cfg.belief_end, cfg.belief_reversion_ramp, cfg.belief_cruise_drift,
-        cfg.belief_cruise_switch, cfg.belief_exit_leave,
+        cfg.belief_cruise_switch, cfg.belief_exit_leave, cfg.belief_null_top > 0,
     )  # fmt: skip
 
 
@@ -737,12 +737,17 @@ class FmprMatcher(MatcherBase):
         kf_apd = apd[at + len(route.sample_rows) :]
         common = robust_scale(sample)  # one scale for every belief: comparable evidence
         null = null_evidence(sample, common, cfg.belief_beta)
+        look = 0.0  # the confidence's chance level over the tracking's (belief_null_top)
+        if cfg.belief_null_top > 0:
+            look = null_evidence(sample, common, cfg.belief_beta, cfg.belief_null_top) - null
         own = None if cfg.belief_scale == "band" else common
         lo = belief.lo
         evidence = belief.predictive(window, common) - null
         belief.update(window, own, offset=self._hub_offset(belief.rows(), window, i_est))
         belief.observe_moving(cfg.belief_moving_floor, cfg.belief_moving_factor)
         belief.observe_route(evidence)
+        if cfg.belief_null_top > 0:
+            belief.observe_lookalike(evidence - look)
         belief.observe_speed()
         journey.evidence.append(evidence)
         state = STATE_START if clock == 0 and not journey.tube else STATE_TRACKING
@@ -752,6 +757,8 @@ class FmprMatcher(MatcherBase):
             challenger.update(c_window, own, offset=c_offset)
             challenger.observe_moving(cfg.belief_moving_floor, cfg.belief_moving_factor)
             challenger.observe_route(c_evidence)
+            if cfg.belief_null_top > 0:
+                challenger.observe_lookalike(c_evidence - look)
             challenger.observe_speed()
             journey.challenge.append((evidence, c_evidence))
             if len(journey.challenge) >= cfg.belief_challenge:
@@ -835,7 +842,7 @@ class FmprMatcher(MatcherBase):
                 challenger.typical = belief.typical
                 challenger.seed(best, speed, cfg.belief_speed_sd, cfg.belief_row_sd)
                 challenger.p_off = belief.p_off  # it has to earn its confidence
-                challenger.p_exit = belief.p_exit
+                challenger.p_exit, challenger.p_look = belief.p_exit, belief.p_look
                 journey.challenger = challenger
                 journey.challenge.clear()
             self.timing["relocalize"] = (time.perf_counter() - t2) * 1e3
