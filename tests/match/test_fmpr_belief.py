@@ -438,10 +438,10 @@ def test_null_top_is_the_mean_likelihood_of_the_best_rows() -> None:
     d = np.array([10.0, 20.0, 30.0, 40.0])
     scale = (25.0, 10.0)
     z = (d - 25.0) / 10.0
-    assert null_evidence(d, scale, 1.0, top=2) == pytest.approx(math.log(np.mean(np.exp(-z[:2]))))
-    assert null_evidence(d, scale, 1.0, top=0) == null_evidence(d, scale, 1.0)
-    assert null_evidence(d, scale, 1.0, top=9) == null_evidence(d, scale, 1.0)  # all rows
-    assert null_evidence(d, scale, 1.0, top=1) > null_evidence(d, scale, 1.0)
+    assert null_evidence(d, scale, 1.0, top_n=2) == pytest.approx(math.log(np.mean(np.exp(-z[:2]))))
+    assert null_evidence(d, scale, 1.0, top_n=0) == null_evidence(d, scale, 1.0)
+    assert null_evidence(d, scale, 1.0, top_n=9) == null_evidence(d, scale, 1.0)  # all rows
+    assert null_evidence(d, scale, 1.0, top_n=1) > null_evidence(d, scale, 1.0)
 
 
 def test_fmpr_null_top_lowers_scores_only(tmp_path) -> None:

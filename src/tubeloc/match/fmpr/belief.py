@@ -66,18 +66,18 @@ def robust_scale(distances: np.ndarray) -> tuple[float, float]:
 
 
 def null_evidence(
-    distances: np.ndarray, scale: tuple[float, float], beta: float, top: int = 0
+    distances: np.ndarray, scale: tuple[float, float], beta: float, top_n: int = 0
 ) -> float:
     """``log mean exp(−beta · z)`` over ``distances`` (a random sample of map rows): what a
-    belief spread over unrelated places would predict for this frame. ``top > 0``: the mean
-    over the ``top`` best-matching sample rows only — what a belief on the best *look-alike*
+    belief spread over unrelated places would predict for this frame. ``top_n > 0``: the mean
+    over the ``top_n`` best-matching sample rows only — what a belief on the best *look-alike*
     among them would predict (a query beyond the map is followed by a belief that settles
     on look-alikes, which the plain mean ranks above chance)."""
     ll = np.subtract(distances, scale[0], dtype=np.float64)  # z, then −beta · z in place
     np.divide(ll, scale[1], out=ll)
     np.multiply(ll, -beta, out=ll)
-    if 0 < top < ll.size:
-        ll = np.partition(ll, ll.size - top)[ll.size - top :]
+    if 0 < top_n < ll.size:
+        ll = np.partition(ll, ll.size - top_n)[ll.size - top_n :]
     top = float(ll.max())
     np.subtract(ll, top, out=ll)
     np.exp(ll, out=ll)
