@@ -446,24 +446,34 @@ def test_null_top_is_the_mean_likelihood_of_the_best_rows() -> None:
 
 def test_fmpr_null_top_lowers_scores_only(tmp_path) -> None:
     """belief_null_top: the same answers (tracking keeps its chance level); the confidence's
-    off-route share is judged against a look-alike, so no score rises and some fall."""
+    off-route share is judged against a look-alike, so no score rises and some fall; gated
+    to lost tracks ("lost", the default) it lowers fewer than "always"."""
     from tubeloc.io.frames import open_source
     from tubeloc.match import create_matcher
     from tubeloc.route.builders import build_maps
     from tubeloc.synth import tiny_dataset
 
+    cfg = create_matcher("fmpr").config
+    assert (cfg.belief_null_top, cfg.belief_null_gate) == (8, "lost")
     street = tiny_dataset(tmp_path).parent
     ref, query = open_source(street / "reference"), open_source(street / "day_beyond")
     route = build_maps(ref, {"fmpr": create_matcher("fmpr")})["fmpr"]
     frames = [f.image for f in query]
     got = {}
-    for top in (0, 8):
-        m = create_matcher("fmpr", {"fmpr": {"belief_null_top": top}})
+    for name, top, gate in (("off", 0, "lost"), ("always", 8, "always"), ("lost", 8, "lost")):
+        m = create_matcher("fmpr", {"fmpr": {"belief_null_top": top, "belief_null_gate": gate}})
         m.reset(route)
-        got[top] = [m.step(f) for f in frames]
-    assert [a.ref_index for a in got[0]] == [a.ref_index for a in got[8]]
-    assert [a.state for a in got[0]] == [a.state for a in got[8]]
-    assert all(b.score <= a.score + 1e-12 for a, b in zip(got[0], got[8], strict=True))
-    assert any(b.score < a.score - 1e-3 for a, b in zip(got[0], got[8], strict=True))
-    with pytest.raises(ConfigError):
-        create_matcher("fmpr", {"fmpr": {"belief_null_top": -1}})
+        got[name] = [m.step(f) for f in frames]
+    plain = got["off"]
+    for name in ("always", "lost"):
+        assert [a.ref_index for a in plain] == [a.ref_index for a in got[name]]
+        assert [a.state for a in plain] == [a.state for a in got[name]]
+        assert all(b.score <= a.score + 1e-12 for a, b in zip(plain, got[name], strict=True))
+    always, lost = got["always"], got["lost"]
+    assert all(c.score >= b.score - 1e-12 for b, c in zip(always, lost, strict=True))
+    assert any(b.score < a.score - 1e-3 for a, b in zip(plain, always, strict=True))
+    assert any(c.score < a.score - 1e-3 for a, c in zip(plain, lost, strict=True))
+    assert any(c.score > b.score + 1e-3 for b, c in zip(always, lost, strict=True))
+    for bad in ({"belief_null_top": -1}, {"belief_null_gate": "x"}):
+        with pytest.raises(ConfigError):
+            create_matcher("fmpr", {"fmpr": bad})

@@ -142,7 +142,7 @@ class SequenceBelief:
         cruise_drift: float = 0.0,
         cruise_switch: float = 0.05,
         exit_leave: float | None = None,
-        doubt: bool = False,
+        doubt: str = "off",
     ) -> None:
         if n_ref < 1:
             raise ValueError("the map has no reference rows")
@@ -151,6 +151,8 @@ class SequenceBelief:
             raise ValueError("velocities must be a non-empty ascending grid of speeds >= 0")
         if exit_leave is not None and not 0.0 <= exit_leave <= 1.0:
             raise ValueError(f"exit_leave must be in [0, 1], got {exit_leave}")
+        if doubt not in ("off", "always", "lost"):
+            raise ValueError(f"doubt must be 'off', 'always' or 'lost', got {doubt!r}")
         if not 0.0 <= cruise_switch <= 1.0:
             raise ValueError(f"cruise_switch must be in [0, 1], got {cruise_switch}")
         self.n_ref = int(n_ref)
@@ -199,8 +201,12 @@ class SequenceBelief:
         self.exit_leave = exit_leave
         self.p_exit = 0.0
         # with doubt: the confidence's own off-route probability, whose chance level is a
-        # look-alike (observe_lookalike); tracking keeps p_off
-        self.doubt = bool(doubt)
+        # look-alike (observe_lookalike); tracking keeps p_off. The confidence reads it
+        # while ``doubting``: always, or ("lost") from the frame the track is judged lost
+        # (the matcher sets it) to the next seed
+        self.doubt = doubt != "off"
+        self._doubt_always = doubt == "always"
+        self.doubting = self._doubt_always
         self.p_look = 0.0
         self.lo = 0
         self.belief = np.zeros((v.size, self.width))
@@ -314,6 +320,7 @@ class SequenceBelief:
         self.p_off = 0.0
         self.p_exit = 0.0
         self.p_look = 0.0
+        self.doubting = self._doubt_always
 
     def reseed_row(self, row: float, row_sd: float = 1.0) -> None:
         """Move the position to ``row ± row_sd``, keeping the speed distribution."""
@@ -324,6 +331,7 @@ class SequenceBelief:
         self.p_off = 0.0
         self.p_exit = 0.0
         self.p_look = 0.0
+        self.doubting = self._doubt_always
         x = self.rows().astype(np.float64)
         px = np.exp(-0.5 * ((x - row) / max(row_sd, 1e-3)) ** 2)
         if pv.sum() > 0:
@@ -351,6 +359,7 @@ class SequenceBelief:
             self.p_off = 0.0
             self.p_exit = 0.0
             self.p_look = 0.0
+            self.doubting = self._doubt_always
             return False
         self.reseed_row(row, seed_sd)
         return True
@@ -541,9 +550,9 @@ class SequenceBelief:
 
     def confidence(self, row: int, tolerance: int) -> float:
         """Probability that the vehicle is on the route within ``tolerance`` rows of ``row``:
-        ``(1 − p_off − p_exit) · mass_near(row, tolerance)`` (``p_look`` for ``p_off`` with
-        ``doubt``)."""
-        away = self.p_look if self.doubt else self.p_off
+        ``(1 − p_off − p_exit) · mass_near(row, tolerance)`` (``p_look`` for ``p_off`` while
+        :attr:`doubting`)."""
+        away = self.p_look if self.doubting else self.p_off
         return (1.0 - away - self.p_exit) * self.mass_near(row, tolerance)
 
     def mass_near(self, row: int, tolerance: int) -> float:

@@ -104,8 +104,10 @@ class FmprConfig:
     # off-route, left with belief_off_leave); ours, §9.12
     belief_exit_leave: float | None = None
     # belief: the confidence's chance level: the sample rows' mean likelihood (0, as tracking)
-    # or that of their best N (a look-alike); answers unchanged; §9.12
-    belief_null_top: int = 0
+    # or that of their best N (a look-alike); answers unchanged; chosen on cut maps, §9.12
+    belief_null_top: int = 8
+    # belief: ... read "always", or from a lost track to the next seed ("lost"); §9.12
+    belief_null_gate: Literal["always", "lost"] = "lost"
     # belief: off-route probability that starts the sequence search; ours
     belief_lost_p: float = 0.5
     # belief: also search every this many matched frames (0 = when lost); §9

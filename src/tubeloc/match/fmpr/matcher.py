@@ -189,7 +189,8 @@ def new_belief(cfg: FmprConfig, n_ref: int) -> SequenceBelief:
         cfg.belief_beta, cfg.belief_tail, cfg.belief_tail_drift, cfg.belief_off_enter,
         cfg.belief_off_leave, cfg.belief_reversion, cfg.belief_typical, cfg.belief_typical_prior,
         cfg.belief_end, cfg.belief_reversion_ramp, cfg.belief_cruise_drift,
-        cfg.belief_cruise_switch, cfg.belief_exit_leave, cfg.belief_null_top > 0,
+        cfg.belief_cruise_switch, cfg.belief_exit_leave,
+        cfg.belief_null_gate if cfg.belief_null_top > 0 else "off",
     )  # fmt: skip
 
 
@@ -748,6 +749,8 @@ class FmprMatcher(MatcherBase):
         belief.observe_route(evidence)
         if cfg.belief_null_top > 0:
             belief.observe_lookalike(evidence - look)
+            if belief.p_away > cfg.belief_lost_p:
+                belief.doubting = True  # gate "lost": doubt from here to the next seed
         belief.observe_speed()
         journey.evidence.append(evidence)
         state = STATE_START if clock == 0 and not journey.tube else STATE_TRACKING
@@ -843,6 +846,7 @@ class FmprMatcher(MatcherBase):
                 challenger.seed(best, speed, cfg.belief_speed_sd, cfg.belief_row_sd)
                 challenger.p_off = belief.p_off  # it has to earn its confidence
                 challenger.p_exit, challenger.p_look = belief.p_exit, belief.p_look
+                challenger.doubting = belief.doubting
                 journey.challenger = challenger
                 journey.challenge.clear()
             self.timing["relocalize"] = (time.perf_counter() - t2) * 1e3
