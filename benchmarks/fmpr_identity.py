@@ -10,7 +10,8 @@ run (floats compared by their bytes: ``-0.0``, NaN payloads and the last bit cou
 Traversals: the synthetic ``demo`` preset's four queries, the ``tiny`` preset's two (one runs
 past the map's end: off-route and sequence-search paths), the ``seasons`` 64 x 32 proxy and,
 when ``../shared/data/vpr`` is present, the three GardensPoint pairings and Corridor.
-Renderings go to ``benchmarks/.cache`` (made on first use). Run::
+Renderings go to ``benchmarks/.cache`` (made on first use). ``--kernels numpy|numba`` picks
+FMPR's kernel set (``fmpr.kernels``; default ``auto``). Run::
 
     .venv/bin/python benchmarks/fmpr_identity.py --record out/fmpr_identity_main.npz
     .venv/bin/python benchmarks/fmpr_identity.py --compare out/fmpr_identity_main.npz
@@ -81,7 +82,7 @@ def run_all(args: argparse.Namespace) -> dict[str, np.ndarray]:
         route = build_fmpr_map(ds.open(ref))
         frames = [f.image for f in ds.open(query)]
         for method in METHODS:
-            m = create_matcher(method)
+            m = create_matcher(method, {method: {"kernels": args.kernels}})
             m.reset(route)
             out = [m.step(f) for f in frames]
             key = f"{label}|{method}|"
@@ -140,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=REPO / "benchmarks" / ".cache")
     ap.add_argument("--data-root", type=Path, default=REPO.parent / "shared" / "data")
     ap.add_argument("--only", default=None, help="comma-separated substrings of job labels")
+    ap.add_argument("--kernels", default="auto", choices=("auto", "numpy", "numba"),
+                    help="fmpr.kernels of both methods (default: auto, the default)")  # fmt: skip
     args = ap.parse_args(argv)
     single_thread()
     logging.basicConfig(level=logging.ERROR)

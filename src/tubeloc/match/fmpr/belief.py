@@ -400,6 +400,45 @@ class SequenceBelief:
             self.belief = post
         # else underflow: the evidence contradicts the belief everywhere; keep the prior
 
+    def observe_frame(
+        self,
+        window: np.ndarray,
+        common: tuple[float, float],
+        null: float,
+        band_scale: bool,
+        offset: np.ndarray | None,
+        floor: float,
+        factor: float,
+    ) -> float:
+        """One matched frame's evidence: :meth:`predictive` against ``common`` minus ``null``
+        (returned), :meth:`update` (z-scores against the band's own scale when
+        ``band_scale``, else ``common``; minus ``offset``), :meth:`observe_moving`,
+        :meth:`observe_route` and :meth:`observe_speed`, in that order (compiled in one call
+        by :class:`tubeloc.match.fmpr.compiled.CompiledBelief`)."""
+        evidence = self.predictive(window, common) - null
+        self.update(window, None if band_scale else common, offset=offset)
+        self.observe_moving(floor, factor)
+        self.observe_route(evidence)
+        self.observe_speed()
+        return evidence
+
+    def observe_sampled(
+        self,
+        window: np.ndarray,
+        sample: np.ndarray,
+        band_scale: bool,
+        offset: np.ndarray | None,
+        floor: float,
+        factor: float,
+    ) -> tuple[float, tuple[float, float], float]:
+        """:meth:`observe_frame` with the common scale and the chance level taken from the
+        distances to the sample rows (:func:`robust_scale`, :func:`null_evidence`): returns
+        ``(evidence, common, null)`` (a challenger's band is judged against the same)."""
+        common = robust_scale(sample)
+        null = null_evidence(sample, common, self.beta)
+        evidence = self.observe_frame(window, common, null, band_scale, offset, floor, factor)
+        return evidence, common, null
+
     def observe_route(self, ratio: float) -> float:
         """Update the off-route probability with one frame's evidence ``ratio`` (predictive
         minus chance, :meth:`predictive`): the off-route state enters with ``off_enter`` and

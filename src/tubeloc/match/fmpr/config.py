@@ -212,6 +212,10 @@ class FmprConfig:
     index_shortlist: int = 16
     # keep per-frame records in FmprMatcher.trace (tubeloc map show, plots)
     trace: bool = False
+    # per-frame kernels: "numba" (compiled, the [fast] extra), "numpy" (the reference) or
+    # "auto" (numba where it imports). The same answers bit for bit (fmpr_identity.py); auto
+    # because numba's measured 2-3x less time per frame (results §9.11); ours
+    kernels: Literal["auto", "numpy", "numba"] = "auto"
 
     def __post_init__(self) -> None:
         require_at_least(
@@ -266,6 +270,8 @@ class FmprConfig:
             belief_speed_sd=1e-3,
             score_tolerance=0,
         )
+        if self.kernels not in ("auto", "numpy", "numba"):
+            raise ValueError(f"kernels must be auto, numpy or numba, got {self.kernels!r}")
         if self.belief_refine_speed not in ("typical", "belief"):
             raise ValueError(
                 "belief_refine_speed must be 'typical' or 'belief', "

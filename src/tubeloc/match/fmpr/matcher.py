@@ -27,6 +27,7 @@ from tubeloc.match.base import Match, MatcherBase
 from tubeloc.match.experiences import experience_rows, fuse_z
 from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
 from tubeloc.match.fmpr.config import FmprConfig, FmprNoKfConfig
+from tubeloc.match.fmpr.kernels import kernel_set
 from tubeloc.match.fmpr.keyframes import (
     KeyFrameState,
     PeakDetector,
@@ -182,9 +183,17 @@ class JourneyState:
     fused_best: tuple[np.ndarray, np.ndarray] | None = None
 
 
+def _rows(part: np.ndarray | slice) -> np.ndarray:
+    """The reference rows of a part of :meth:`FmprMatcher._dist_parts` (a slice: a run)."""
+    if isinstance(part, slice):
+        return np.arange(part.start, part.stop)
+    return part
+
+
 def new_belief(cfg: FmprConfig, n_ref: int) -> SequenceBelief:
-    """An empty :class:`SequenceBelief` over ``n_ref`` rows with the ``belief_*`` settings."""
-    return SequenceBelief(
+    """An empty :class:`SequenceBelief` over ``n_ref`` rows with the ``belief_*`` settings
+    (the class of ``cfg.kernels``' set: numpy's, or its compiled subclass)."""
+    return kernel_set(cfg.kernels).belief(
         n_ref, cfg.belief_velocities, cfg.belief_band, cfg.belief_drift, cfg.belief_mixing,
         cfg.belief_beta, cfg.belief_tail, cfg.belief_tail_drift, cfg.belief_off_enter,
         cfg.belief_off_leave, cfg.belief_reversion, cfg.belief_typical, cfg.belief_typical_prior,
@@ -207,6 +216,7 @@ class FmprMatcher(MatcherBase):
     ) -> None:
         super().__init__(config or self._default_config(), descriptor)
         cfg: FmprConfig = self.config
+        self._kernels = kernel_set(cfg.kernels)
         self._slopes = cfg.slopes
         self._velocities = np.linspace(cfg.reloc_v_min, cfg.reloc_v_max, cfg.reloc_velocities)
         # (query size, reference size) pairs already warned about: once per matcher, not per
@@ -330,7 +340,7 @@ class FmprMatcher(MatcherBase):
             frames=frames,
             working_size=working_size,
             reference_size=reference_size,
-            motion=OnlineMotion(model.params, cfg),
+            motion=OnlineMotion(model.params, cfg, self._kernels),
             shift_weights=shift_weights(shifts),
             keyframes=keyframes,
             kf_rows=np.array([k.row for k in keyframes], np.int64),
@@ -448,7 +458,7 @@ class FmprMatcher(MatcherBase):
         if self._query_shifts is None:  # another descriptor: its own query description
             query = np.atleast_2d(self.descriptor.describe_query(frame))
         else:
-            query = region_descriptors(work, self.lowres.region, self._query_shifts)
+            query = self._kernels.region_descriptors(work, self.lowres.region, self._query_shifts)
         t1 = time.perf_counter()
         match = self._timed_match(query, WorkingFrame(work))
         self.timing["extract"] = (t1 - t0) * 1e3
@@ -715,9 +725,10 @@ class FmprMatcher(MatcherBase):
         i_est = belief.map_row()
         tested = self._tested_keyframes(i_est) if cfg.keyframes and not self.generic else []
         width = belief.width
-        parts = [belief.rows()]
+        # the bands as runs of rows (read in place), the sample rows, the key frames' rows
+        parts: list[np.ndarray | slice] = [slice(belief.lo, belief.lo + width)]
         if challenger is not None:
-            parts.append(challenger.rows())
+            parts.append(slice(challenger.lo, challenger.lo + challenger.width))
         parts.append(route.sample_rows)
         if tested:
             parts.append(np.array([k.row for k in tested], np.int64))
@@ -726,7 +737,8 @@ class FmprMatcher(MatcherBase):
             n_kf = len(tested)
             head = len(apd) - n_kf  # key frames keep the map's own distances
             ss = slice(head - len(route.sample_rows), head)
-            apd[:head] = self._fused(query, np.concatenate(parts)[:head], apd[:head], ss)
+            rows = np.concatenate([_rows(p) for p in parts])[:head]
+            apd[:head] = self._fused(query, rows, apd[:head], ss)
         window = apd[:width]
         at = width
         c_window = None
@@ -735,24 +747,20 @@ class FmprMatcher(MatcherBase):
             at += challenger.width
         sample = apd[at : at + len(route.sample_rows)]
         kf_apd = apd[at + len(route.sample_rows) :]
-        common = robust_scale(sample)  # one scale for every belief: comparable evidence
-        null = null_evidence(sample, common, cfg.belief_beta)
-        own = None if cfg.belief_scale == "band" else common
+        band = cfg.belief_scale == "band"
         lo = belief.lo
-        evidence = belief.predictive(window, common) - null
-        belief.update(window, own, offset=self._hub_offset(belief.rows(), window, i_est))
-        belief.observe_moving(cfg.belief_moving_floor, cfg.belief_moving_factor)
-        belief.observe_route(evidence)
-        belief.observe_speed()
+        floor, factor = cfg.belief_moving_floor, cfg.belief_moving_factor
+        # one scale for every belief (the sample's): comparable evidence. predictive minus
+        # chance, update, the moving factor, the off-route and speed read-outs: one call
+        offset = self._hub_offset(belief.rows(), window, i_est) if cfg.belief_hub > 0 else None
+        evidence, common, null = belief.observe_sampled(window, sample, band, offset, floor,
+                                                        factor)  # fmt: skip
         journey.evidence.append(evidence)
         state = STATE_START if clock == 0 and not journey.tube else STATE_TRACKING
         if challenger is not None and c_window is not None:
-            c_evidence = challenger.predictive(c_window, common) - null
             c_offset = self._hub_offset(challenger.rows(), c_window, None)
-            challenger.update(c_window, own, offset=c_offset)
-            challenger.observe_moving(cfg.belief_moving_floor, cfg.belief_moving_factor)
-            challenger.observe_route(c_evidence)
-            challenger.observe_speed()
+            c_evidence = challenger.observe_frame(c_window, common, null, band, c_offset, floor,
+                                                  factor)  # fmt: skip
             journey.challenge.append((evidence, c_evidence))
             if len(journey.challenge) >= cfg.belief_challenge:
                 mine, other = (sum(v) for v in zip(*journey.challenge, strict=True))
@@ -1089,17 +1097,19 @@ class FmprMatcher(MatcherBase):
             and sum(evidence) / len(evidence) < cfg.lost_margin
         )
 
-    def _gather(self, parts: list[np.ndarray]) -> np.ndarray:
-        """``data[np.concatenate(parts)]``; on a large map the same rows with the sample rows
-        from memory (the band is one run of the file, the sample would be 64 reads)."""
+    def _gather(self, parts: list[np.ndarray | slice]) -> np.ndarray:
+        """``data[np.concatenate(parts)]`` (a slice: its rows); on a large map the same rows
+        with the sample rows from memory (the band is one run of the file, the sample would
+        be 64 reads)."""
         route = self._route
+        parts = [_rows(p) if isinstance(p, slice) else p for p in parts]
         if route.sample_data is None:
             return route.data[np.concatenate(parts)]
         return np.concatenate(
             [route.sample_data if p is route.sample_rows else route.data[p] for p in parts]
         )
 
-    def _dist_parts(self, query: np.ndarray, parts: list[np.ndarray]) -> np.ndarray:
+    def _dist_parts(self, query: np.ndarray, parts: list[np.ndarray | slice]) -> np.ndarray:
         """``self._dist(query, self._gather(parts))`` (the same values), lowres in memory
         without the gathered copy: a run of consecutive rows (a band) is read in place, the
         sample rows from their copy (:func:`apd_blocks`)."""
@@ -1108,13 +1118,15 @@ class FmprMatcher(MatcherBase):
             return self._dist(query, self._gather(parts))
         blocks = []
         for p in parts:
-            if p is route.sample_rows:
+            if isinstance(p, slice):
+                blocks.append(route.data[p])
+            elif p is route.sample_rows:
                 blocks.append(route.sample_data)
             elif p.size > 1 and p[-1] - p[0] == p.size - 1 and bool((np.diff(p) == 1).all()):
                 blocks.append(route.data[int(p[0]) : int(p[-1]) + 1])
             else:
                 blocks.append(route.data[p])
-        return apd_blocks(query, blocks)
+        return self._kernels.apd_blocks(query, blocks)
 
     def _pooled_references(self) -> Any:
         if self._route.pooled is None:

@@ -9,9 +9,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from tubeloc.describe.lowres import RegionSpec, region_descriptors_permuted, shift_grid
+from tubeloc.describe.lowres import RegionSpec, shift_grid
 from tubeloc.match.fmpr.config import FmprConfig
-from tubeloc.match.fmpr.tube import apd_rows
+from tubeloc.match.fmpr.kernels import KernelSet, kernel_set
 from tubeloc.route.fmpr.model import MOTION_DEAD_SLOW, MOTION_NORMAL, MOTION_STOP, MOTION_TUNNEL
 from tubeloc.route.fmpr.motion import MOTION_REGION
 
@@ -21,7 +21,10 @@ __all__ = ["OnlineMotion"]
 class OnlineMotion:
     """The online motion-type classifier (§8.1): the map's settings, causal smoothing."""
 
-    def __init__(self, params: dict[str, Any], config: FmprConfig) -> None:
+    def __init__(
+        self, params: dict[str, Any], config: FmprConfig, kernels: KernelSet | None = None
+    ) -> None:
+        self.kernels = kernels or kernel_set(config.kernels)
         region = params.get("motion_region")
         self.region = RegionSpec(**region) if isinstance(region, dict) else MOTION_REGION
         self.shifts = shift_grid(
@@ -44,10 +47,10 @@ class OnlineMotion:
         """Motion type of one working-size frame against the previous one: ``(type, d,
         d_tube)``."""
         # the APD sums over the pixels: any fixed order of them gives the same d
-        current = region_descriptors_permuted(work, self.region, self.shifts)
+        current = self.kernels.motion_descriptors(work, self.region, self.shifts)
         d = math.nan
         if self.previous is not None:
-            d = float(apd_rows(current, self.previous)[0])
+            d = float(self.kernels.apd_rows(current, self.previous)[0])
         self.previous = current[self.zero : self.zero + 1].copy()
         self.history.append(d)
         finite = [v for v in self.history if v == v]
@@ -68,7 +71,7 @@ class OnlineMotion:
         a mean of every 4th pixel decides when it is far from the tunnel threshold (both
         differ by a few grey levels at most on natural frames), the exact mean otherwise."""
         assert self.t_tunnel is not None
-        rough = float(cv2.mean(np.ascontiguousarray(work[::4, ::4]))[0])
+        rough = self.kernels.rough_mean(work)
         if abs(rough - self.t_tunnel) > 16.0:
             return rough
         return float(cv2.mean(work)[0])
