@@ -9,6 +9,7 @@ builder is in ``test_fmpr_integration.py``.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import itertools
 import logging
 import math
@@ -364,6 +365,26 @@ def test_stop_evidence_places_a_vehicle_where_it_stands(refs: np.ndarray, route:
     assert all(a.ref_index == 29 for a in refined[stop])
     with pytest.raises(ValueError, match="belief_stop_decay"):
         matcher(belief_stop_decay=1.5)
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("numba") is None, reason="numba (the [fast] extra) is not installed"
+)
+@pytest.mark.parametrize("name", ["fmpr", "fmpr_nokf"])
+def test_kernel_sets_give_the_same_matches(refs: np.ndarray, route: RouteMap, name: str) -> None:
+    """fmpr.kernels numpy and numba: every field of every match the same, bit for bit, on a
+    journey with varying speed, a stop, noise and frames past the map's end (off-route)."""
+    rng = np.random.default_rng(5)
+    order = np.r_[np.arange(0, 20), np.full(6, 19), np.arange(20, 59, 2)].astype(int)
+    frames = [np.clip(refs[i] + rng.normal(0, 6, refs[i].shape), 0, 255).astype(np.uint8)
+              for i in order] + list(textures(15, seed=9))  # fmt: skip
+    runs = {k: run(matcher(name, kernels=k), route, frames) for k in ("numpy", "numba")}
+    for a, b in zip(runs["numpy"], runs["numba"], strict=True):
+        assert (a.ref_index, a.state, a.query_index) == (b.ref_index, b.state, b.query_index)
+        assert np.array_equal(a.candidates, b.candidates) and a.extra == b.extra
+        assert np.float64(a.score).tobytes() == np.float64(b.score).tobytes()
+        assert np.float64(a.distance).tobytes() == np.float64(b.distance).tobytes()
+    assert {m.state for m in runs["numba"]} >= {"tracking", "stopped"}
 
 
 def test_spec_motion_rule_stalls_on_repeats_that_ours_holds(refs: np.ndarray) -> None:

@@ -60,44 +60,146 @@ _X86 = platform.machine().lower() in ("x86_64", "amd64")
 
 
 @numba.njit(**_JIT)
-def _pairwise(a: Any, start: int, n: int, stride: int) -> float:
-    """numpy's pairwise sum of ``a[start + i * stride]``, ``i < n`` (``pairwise_sum`` in
-    numpy's ``loops_utils.h``: 8 accumulators up to 128 values, halves above)."""
+def _leaf(a: Any, start: int, n: int, stride: int) -> float:
+    """numpy's pairwise sum of ``a[start + i * stride]``, ``i < n`` for ``n <= 128``
+    (``pairwise_sum`` in numpy's ``loops_utils.h``: 8 accumulators, then the rest)."""
     if n < 8:
         res = 0.0
         for i in range(n):
             res += a[start + i * stride]
         return res
+    r0 = a[start]
+    r1 = a[start + stride]
+    r2 = a[start + 2 * stride]
+    r3 = a[start + 3 * stride]
+    r4 = a[start + 4 * stride]
+    r5 = a[start + 5 * stride]
+    r6 = a[start + 6 * stride]
+    r7 = a[start + 7 * stride]
+    i = 8
+    stop = n - n % 8
+    while i < stop:
+        at = start + i * stride
+        r0 += a[at]
+        r1 += a[at + stride]
+        r2 += a[at + 2 * stride]
+        r3 += a[at + 3 * stride]
+        r4 += a[at + 4 * stride]
+        r5 += a[at + 5 * stride]
+        r6 += a[at + 6 * stride]
+        r7 += a[at + 7 * stride]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[start + i * stride]
+        i += 1
+    return res
+
+
+
+
+# Above 128 values numpy halves the range (the first half a multiple of 8) and adds the two
+# sums. Written as a chain of levels, each splitting once, not as a recursion: numba's cache
+# does not keep recursive functions (relinking them aborts).
+
+@numba.njit(**_JIT)
+def _level1(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
-        r0 = a[start]
-        r1 = a[start + stride]
-        r2 = a[start + 2 * stride]
-        r3 = a[start + 3 * stride]
-        r4 = a[start + 4 * stride]
-        r5 = a[start + 5 * stride]
-        r6 = a[start + 6 * stride]
-        r7 = a[start + 7 * stride]
-        i = 8
-        stop = n - n % 8
-        while i < stop:
-            at = start + i * stride
-            r0 += a[at]
-            r1 += a[at + stride]
-            r2 += a[at + 2 * stride]
-            r3 += a[at + 3 * stride]
-            r4 += a[at + 4 * stride]
-            r5 += a[at + 5 * stride]
-            r6 += a[at + 6 * stride]
-            r7 += a[at + 7 * stride]
-            i += 8
-        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-        while i < n:
-            res += a[start + i * stride]
-            i += 1
-        return res
+        return _leaf(a, start, n, stride)
     n2 = n // 2
     n2 -= n2 % 8
-    return _pairwise(a, start, n2, stride) + _pairwise(a, start + n2 * stride, n - n2, stride)
+    return _leaf(a, start, n2, stride) + _leaf(a, start + n2 * stride, n - n2, stride)
+
+
+@numba.njit(**_JIT)
+def _level2(a: Any, start: int, n: int, stride: int) -> float:
+    if n <= 128:
+        return _leaf(a, start, n, stride)
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _level1(a, start, n2, stride) + _level1(a, start + n2 * stride, n - n2, stride)
+
+
+@numba.njit(**_JIT)
+def _level3(a: Any, start: int, n: int, stride: int) -> float:
+    if n <= 128:
+        return _leaf(a, start, n, stride)
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _level2(a, start, n2, stride) + _level2(a, start + n2 * stride, n - n2, stride)
+
+
+@numba.njit(**_JIT)
+def _level4(a: Any, start: int, n: int, stride: int) -> float:
+    if n <= 128:
+        return _leaf(a, start, n, stride)
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _level3(a, start, n2, stride) + _level3(a, start + n2 * stride, n - n2, stride)
+
+
+@numba.njit(**_JIT)
+def _level5(a: Any, start: int, n: int, stride: int) -> float:
+    if n <= 128:
+        return _leaf(a, start, n, stride)
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _level4(a, start, n2, stride) + _level4(a, start + n2 * stride, n - n2, stride)
+
+
+@numba.njit(**_JIT)
+def _level6(a: Any, start: int, n: int, stride: int) -> float:
+    if n <= 128:
+        return _leaf(a, start, n, stride)
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _level5(a, start, n2, stride) + _level5(a, start + n2 * stride, n - n2, stride)
+
+
+@numba.njit(**_JIT)
+def _level7(a: Any, start: int, n: int, stride: int) -> float:
+    if n <= 128:
+        return _leaf(a, start, n, stride)
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _level6(a, start, n2, stride) + _level6(a, start + n2 * stride, n - n2, stride)
+
+
+@numba.njit(**_JIT)
+def _level8(a: Any, start: int, n: int, stride: int) -> float:
+    if n <= 128:
+        return _leaf(a, start, n, stride)
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _level7(a, start, n2, stride) + _level7(a, start + n2 * stride, n - n2, stride)
+
+
+@numba.njit(**_JIT)
+def _level9(a: Any, start: int, n: int, stride: int) -> float:
+    if n <= 128:
+        return _leaf(a, start, n, stride)
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _level8(a, start, n2, stride) + _level8(a, start + n2 * stride, n - n2, stride)
+
+
+@numba.njit(**_JIT)
+def _level10(a: Any, start: int, n: int, stride: int) -> float:
+    if n <= 128:
+        return _leaf(a, start, n, stride)
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _level9(a, start, n2, stride) + _level9(a, start + n2 * stride, n - n2, stride)
+
+
+PAIRWISE_MAX = 50_000  # values the ten levels split down to 128 (a belief holds ~4 000)
+
+
+@numba.njit(**_JIT)
+def _pairwise(a: Any, start: int, n: int, stride: int) -> float:
+    """numpy's pairwise sum of ``a[start + i * stride]``, ``i < n`` (what ``ndarray.sum``
+    does over a contiguous axis), ``n <= PAIRWISE_MAX``."""
+    return _level10(a, start, n, stride)
 
 
 @numba.njit(**_JIT)
@@ -665,6 +767,11 @@ class CompiledBelief(SequenceBelief):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         n_v = self.velocities.size
+        if n_v * self.width > PAIRWISE_MAX:
+            raise ValueError(
+                f"a belief of {n_v} x {self.width} states is beyond the compiled kernels "
+                f"({PAIRWISE_MAX}); set fmpr.kernels=numpy"
+            )
         self._floor64 = self._floor.astype(np.int64)
         self._no_slow = np.zeros(n_v, np.bool_)
         self._frac1 = np.ascontiguousarray(self._frac[:, 0])
