@@ -15,6 +15,12 @@ Flatness: the same route tiled to ``--sizes`` reference frames (descriptors, fra
 frames repeated; the journey starts in the middle copy), FMPR against SeqSLAM (causal, ``sad``,
 the same query frames) in the same run, search-only times and FMPR's full step.
 
+Kernel sets (``--kernels numpy,numba``): ``fmpr.kernels`` of each run; the sets run in the same
+process, alternating per run (the order flipped from one run to the next), with a table of
+their medians and ratios; the map-size rows time every set. Last, the first two ``step(frame)``
+calls of fresh processes: numba compiling into an empty ``NUMBA_CACHE_DIR``, loading that cache,
+and numpy (``--no-compile-time`` skips them).
+
 Single-threaded (the target is one CPU core): the thread variables are set before numpy loads.
 
 Quality (``--quality``): the variant table behind the defaults of :class:`FmprConfig`:
@@ -23,6 +29,7 @@ GardensPoint pairings, GardensPoint resampled with a Nordland speed log, Corrido
 synthetic demo queries; ``nn`` and ``seqslam`` rows for reference. Run::
 
     .venv/bin/python benchmarks/fmpr_timing.py [--sizes 1000,10000,100000] [--repeats 3]
+        [--kernels numpy,numba]
     .venv/bin/python benchmarks/fmpr_timing.py --quality [--variants "a:zeta=3;b:zeta=8"]
 """
 
@@ -187,12 +194,26 @@ def timing(args: argparse.Namespace) -> str:
     (dset,) = route.descriptor_sets.values()
     queries = {q: decode(ds.open(q)) for q in ("day_varying", "dusk_stops")}
     text = ""
-    # -- the split -------------------------------------------------------------------------
+    kernel_sets = args.kernels
+
+    def make(name: str, kernels: str, **settings: Any) -> Any:
+        return create_matcher(name, {name: {"kernels": kernels, **settings}})
+
+    def suffix(kernels: str) -> str:
+        return "" if len(kernel_sets) == 1 and kernels == "auto" else f" [{kernels}]"
+
+    # -- the split (kernel sets alternating, the order flipped from one run to the next) --------
     results = {}
+    flip = False
     for q, frames in queries.items():
         for name in ("fmpr", "fmpr_nokf"):
-            results[f"{name} on {q}"] = run_split(create_matcher(name), route, frames, args.repeats)
-            print(f"split: {name} on {q}", file=sys.stderr)
+            for k in (kernel_sets[::-1] if flip else kernel_sets):
+                label = f"{name} on {q}{suffix(k)}"
+                results[label] = run_split(make(name, k), route, frames, args.repeats)
+                print(f"split: {label}", file=sys.stderr)
+            flip = not flip
+    results = {k: results[k] for k in sorted(results, key=lambda x: (x.split(" [")[0],
+                                                                    x))}  # fmt: skip
     n_kf = len(route.keyframes)
     n_patches = sum(len(k.attrs.get("patches", [])) for k in route.keyframes)
     text += (
@@ -204,6 +225,8 @@ def timing(args: argparse.Namespace) -> str:
     )
     states = {k: v["states"] for k, v in results.items()}
     text += "States per run: " + "; ".join(f"{k}: {v}" for k, v in states.items()) + "\n\n"
+    if len(kernel_sets) > 1:
+        text += ratio_table(results, kernel_sets) + "\n\n"
     # -- descriptor: the exact integer path against the float64 path it replaced ------------
     lowres = DESCRIPTORS.create("lowres")
     frames = queries["day_varying"][:100]
@@ -230,10 +253,11 @@ def timing(args: argparse.Namespace) -> str:
         big = tiled_map(route, n)
         start = (n // len(dset)) // 2 * len(dset)
         fm = {}
-        for name in ("fmpr", "fmpr_nokf"):
-            m = create_matcher(name, {name: {"start_index": start}})
-            r = run_split(m, big, frames, max(1, args.repeats // 2))
-            fm[name] = (float(np.median(r["total"])), float(np.median(r["match"])))
+        for k in kernel_sets:
+            for name in ("fmpr", "fmpr_nokf"):
+                m = make(name, k, start_index=start)
+                r = run_split(m, big, frames, max(1, args.repeats // 2))
+                fm[name + suffix(k)] = (float(np.median(r["total"])), float(np.median(r["match"])))
         seq = create_matcher("seqslam")
         seq.reset(tiled_plain(sad_refs, sad, n))
         limit = len(frames) if n <= 10_000 else min(len(frames), 60)
@@ -246,8 +270,12 @@ def timing(args: argparse.Namespace) -> str:
             times.append((time.perf_counter() - t0) * 1e3)
         seq_ms = statistics.median(times)
         reloc_ms = _relocalization_ms(big, frames, start)
-        cells = {"fmpr": fm["fmpr"][0], "fmpr match": fm["fmpr"][1],
-                 "fmpr_nokf": fm["fmpr_nokf"][0], "seqslam": seq_ms}  # fmt: skip
+        cells: dict[str, float] = {}
+        for k in kernel_sets:
+            cells["fmpr" + suffix(k)] = fm["fmpr" + suffix(k)][0]
+            cells["fmpr search" + suffix(k)] = fm["fmpr" + suffix(k)][1]
+            cells["fmpr_nokf" + suffix(k)] = fm["fmpr_nokf" + suffix(k)][0]
+        cells["seqslam search"] = seq_ms
         if not base:
             base = dict(cells)
         rows.append(
@@ -256,9 +284,7 @@ def timing(args: argparse.Namespace) -> str:
         )  # fmt: skip
         print(f"size {n}: {cells}", file=sys.stderr)
         del big
-    head = ["references", "fmpr total", "fmpr search", "fmpr_nokf total", "seqslam search",
-            "fmpr ×", "fmpr search ×", "fmpr_nokf ×", "seqslam ×",
-            "one re-localization"]  # fmt: skip
+    head = ["references", *cells, *[f"{c} ×" for c in cells], "one re-localization"]
     text += (
         "#### Time per frame vs. map size (ms, medians; × = ratio to the smallest map)\n\n"
         "The demo route tiled; the journey (day_varying) starts in the middle copy. 'fmpr total'"
@@ -270,6 +296,57 @@ def timing(args: argparse.Namespace) -> str:
         + "\n"
     )
     return text
+
+
+def ratio_table(results: dict[str, dict], kernel_sets: list[str]) -> str:
+    """Medians of every kernel set per run and their ratio to the first set's."""
+    runs = sorted({k.split(" [")[0] for k in results})
+    head = ["run", *[f"{k} median" for k in kernel_sets],
+            *[f"{k} / {kernel_sets[0]}" for k in kernel_sets[1:]],
+            *[f"{k}: {p}" for k in kernel_sets for p in ("extract", "motion", "tracking")]]  # fmt: skip
+    rows = []
+    for run in runs:
+        med = [float(np.median(results[f"{run} [{k}]"]["total"])) for k in kernel_sets]
+        parts = [float(np.median(results[f"{run} [{k}]"][p])) for k in kernel_sets
+                 for p in ("extract", "motion", "tracking")]  # fmt: skip
+        rows.append([run, *med, *[m / med[0] for m in med[1:]], *parts])
+    return "#### Kernel sets in the same run (ms, medians; ratio to the first set)\n\n" + table(
+        head, rows
+    )
+
+
+def compile_times() -> str:
+    """First ``step(frame)`` of a fresh process: numba compiling (an empty NUMBA_CACHE_DIR),
+    loading its cache (the same directory again), and numpy's, each in its own subprocess."""
+    import subprocess
+    import tempfile
+
+    code = (
+        "import time, numpy as np\n"
+        "t0 = time.perf_counter()\n"
+        "import tubeloc.match.fmpr\n"
+        "from tubeloc.match import create_matcher\n"
+        "from tubeloc.route.fmpr import build_fmpr_map\n"
+        "from tubeloc.io.frames import ArraySource, SourceOptions\n"
+        "rng = np.random.default_rng(0)\n"
+        "frames = rng.integers(0, 256, (12, 480, 640), dtype=np.uint8)\n"
+        "route = build_fmpr_map(ArraySource(frames, SourceOptions()))\n"
+        "m = create_matcher('fmpr', {'fmpr': {'kernels': KERNELS}})\n"
+        "m.reset(route)\n"
+        "t1 = time.perf_counter()\n"
+        "m.step(frames[0]); m.step(frames[1])\n"
+        "t2 = time.perf_counter()\n"
+        "print(f'{t2 - t1:.3f}')\n"
+    )
+    out = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        for label, k in (("numba, empty cache (compiles)", "numba"),
+                         ("numba, cache filled", "numba"), ("numpy", "numpy")):  # fmt: skip
+            r = subprocess.run([sys.executable, "-c", code.replace("KERNELS", repr(k))],
+                               env=env, capture_output=True, text=True, check=True)  # fmt: skip
+            out.append(f"{label}: {float(r.stdout.strip().splitlines()[-1]):.2f} s")
+    return "First two `step(frame)` calls of a fresh process: " + "; ".join(out) + ".\n\n"
 
 
 def _median_per_frame(fn: Any, frames: list[np.ndarray], repeats: int = 5) -> float:
@@ -397,8 +474,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quality", action="store_true", help="the variant table instead")
     ap.add_argument("--variants", default=None, help='"label:key=v,key=v;label2:..."')
     ap.add_argument("--out", type=Path, default=None, help="also write the markdown here")
+    ap.add_argument("--kernels", default="auto",
+                    help="fmpr.kernels sets to time in the same run, alternating "
+                         "(e.g. numpy,numba; default: auto)")  # fmt: skip
+    ap.add_argument("--no-compile-time", action="store_true",
+                    help="skip the first-call (numba compile) times")  # fmt: skip
     args = ap.parse_args(argv)
     args.sizes = [int(s) for s in args.sizes.split(",")]
+    args.kernels = [k for k in args.kernels.split(",") if k]
+    for k in args.kernels:
+        if k not in ("auto", "numpy", "numba"):
+            ap.error(f"--kernels: {k!r} is not auto, numpy or numba")
     single_thread()
     logging.basicConfig(level=logging.ERROR)
     import tubeloc.match.fmpr  # noqa: F401  (registers fmpr, fmpr_nokf)
@@ -406,6 +492,8 @@ def main(argv: list[str] | None = None) -> int:
     cmd = command_line("fmpr_timing.py", argv)
     title = "FMPR quality variants" if args.quality else "FMPR online timing"
     body = quality(args) if args.quality else timing(args)
+    if not args.quality and not args.no_compile_time:
+        body += compile_times()
     text = header(title, cmd.strip()) + "\n" + body
     return emit(text, args.out)
 

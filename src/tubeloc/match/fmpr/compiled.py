@@ -445,7 +445,10 @@ def area_descriptors(
                         + col_m1[x] * (run[b1[x]] - pb)
                     )
                     line[x] = np.float32(np.float64(total) * scale)
-            _normalize_into(values, patch, out[s].reshape((oh, ow)))
+            if patch == 8:
+                _normalize8(values, out[s].reshape((oh, ow)))
+            else:
+                _normalize_into(values, patch, out[s].reshape((oh, ow)))
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -477,6 +480,35 @@ def _normalize_into(values: Any, p: int, out: Any) -> None:
             for y in range(p):
                 for x in range(p):
                     v = np.rint((tile[y, x] - low) * gain)
+                    dest[y, x] = np.uint8(min(v, f255))
+
+
+_MAGIC = np.float32(2.0**23)  # adding and subtracting it rounds a float32 to an integer
+
+
+@numba.njit(**_JIT)
+def _normalize8(values: Any, out: Any) -> None:
+    """:func:`_normalize_into` for 8 x 8 patches (FMPR's): constant loop bounds, which LLVM
+    unrolls and vectorizes (the same operations on every value)."""
+    oh, ow = values.shape
+    f255 = np.float32(255.0)
+    for ty in range(oh // 8):
+        for tx in range(ow // 8):
+            tile = values[ty * 8 : ty * 8 + 8, tx * 8 : tx * 8 + 8]
+            low = tile[0, 0]
+            high = low
+            for y in range(8):
+                for x in range(8):
+                    v = tile[y, x]
+                    low = min(low, v)
+                    high = max(high, v)
+            span = high - low
+            gain = f255 / span if span > 0 else np.float32(0.0)
+            dest = out[ty * 8 : ty * 8 + 8, tx * 8 : tx * 8 + 8]
+            for y in range(8):
+                for x in range(8):
+                    # round half to even of 0 <= v < 2**23: (v + 2**23) - 2**23 in float32
+                    v = ((tile[y, x] - low) * gain + _MAGIC) - _MAGIC
                     dest[y, x] = np.uint8(min(v, f255))
 
 
