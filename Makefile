@@ -18,7 +18,7 @@ $(PY):
 $(STAMP): pyproject.toml | $(PY)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q torch==2.13.0
-	$(PIP) install -q -e ".[dev,deep,inpaint,maps,ray]"
+	$(PIP) install -q -e ".[dev,deep,inpaint,maps,ray,fast]"
 	touch $(STAMP)
 
 install: $(STAMP)

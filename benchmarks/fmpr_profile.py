@@ -4,6 +4,7 @@ The demo route's FMPR map and ``--query`` frames decoded as in ``fmpr_timing.py`
 pass, then ``--repeats`` passes under cProfile, the top ``--top`` functions by own time. Run::
 
     .venv/bin/python benchmarks/fmpr_profile.py [--method fmpr] [--query day_varying]
+        [--kernels auto|numpy|numba]
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--top", type=int, default=40)
     ap.add_argument("--sort", default="tottime")
     ap.add_argument("--cache", type=Path, default=REPO / "benchmarks" / ".cache")
+    ap.add_argument("--kernels", default="auto", choices=("auto", "numpy", "numba"))
     args = ap.parse_args(argv)
     single_thread()
     logging.basicConfig(level=logging.ERROR)
@@ -42,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     ds = load_manifest(demo_dataset(args.cache))
     route = build_fmpr_map(ds.open("reference"))
     frames = decode(ds.open(args.query))
-    m = create_matcher(args.method)
+    m = create_matcher(args.method, {args.method: {"kernels": args.kernels}})
     m.reset(route)
     for f in frames:
         m.step(f)

@@ -207,7 +207,7 @@ def timing(args: argparse.Namespace) -> str:
     flip = False
     for q, frames in queries.items():
         for name in ("fmpr", "fmpr_nokf"):
-            for k in (kernel_sets[::-1] if flip else kernel_sets):
+            for k in kernel_sets[::-1] if flip else kernel_sets:
                 label = f"{name} on {q}{suffix(k)}"
                 results[label] = run_split(make(name, k), route, frames, args.repeats)
                 print(f"split: {label}", file=sys.stderr)
@@ -301,15 +301,16 @@ def timing(args: argparse.Namespace) -> str:
 def ratio_table(results: dict[str, dict], kernel_sets: list[str]) -> str:
     """Medians of every kernel set per run and their ratio to the first set's."""
     runs = sorted({k.split(" [")[0] for k in results})
+    parts = ("extract", "motion", "tracking")
     head = ["run", *[f"{k} median" for k in kernel_sets],
             *[f"{k} / {kernel_sets[0]}" for k in kernel_sets[1:]],
-            *[f"{k}: {p}" for k in kernel_sets for p in ("extract", "motion", "tracking")]]  # fmt: skip
+            *[f"{k}: {p}" for k in kernel_sets for p in parts]]  # fmt: skip
     rows = []
     for run in runs:
         med = [float(np.median(results[f"{run} [{k}]"]["total"])) for k in kernel_sets]
-        parts = [float(np.median(results[f"{run} [{k}]"][p])) for k in kernel_sets
-                 for p in ("extract", "motion", "tracking")]  # fmt: skip
-        rows.append([run, *med, *[m / med[0] for m in med[1:]], *parts])
+        split = [float(np.median(results[f"{run} [{k}]"][p])) for k in kernel_sets
+                 for p in parts]  # fmt: skip
+        rows.append([run, *med, *[m / med[0] for m in med[1:]], *split])
     return "#### Kernel sets in the same run (ms, medians; ratio to the first set)\n\n" + table(
         head, rows
     )

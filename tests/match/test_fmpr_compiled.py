@@ -63,7 +63,9 @@ def test_apd_equals_the_numpy_kernel(compiled, rng, dim) -> None:
     assert got.tobytes() == apd_blocks(query, blocks).tobytes()
     # one reference against many shifts (the motion stage)
     many = rng.integers(0, 256, (25, dim), dtype=np.uint8)
-    assert compiled.apd_blocks(many, [data[5:6]]).tobytes() == apd_blocks(many, [data[5:6]]).tobytes()
+    assert (
+        compiled.apd_blocks(many, [data[5:6]]).tobytes() == apd_blocks(many, [data[5:6]]).tobytes()
+    )
 
 
 @needs_numba
@@ -164,9 +166,7 @@ def test_compiled_belief_is_the_numpy_belief(compiled, rng, settings, start) -> 
         sample = rng.normal(56.0, 9.0, 64).astype(np.float32)
         offset = rng.normal(0.0, 0.3, a.width) if step % 3 == 0 else None
         band = step % 4 != 1
-        got = [
-            x.observe_sampled(window, sample, band, offset, 0.3, 0.1) for x in (a, b)
-        ]
+        got = [x.observe_sampled(window, sample, band, offset, 0.3, 0.1) for x in (a, b)]
         assert bits([got[0][0], *got[0][1], got[0][2]]) == bits([got[1][0], *got[1][1], got[1][2]])
         same_state(a, b, f"observe {step}")
         if step % 5 == 2:  # a held (stopped) frame: the update alone, weaker
@@ -174,7 +174,9 @@ def test_compiled_belief_is_the_numpy_belief(compiled, rng, settings, start) -> 
                 x.update(window, None if band else got[0][1], 0.5, offset)
             same_state(a, b, f"held {step}")
         if step % 7 == 3:  # a challenger's frame against the common scale
-            ev = [x.observe_frame(window, got[0][1], got[0][2], band, None, 0.3, 0.1) for x in (a, b)]
+            ev = [
+                x.observe_frame(window, got[0][1], got[0][2], band, None, 0.3, 0.1) for x in (a, b)
+            ]
             assert bits(ev[0]) == bits(ev[1])
             same_state(a, b, f"challenger {step}")
         if step == 20:

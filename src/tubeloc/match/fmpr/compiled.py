@@ -51,15 +51,15 @@ __all__ = [
     "area_descriptors",
     "pairwise_sum",
     "strided_sum",
+    "strided_sum4",
 ]
 
-_JIT = {"cache": True, "nogil": True}
 _X86 = platform.machine().lower() in ("x86_64", "amd64")
 
 # ---- exact sums ------------------------------------------------------------------------------
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _leaf(a: Any, start: int, n: int, stride: int) -> float:
     """numpy's pairwise sum of ``a[start + i * stride]``, ``i < n`` for ``n <= 128``
     (``pairwise_sum`` in numpy's ``loops_utils.h``: 8 accumulators, then the rest)."""
@@ -96,13 +96,12 @@ def _leaf(a: Any, start: int, n: int, stride: int) -> float:
     return res
 
 
-
-
 # Above 128 values numpy halves the range (the first half a multiple of 8) and adds the two
 # sums. Written as a chain of levels, each splitting once, not as a recursion: numba's cache
 # does not keep recursive functions (relinking them aborts).
 
-@numba.njit(**_JIT)
+
+@numba.njit(cache=True, nogil=True)
 def _level1(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
         return _leaf(a, start, n, stride)
@@ -111,7 +110,7 @@ def _level1(a: Any, start: int, n: int, stride: int) -> float:
     return _leaf(a, start, n2, stride) + _leaf(a, start + n2 * stride, n - n2, stride)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _level2(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
         return _leaf(a, start, n, stride)
@@ -120,7 +119,7 @@ def _level2(a: Any, start: int, n: int, stride: int) -> float:
     return _level1(a, start, n2, stride) + _level1(a, start + n2 * stride, n - n2, stride)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _level3(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
         return _leaf(a, start, n, stride)
@@ -129,7 +128,7 @@ def _level3(a: Any, start: int, n: int, stride: int) -> float:
     return _level2(a, start, n2, stride) + _level2(a, start + n2 * stride, n - n2, stride)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _level4(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
         return _leaf(a, start, n, stride)
@@ -138,7 +137,7 @@ def _level4(a: Any, start: int, n: int, stride: int) -> float:
     return _level3(a, start, n2, stride) + _level3(a, start + n2 * stride, n - n2, stride)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _level5(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
         return _leaf(a, start, n, stride)
@@ -147,7 +146,7 @@ def _level5(a: Any, start: int, n: int, stride: int) -> float:
     return _level4(a, start, n2, stride) + _level4(a, start + n2 * stride, n - n2, stride)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _level6(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
         return _leaf(a, start, n, stride)
@@ -156,7 +155,7 @@ def _level6(a: Any, start: int, n: int, stride: int) -> float:
     return _level5(a, start, n2, stride) + _level5(a, start + n2 * stride, n - n2, stride)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _level7(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
         return _leaf(a, start, n, stride)
@@ -165,7 +164,7 @@ def _level7(a: Any, start: int, n: int, stride: int) -> float:
     return _level6(a, start, n2, stride) + _level6(a, start + n2 * stride, n - n2, stride)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _level8(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
         return _leaf(a, start, n, stride)
@@ -174,7 +173,7 @@ def _level8(a: Any, start: int, n: int, stride: int) -> float:
     return _level7(a, start, n2, stride) + _level7(a, start + n2 * stride, n - n2, stride)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _level9(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
         return _leaf(a, start, n, stride)
@@ -183,7 +182,7 @@ def _level9(a: Any, start: int, n: int, stride: int) -> float:
     return _level8(a, start, n2, stride) + _level8(a, start + n2 * stride, n - n2, stride)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _level10(a: Any, start: int, n: int, stride: int) -> float:
     if n <= 128:
         return _leaf(a, start, n, stride)
@@ -195,20 +194,20 @@ def _level10(a: Any, start: int, n: int, stride: int) -> float:
 PAIRWISE_MAX = 50_000  # values the ten levels split down to 128 (a belief holds ~4 000)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _pairwise(a: Any, start: int, n: int, stride: int) -> float:
     """numpy's pairwise sum of ``a[start + i * stride]``, ``i < n`` (what ``ndarray.sum``
     does over a contiguous axis), ``n <= PAIRWISE_MAX``."""
     return _level10(a, start, n, stride)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def pairwise_sum(a: Any) -> float:
     """``a.sum()`` of a contiguous 1-D float64 array, as numpy computes it."""
     return _pairwise(a, 0, a.shape[0], 1)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _argmax(a: Any) -> int:
     """``np.argmax`` (the first maximum; the first NaN wins, as in numpy)."""
     best = 0
@@ -225,7 +224,7 @@ def _argmax(a: Any) -> int:
     return best
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _readouts(belief: Any, pv: Any, marginal: Any) -> tuple[float, int]:
     """Speed sums ``belief.sum(axis=1)`` into ``pv`` (returns their total) and the position
     marginal ``belief.sum(axis=0)`` into ``marginal`` (returns its argmax)."""
@@ -304,10 +303,10 @@ def _psadbw_run(typingctx: Any, a: Any, ia: Any, b: Any, ib: Any, n: Any) -> Any
 
 if _X86:
 
-    @numba.njit(**_JIT)
+    @numba.njit(cache=True, nogil=True)
     def _sad(a: Any, ia: int, b: Any, ib: int, n: int) -> int:
         body = n - n % 32
-        s = _psadbw_run(a, ia, b, ib, body)
+        s: int = _psadbw_run(a, ia, b, ib, body)  # type: ignore[call-arg]
         for c in range(body, n):
             x = a[ia + c]
             y = b[ib + c]
@@ -316,7 +315,7 @@ if _X86:
 
 else:  # pragma: no cover - other architectures: a plain loop
 
-    @numba.njit(**_JIT)
+    @numba.njit(cache=True, nogil=True)
     def _sad(a: Any, ia: int, b: Any, ib: int, n: int) -> int:
         s = 0
         for c in range(n):
@@ -326,7 +325,7 @@ else:  # pragma: no cover - other architectures: a plain loop
         return s
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def apd_into(query: Any, block: Any, out: Any, at: int) -> int:
     """The APD (eq. 3.1–3.3) of the query's shifts ``(n_shift, dim) uint8`` to every row of
     ``block (m, dim) uint8`` into ``out[at : at + m]`` (float32): the exact integer L1 sum per
@@ -364,7 +363,7 @@ def apd_blocks(query: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
 # ---- lowres area sampling ---------------------------------------------------------------------
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def area_descriptors(
     frame: Any,
     row_start: Any,
@@ -423,7 +422,7 @@ def area_descriptors(
                 if w != 0:
                     _axpy(strip, w, frame[r0 + t, col_lo : col_lo + n_read])
             run = prefix[y]
-            acc = 0
+            acc = np.int64(0)
             run[0] = 0
             for x in range(width):
                 acc += np.int64(strip[x])
@@ -436,6 +435,10 @@ def area_descriptors(
             for y in range(oh):
                 run = prefix[y]
                 line = values[y]
+                if col_den == 1:  # whole-pixel boxes: no fractional edge columns
+                    for x in range(ow):
+                        line[x] = np.float32(np.float64(run[b[x]] - run[a[x]]) * scale)
+                    continue
                 for x in range(ow):
                     pa = run[a[x]]
                     pb = run[b[x]]
@@ -457,7 +460,7 @@ def _axpy(strip: Any, w: Any, line: Any) -> None:
         strip[x] += w * np.float32(line[x])
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _normalize_into(values: Any, p: int, out: Any) -> None:
     """:func:`tubeloc.describe.lowres.patch_normalize` of one ``(oh, ow)`` float32 image into
     ``out (oh, ow) uint8``: per patch ``rint((v − min) · (255 / span))`` in float32 (a flat
@@ -486,33 +489,35 @@ def _normalize_into(values: Any, p: int, out: Any) -> None:
 _MAGIC = np.float32(2.0**23)  # adding and subtracting it rounds a float32 to an integer
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _normalize8(values: Any, out: Any) -> None:
-    """:func:`_normalize_into` for 8 x 8 patches (FMPR's): constant loop bounds, which LLVM
-    unrolls and vectorizes (the same operations on every value)."""
+    """:func:`_normalize_into` for 8 x 8 patches (FMPR's): constant bounds over contiguous
+    row segments of a patch, which LLVM unrolls (the same operations on every value)."""
     oh, ow = values.shape
     f255 = np.float32(255.0)
     for ty in range(oh // 8):
         for tx in range(ow // 8):
-            tile = values[ty * 8 : ty * 8 + 8, tx * 8 : tx * 8 + 8]
-            low = tile[0, 0]
+            c0 = tx * 8
+            low = values[ty * 8, c0]
             high = low
-            for y in range(8):
+            for y in range(ty * 8, ty * 8 + 8):
+                seg = values[y, c0 : c0 + 8]
                 for x in range(8):
-                    v = tile[y, x]
+                    v = seg[x]
                     low = min(low, v)
                     high = max(high, v)
             span = high - low
             gain = f255 / span if span > 0 else np.float32(0.0)
-            dest = out[ty * 8 : ty * 8 + 8, tx * 8 : tx * 8 + 8]
-            for y in range(8):
+            for y in range(ty * 8, ty * 8 + 8):
+                seg = values[y, c0 : c0 + 8]
+                dest = out[y, c0 : c0 + 8]
                 for x in range(8):
                     # round half to even of 0 <= v < 2**23: (v + 2**23) - 2**23 in float32
-                    v = ((tile[y, x] - low) * gain + _MAGIC) - _MAGIC
-                    dest[y, x] = np.uint8(min(v, f255))
+                    v = ((seg[x] - low) * gain + _MAGIC) - _MAGIC
+                    dest[x] = np.uint8(min(v, f255))
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def strided_sum(frame: Any, step: int) -> tuple[int, int]:
     """``(sum, count)`` of ``frame[::step, ::step]`` (exact; the motion stage's rough mean
     luma is ``sum * (1 / count)``, as ``cv2.mean`` computes it)."""
@@ -526,10 +531,22 @@ def strided_sum(frame: Any, step: int) -> tuple[int, int]:
     return total, count
 
 
+@numba.njit(cache=True, nogil=True)
+def strided_sum4(words: Any, n_rows: int) -> int:
+    """``frame[::4, ::4].sum()`` of a frame whose rows are read as little-endian 32-bit words
+    (``words (h, w / 4) uint32``): the low byte of every word of every 4th row."""
+    total = 0
+    for r in range(0, n_rows, 4):
+        line = words[r]
+        for c in range(line.shape[0]):
+            total += line[c] & 0xFF
+    return total
+
+
 # ---- the belief -------------------------------------------------------------------------------
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _predict_sums(mixed: Any, belief: Any, pv: Any, marginal: Any) -> tuple[float, float]:
     """``mixed.sum(axis=1)`` into ``pv`` and ``belief.sum(axis=0)`` into ``marginal``:
     ``(pv.sum(), marginal.sum())`` (the two totals ``predict`` and ``expected_row`` use)."""
@@ -545,7 +562,7 @@ def _predict_sums(mixed: Any, belief: Any, pv: Any, marginal: Any) -> tuple[floa
     return _pairwise(pv, 0, n_v, 1), _pairwise(marginal, 0, width, 1)
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _predict_move(
     mixed: Any,
     floor: Any,
@@ -605,14 +622,14 @@ def _predict_move(
     return moved, p_off, pv_total, best
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _median_sorted(d: Any) -> float:
     n = d.shape[0]
     half = n // 2
     return d[half] if n % 2 else 0.5 * (d[half - 1] + d[half])
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _robust_scale(values: Any) -> tuple[float, float]:
     """:func:`tubeloc.match.fmpr.belief.robust_scale` (median, 1.4826 · MAD; the standard
     deviation, then 1, where the MAD is 0)."""
@@ -634,7 +651,7 @@ def _robust_scale(values: Any) -> tuple[float, float]:
     return med, mad
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _null_evidence(sample: Any, med: float, spread: float, coef: float) -> float:
     """:func:`tubeloc.match.fmpr.belief.null_evidence` (``coef = −beta``)."""
     n = sample.shape[0]
@@ -647,7 +664,7 @@ def _null_evidence(sample: Any, med: float, spread: float, coef: float) -> float
     return math.log(_pairwise(ll, 0, n, 1) / n) + top
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _observe(
     belief: Any,
     window: Any,
@@ -687,15 +704,14 @@ def _observe(
     evidence = 0.0
     ll = np.empty(width)
     work = np.empty(size)
+    work2 = work.reshape((n_v, width))
     if do_evidence:
         for j in range(width):
             ll[j] = (np.float64(window[j]) - med) / spread * evidence_coef
         top = ll.max()
         for j in range(width):
             ll[j] = math.exp(ll[j] - top)
-        for i in range(n_v):
-            for j in range(width):
-                work[i * width + j] = flat[i * width + j] * ll[j]
+        _scale_rows(belief, ll, work2)
         total = _pairwise(work, 0, size, 1)
         evidence = (math.log(total) + top if total > 0 else -math.inf) - null
     # the update
@@ -714,9 +730,7 @@ def _observe(
     top = z.max()
     for j in range(width):
         z[j] = math.exp(z[j] - top)
-    for i in range(n_v):
-        for j in range(width):
-            work[i * width + j] = flat[i * width + j] * z[j]
+    _scale_rows(belief, z, work2)
     total = _pairwise(work, 0, size, 1)
     updated = total > 0 and math.isfinite(total)
     if updated:
@@ -732,10 +746,12 @@ def _observe(
             work[:] = flat
             flat = work
             updated = True
+        rows = flat.reshape((n_v, width))
         for i in range(n_v):
             if slow[i]:
+                row = rows[i]
                 for j in range(width):
-                    flat[i * width + j] *= factor
+                    row[j] *= factor
         norm = _pairwise(flat, 0, size, 1)
         if norm > 0:
             for i in range(size):
@@ -745,7 +761,17 @@ def _observe(
     return out, evidence, med, spread, null, pv_total, best, updated
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
+def _scale_rows(belief: Any, factors: Any, out: Any) -> None:
+    """``out = belief * factors[None, :]`` (row slices: bare loop indices, vectorized)."""
+    for i in range(belief.shape[0]):
+        row = belief[i]
+        dest = out[i]
+        for j in range(row.shape[0]):
+            dest[j] = row[j] * factors[j]
+
+
+@numba.njit(cache=True, nogil=True)
 def _transition(
     v: Any, reversion: float, typical: float, drift: float, tail: float, tail_drift: float,
     mixing: float,
@@ -771,7 +797,7 @@ def _transition(
     return out
 
 
-@numba.njit(**_JIT)
+@numba.njit(cache=True, nogil=True)
 def _gauss(diff: Any, sd: float) -> Any:
     n = diff.shape[0]
     g = np.empty((n, n))

@@ -20,6 +20,11 @@ class FmprConfig:
     Fields prefixed ``belief_`` drive the default tracker (:mod:`.belief`, issue 11; their
     defaults: docs/results.md §9); the source's tube (``tracker = "tube"``) uses ``tube_size``,
     the slopes and ζ. Where every other default comes from: docs/results.md §8.9.
+
+    ``kernels`` (:mod:`.kernels`) picks the code, not the method: numba's compiled kernels and
+    numpy's give the same answers bit for bit (``benchmarks/fmpr_identity.py``, 22 journeys);
+    the default ``auto`` takes numba where it imports because it measured 2–3x less time per
+    frame in the same run (``benchmarks/fmpr_timing.py --kernels numpy,numba``, results §9.11).
     """
 
     # what the tracker runs on: FMPR's lowres (§1) or any registered descriptor (issue 11)
@@ -212,9 +217,7 @@ class FmprConfig:
     index_shortlist: int = 16
     # keep per-frame records in FmprMatcher.trace (tubeloc map show, plots)
     trace: bool = False
-    # per-frame kernels: "numba" (compiled, the [fast] extra), "numpy" (the reference) or
-    # "auto" (numba where it imports). The same answers bit for bit (fmpr_identity.py); auto
-    # because numba's measured 2-3x less time per frame (results §9.11); ours
+    # per-frame kernels: numba (the [fast] extra), numpy, or auto (numba if it imports); §9.11
     kernels: Literal["auto", "numpy", "numba"] = "auto"
 
     def __post_init__(self) -> None:

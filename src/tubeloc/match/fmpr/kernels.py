@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import importlib.util
 import logging
+import sys
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -186,32 +187,58 @@ _WORK = threading.local()
 
 def _compiled_descriptors(frame: np.ndarray, region: RegionSpec, shifts: np.ndarray) -> np.ndarray:
     """:func:`tubeloc.describe.lowres.region_descriptors` compiled (the same bytes)."""
-    from tubeloc.describe.lowres import _checked_shifts
     from tubeloc.match.fmpr import compiled
 
-    shifts = _checked_shifts(frame, shifts)
-    plan = _area_plan(frame.shape, region, shifts.tobytes())
-    if plan is None:
-        return region_descriptors(frame, region, shifts)
-    *tables, (oh, width) = plan
-    cache: dict[int, tuple[Any, np.ndarray, np.ndarray]] | None = getattr(_WORK, "strips", None)
+    # checked once per (frame size, region, shift array): the matcher's and the motion
+    # stage's arrays are their own and fixed, the frame its working frame
+    cache: dict[tuple[Any, ...], tuple[Any, ...]] | None = getattr(_WORK, "plans", None)
     if cache is None:
-        cache = _WORK.strips = {}
-    entry = cache.get(id(plan))
-    if entry is None or entry[0] is not plan:
+        cache = _WORK.plans = {}
+    key = (frame.shape, id(region), id(shifts))
+    entry = cache.get(key)
+    if (
+        entry is None
+        or entry[0] is not region
+        or entry[1] is not shifts
+        or frame.dtype != np.uint8
+        or not frame.flags.c_contiguous
+    ):
+        from tubeloc.describe.lowres import _checked_shifts
+
+        checked = _checked_shifts(frame, shifts)
+        plan = _area_plan(frame.shape, region, checked.tobytes())
+        if plan is None:
+            return region_descriptors(frame, region, checked)
+        if frame.dtype != np.uint8 or not frame.flags.c_contiguous:
+            frame = np.ascontiguousarray(frame, np.uint8)
+            return _run_plan(compiled, frame, region, plan, *_work_arrays(plan))
         if len(cache) > 16:
             cache.clear()
-        strips = np.empty((oh, width), np.float32)
-        entry = cache[id(plan)] = (plan, strips, np.empty((oh, width + 1), np.int64))
-    out = np.empty((len(shifts), region.dim), np.uint8)
-    compiled.area_descriptors(
-        np.ascontiguousarray(frame), *tables, region.patch, entry[1], entry[2], out
-    )
+        entry = cache[key] = (region, shifts, plan, *_work_arrays(plan))
+    return _run_plan(compiled, frame, region, entry[2], entry[3], entry[4])
+
+
+def _work_arrays(plan: tuple[Any, ...]) -> tuple[np.ndarray, np.ndarray]:
+    oh, width = plan[-1]
+    return np.empty((oh, width), np.float32), np.empty((oh, width + 1), np.int64)
+
+
+def _run_plan(
+    compiled: Any, frame: np.ndarray, region: RegionSpec, plan: tuple[Any, ...],
+    strips: np.ndarray, prefix: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    out = np.empty((len(plan[11]), region.dim), np.uint8)
+    compiled.area_descriptors(frame, *plan[:-1], region.patch, strips, prefix, out)
     return out
 
 
 def _compiled_rough_mean(frame: np.ndarray) -> float:
     from tubeloc.match.fmpr import compiled
 
-    total, count = compiled.strided_sum(frame, 4)
+    h, w = frame.shape
+    if w % 4 == 0 and frame.flags.c_contiguous and sys.byteorder == "little":
+        total = compiled.strided_sum4(frame.view(np.uint32), h)
+        count = -(-h // 4) * (w // 4)
+    else:
+        total, count = compiled.strided_sum(np.ascontiguousarray(frame), 4)
     return float(total) * (1.0 / count)  # as cv2.mean: the sum times the reciprocal count

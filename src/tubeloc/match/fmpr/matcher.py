@@ -20,12 +20,12 @@ import numpy as np
 
 from tubeloc.describe import DESCRIPTORS
 from tubeloc.describe.base import DescriptorBase, similarity_from_distance
-from tubeloc.describe.lowres import LowResDescriptor, check_luma, region_descriptors, resize_to
+from tubeloc.describe.lowres import LowResDescriptor, check_luma, resize_to
 from tubeloc.errors import ConfigError
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
 from tubeloc.match.experiences import experience_rows, fuse_z
-from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
+from tubeloc.match.fmpr.belief import SequenceBelief, robust_scale, robust_z
 from tubeloc.match.fmpr.config import FmprConfig, FmprNoKfConfig
 from tubeloc.match.fmpr.kernels import kernel_set
 from tubeloc.match.fmpr.keyframes import (
@@ -39,7 +39,7 @@ from tubeloc.match.fmpr.keyframes import (
 )
 from tubeloc.match.fmpr.motion import OnlineMotion
 from tubeloc.match.fmpr.relocalize import lost_evidence, pool_rows, probe_rows
-from tubeloc.match.fmpr.tube import adaptive_zeta, apd_blocks, apd_rows, combine, fit_tube
+from tubeloc.match.fmpr.tube import adaptive_zeta, apd_rows, combine, fit_tube
 from tubeloc.match.sequence import sequence_scores
 from tubeloc.route.fmpr.model import (
     MOTION_DEAD_SLOW,
@@ -1102,11 +1102,11 @@ class FmprMatcher(MatcherBase):
         with the sample rows from memory (the band is one run of the file, the sample would
         be 64 reads)."""
         route = self._route
-        parts = [_rows(p) if isinstance(p, slice) else p for p in parts]
+        rows = [_rows(p) for p in parts]
         if route.sample_data is None:
-            return route.data[np.concatenate(parts)]
+            return route.data[np.concatenate(rows)]
         return np.concatenate(
-            [route.sample_data if p is route.sample_rows else route.data[p] for p in parts]
+            [route.sample_data if p is route.sample_rows else route.data[p] for p in rows]
         )
 
     def _dist_parts(self, query: np.ndarray, parts: list[np.ndarray | slice]) -> np.ndarray:
