@@ -486,15 +486,13 @@ def _normalize_into(values: Any, p: int, out: Any) -> None:
                     dest[y, x] = np.uint8(min(v, f255))
 
 
-_MAGIC = np.float32(2.0**23)  # adding and subtracting it rounds a float32 to an integer
-
-
 @numba.njit(cache=True, nogil=True)
 def _normalize8(values: Any, out: Any) -> None:
     """:func:`_normalize_into` for 8 x 8 patches (FMPR's): constant bounds over contiguous
     row segments of a patch, which LLVM unrolls (the same operations on every value)."""
     oh, ow = values.shape
     f255 = np.float32(255.0)
+    magic = np.float32(8388608.0)  # 2**23: adding and subtracting it rounds to an integer
     for ty in range(oh // 8):
         for tx in range(ow // 8):
             c0 = tx * 8
@@ -513,7 +511,7 @@ def _normalize8(values: Any, out: Any) -> None:
                 dest = out[y, c0 : c0 + 8]
                 for x in range(8):
                     # round half to even of 0 <= v < 2**23: (v + 2**23) - 2**23 in float32
-                    v = ((seg[x] - low) * gain + _MAGIC) - _MAGIC
+                    v = ((seg[x] - low) * gain + magic) - magic
                     dest[x] = np.uint8(min(v, f255))
 
 

@@ -5,8 +5,15 @@
 against), ``"numba"`` (:mod:`.compiled`, the ``[fast]`` extra) or ``"auto"`` (numba where it
 imports, else numpy). Both give the same answers bit for bit (``benchmarks/fmpr_identity.py``;
 numpy's ``exp`` on AVX-512 CPUs is the one known exception, see :mod:`.compiled`); numba's
-is 2–3x faster per frame (results §9.11). The set is resolved once per matcher; numba is only
+is 2–3x faster per frame (results §9.11). The set is resolved once per process; numba is only
 imported when a matcher asks for it (nothing at import time).
+
+numba compiles the kernels on their first use in an environment (results §9.11 gives the
+time) and keeps the machine code in its cache: ``__pycache__`` beside
+:mod:`.compiled`, or, where the package directory is read-only, numba's user-wide cache
+(``~/.cache/numba``); ``NUMBA_CACHE_DIR`` overrides both. Where no cache directory is writable
+``auto`` falls back to numpy (with a warning) and ``numba`` is a config error naming
+``NUMBA_CACHE_DIR``.
 """
 
 from __future__ import annotations
@@ -123,6 +130,13 @@ def kernel_set(name: str) -> KernelSet:
                     "set fmpr.kernels=numpy"
                 ) from None
             log.info("numba does not import (%s): FMPR runs its numpy kernels", exc)
+            made = _numpy_set()
+        except RuntimeError as exc:  # numba found no cache directory it may write
+            if name != "auto":
+                raise ConfigError(
+                    f"fmpr.kernels=numba: {exc}; set NUMBA_CACHE_DIR to a writable directory"
+                ) from None
+            log.warning("numba kernels unavailable (%s): FMPR runs its numpy kernels", exc)
             made = _numpy_set()
         _SETS[name] = made
         return made
