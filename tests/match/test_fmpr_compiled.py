@@ -295,3 +295,14 @@ def test_deepcopy_of_a_compiled_belief_keeps_its_readouts(compiled) -> None:
     c.predict()
     b.predict()
     assert c.map_row() == b.map_row() and math.isfinite(c.velocity())
+
+
+@needs_numba
+def test_a_matcher_with_compiled_kernels_pickles() -> None:
+    import pickle
+
+    from tubeloc.match import create_matcher
+
+    m = create_matcher("fmpr", {"fmpr": {"kernels": "numba"}})
+    again = pickle.loads(pickle.dumps(m))
+    assert again._kernels.name == "numba" and again._kernels.apd_rows is m._kernels.apd_rows

@@ -81,16 +81,23 @@ def _numpy_set() -> KernelSet:
 def _numba_set() -> KernelSet:
     from tubeloc.match.fmpr import compiled
 
-    def blocks(query: np.ndarray, parts: Sequence[np.ndarray]) -> np.ndarray:
-        return compiled.apd_blocks(query, list(parts))
-
-    def rows(query: np.ndarray, references: np.ndarray) -> np.ndarray:
-        return compiled.apd_blocks(query, [references])
-
     return KernelSet(
-        "numba", compiled.CompiledBelief, blocks, rows, _compiled_descriptors,
-        _compiled_descriptors, _compiled_rough_mean,
+        "numba", compiled.CompiledBelief, _compiled_apd_blocks, _compiled_apd_rows,
+        _compiled_descriptors, _compiled_descriptors, _compiled_rough_mean,
     )  # fmt: skip
+
+
+# module-level functions (not closures): a matcher holding its kernel set pickles
+def _compiled_apd_blocks(query: np.ndarray, parts: Sequence[np.ndarray]) -> np.ndarray:
+    from tubeloc.match.fmpr import compiled
+
+    return compiled.apd_blocks(query, list(parts))
+
+
+def _compiled_apd_rows(query: np.ndarray, references: np.ndarray) -> np.ndarray:
+    from tubeloc.match.fmpr import compiled
+
+    return compiled.apd_blocks(query, [references])
 
 
 # the sets by name; "auto" is resolved by kernel_set
