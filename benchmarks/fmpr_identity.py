@@ -10,7 +10,8 @@ run (floats compared by their bytes: ``-0.0``, NaN payloads and the last bit cou
 Traversals: the synthetic ``demo`` preset's four queries, the ``tiny`` preset's two (one runs
 past the map's end: off-route and sequence-search paths), the ``seasons`` 64 x 32 proxy and,
 when ``../shared/data/vpr`` is present, the three GardensPoint pairings and Corridor.
-Renderings go to ``benchmarks/.cache`` (made on first use). Run::
+Renderings go to ``benchmarks/.cache`` (made on first use). ``--kernels numpy|numba`` picks
+FMPR's kernel set (``fmpr.kernels``; default ``auto``). Run::
 
     .venv/bin/python benchmarks/fmpr_identity.py --record out/fmpr_identity_main.npz
     .venv/bin/python benchmarks/fmpr_identity.py --compare out/fmpr_identity_main.npz
@@ -81,7 +82,7 @@ def run_all(args: argparse.Namespace) -> dict[str, np.ndarray]:
         route = build_fmpr_map(ds.open(ref))
         frames = [f.image for f in ds.open(query)]
         for method in METHODS:
-            m = create_matcher(method, {method: args.fmpr_overrides})
+            m = create_matcher(method, {method: {**args.fmpr_overrides, "kernels": args.kernels}})
             m.reset(route)
             out = [m.step(f) for f in frames]
             key = f"{label}|{method}|"
@@ -143,6 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="overrides", action="append", default=[],
                     help="fmpr.KEY=VALUE, applied to both fmpr and fmpr_nokf (e.g. an option "
                     "whose 'off' must give the recorded answers)")  # fmt: skip
+    ap.add_argument("--kernels", default="auto", choices=("auto", "numpy", "numba"),
+                    help="fmpr.kernels of both methods (default: auto, the default)")  # fmt: skip
     args = ap.parse_args(argv)
     from tubeloc.config import parse_overrides
 

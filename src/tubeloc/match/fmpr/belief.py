@@ -408,18 +408,24 @@ class SequenceBelief:
             if self.end == "wall":
                 moved[:, last - new_lo] += beyond
             else:
-                share = min(max(float(beyond.sum()) / total, 0.0), 1.0)
-                if self.exit_leave is None:
-                    self.p_off = self.p_off + (1.0 - self.p_off) * share
-                    if self.doubt:
-                        self.p_look = self.p_look + (1.0 - self.p_look) * share
-                else:  # the on-route share that crossed the end has driven past it
-                    self.p_exit += (1.0 - self.p_off - self.p_exit) * share
+                self._past_end(float(beyond.sum()) / total)
         self.belief = moved
         self.lo = new_lo
         total = self.belief.sum()
         if total > 0:
             self.belief /= total
+
+    def _past_end(self, share: float) -> None:
+        """A ``share`` of the on-route mass moved past the map's last row (``end = "off"``):
+        it becomes off-route (and, with ``doubt``, the confidence's off-route share too), or,
+        with ``exit_leave``, the past-the-end state."""
+        share = min(max(share, 0.0), 1.0)
+        if self.exit_leave is None:
+            self.p_off = self.p_off + (1.0 - self.p_off) * share
+            if self.doubt:
+                self.p_look = self.p_look + (1.0 - self.p_look) * share
+        else:  # the on-route share that crossed the end has driven past it
+            self.p_exit += (1.0 - self.p_off - self.p_exit) * share
 
     def predictive(self, distances: np.ndarray, scale: tuple[float, float]) -> float:
         """``log Σ prior · exp(−beta · z)``: how well the (predicted) belief explains a frame,
@@ -469,6 +475,45 @@ class SequenceBelief:
             post /= total
             self.belief = post
         # else underflow: the evidence contradicts the belief everywhere; keep the prior
+
+    def observe_frame(
+        self,
+        window: np.ndarray,
+        common: tuple[float, float],
+        null: float,
+        band_scale: bool,
+        offset: np.ndarray | None,
+        floor: float,
+        factor: float,
+    ) -> float:
+        """One matched frame's evidence: :meth:`predictive` against ``common`` minus ``null``
+        (returned), :meth:`update` (z-scores against the band's own scale when
+        ``band_scale``, else ``common``; minus ``offset``), :meth:`observe_moving`,
+        :meth:`observe_route` and :meth:`observe_speed`, in that order (compiled in one call
+        by :class:`tubeloc.match.fmpr.compiled.CompiledBelief`)."""
+        evidence = self.predictive(window, common) - null
+        self.update(window, None if band_scale else common, offset=offset)
+        self.observe_moving(floor, factor)
+        self.observe_route(evidence)
+        self.observe_speed()
+        return evidence
+
+    def observe_sampled(
+        self,
+        window: np.ndarray,
+        sample: np.ndarray,
+        band_scale: bool,
+        offset: np.ndarray | None,
+        floor: float,
+        factor: float,
+    ) -> tuple[float, tuple[float, float], float]:
+        """:meth:`observe_frame` with the common scale and the chance level taken from the
+        distances to the sample rows (:func:`robust_scale`, :func:`null_evidence`): returns
+        ``(evidence, common, null)`` (a challenger's band is judged against the same)."""
+        common = robust_scale(sample)
+        null = null_evidence(sample, common, self.beta)
+        evidence = self.observe_frame(window, common, null, band_scale, offset, floor, factor)
+        return evidence, common, null
 
     def observe_route(self, ratio: float) -> float:
         """Update the off-route probability with one frame's evidence ``ratio`` (predictive
