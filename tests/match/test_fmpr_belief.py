@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from tubeloc.errors import ConfigError
-from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
+from tubeloc.match.fmpr.belief import (
+    SequenceBelief,
+    lookalike_evidence,
+    null_evidence,
+    robust_scale,
+    robust_z,
+)
 
 SPEEDS = np.round(np.arange(0.1, 3.01, 0.1), 6)
 
@@ -434,14 +440,21 @@ def test_exit_state_holds_what_drove_past_the_end() -> None:
         belief(exit_leave=1.5)
 
 
-def test_null_top_is_the_mean_likelihood_of_the_best_rows() -> None:
-    d = np.array([10.0, 20.0, 30.0, 40.0])
+def test_lookalike_evidence_is_the_mean_likelihood_of_the_best_rows() -> None:
+    rng = np.random.default_rng(3)
+    d = rng.uniform(10.0, 40.0, 64)
     scale = (25.0, 10.0)
-    z = (d - 25.0) / 10.0
-    assert null_evidence(d, scale, 1.0, top_n=2) == pytest.approx(math.log(np.mean(np.exp(-z[:2]))))
-    assert null_evidence(d, scale, 1.0, top_n=0) == null_evidence(d, scale, 1.0)
-    assert null_evidence(d, scale, 1.0, top_n=9) == null_evidence(d, scale, 1.0)  # all rows
-    assert null_evidence(d, scale, 1.0, top_n=1) > null_evidence(d, scale, 1.0)
+    z = np.sort((d - 25.0) / 10.0)
+    for n in (1, 2, 8):
+        want = math.log(np.mean(np.exp(-0.7 * z[:n])))
+        assert lookalike_evidence(d, scale, 0.7, n) == pytest.approx(want, rel=1e-12)
+    assert lookalike_evidence(d, scale, 0.7, 64) == pytest.approx(null_evidence(d, scale, 0.7))
+    assert lookalike_evidence(d, scale, 0.7, 99) == pytest.approx(null_evidence(d, scale, 0.7))
+    assert lookalike_evidence(d, scale, 0.7, 8) > null_evidence(d, scale, 0.7)
+    shuffled = rng.permutation(d).astype(np.float32)  # the order of the rows does not matter
+    assert lookalike_evidence(shuffled, scale, 0.7, 8) == lookalike_evidence(
+        np.sort(shuffled), scale, 0.7, 8
+    )
 
 
 def test_fmpr_null_top_lowers_scores_only(tmp_path) -> None:

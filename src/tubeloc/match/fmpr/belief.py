@@ -39,7 +39,7 @@ import math
 
 import numpy as np
 
-__all__ = ["SequenceBelief", "null_evidence", "robust_scale", "robust_z"]
+__all__ = ["SequenceBelief", "lookalike_evidence", "null_evidence", "robust_scale", "robust_z"]
 
 
 def _median_sorted(values: np.ndarray) -> float:
@@ -65,23 +65,34 @@ def robust_scale(distances: np.ndarray) -> tuple[float, float]:
     return med, mad
 
 
-def null_evidence(
-    distances: np.ndarray, scale: tuple[float, float], beta: float, top_n: int = 0
-) -> float:
+def null_evidence(distances: np.ndarray, scale: tuple[float, float], beta: float) -> float:
     """``log mean exp(−beta · z)`` over ``distances`` (a random sample of map rows): what a
-    belief spread over unrelated places would predict for this frame. ``top_n > 0``: the mean
-    over the ``top_n`` best-matching sample rows only — what a belief on the best *look-alike*
-    among them would predict (a query beyond the map is followed by a belief that settles
-    on look-alikes, which the plain mean ranks above chance)."""
+    belief spread over unrelated places would predict for this frame."""
     ll = np.subtract(distances, scale[0], dtype=np.float64)  # z, then −beta · z in place
     np.divide(ll, scale[1], out=ll)
     np.multiply(ll, -beta, out=ll)
-    if 0 < top_n < ll.size:
-        ll = np.partition(ll, ll.size - top_n)[ll.size - top_n :]
     top = float(ll.max())
     np.subtract(ll, top, out=ll)
     np.exp(ll, out=ll)
     return math.log(float(ll.sum()) / ll.size) + top  # the mean, as np.mean computes it
+
+
+def lookalike_evidence(
+    distances: np.ndarray, scale: tuple[float, float], beta: float, n: int
+) -> float:
+    """:func:`null_evidence` over only the ``n`` best-matching of ``distances`` (the sample
+    rows): what a belief on the best *look-alike* among them would predict. A query beyond
+    the map is followed by a belief that settles on look-alikes, which the plain mean ranks
+    above chance (results §9.12). The ``n`` smallest distances in ascending order, summed in
+    Python: a few µs, the same bits whichever kernels run."""
+    d = distances if n >= distances.size else np.partition(distances, n - 1)[:n]
+    values = sorted(d.tolist())
+    med, coef = float(scale[0]), -float(beta) / float(scale[1])
+    top = coef * (values[0] - med)  # the largest exponent: the smallest distance
+    total = 0.0
+    for v in values:
+        total += math.exp(coef * (v - med) - top)
+    return math.log(total / len(values)) + top
 
 
 def _off_route(p: float, ratio: float, enter: float, leave: float) -> float:

@@ -225,19 +225,26 @@ def _argmax(a: Any) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _readouts(belief: Any, pv: Any, marginal: Any) -> tuple[float, int]:
-    """Speed sums ``belief.sum(axis=1)`` into ``pv`` (returns their total) and the position
-    marginal ``belief.sum(axis=0)`` into ``marginal`` (returns its argmax)."""
-    n_v, width = belief.shape
-    flat = belief.reshape(n_v * width)
+def _sums_into(rows_of: Any, columns_of: Any, pv: Any, marginal: Any) -> None:
+    """``rows_of.sum(axis=1)`` into ``pv`` (numpy's pairwise order) and
+    ``columns_of.sum(axis=0)`` into ``marginal`` (row after row, as numpy adds them)."""
+    n_v, width = rows_of.shape
+    flat = rows_of.reshape(n_v * width)
     for i in range(n_v):
         pv[i] = _pairwise(flat, i * width, width, 1)
     for j in range(width):
         marginal[j] = 0.0
     for i in range(n_v):
         for j in range(width):
-            marginal[j] += belief[i, j]
-    return _pairwise(pv, 0, n_v, 1), _argmax(marginal)
+            marginal[j] += columns_of[i, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _readouts(belief: Any, pv: Any, marginal: Any) -> tuple[float, int]:
+    """Speed sums ``belief.sum(axis=1)`` into ``pv`` (returns their total) and the position
+    marginal ``belief.sum(axis=0)`` into ``marginal`` (returns its argmax)."""
+    _sums_into(belief, belief, pv, marginal)
+    return _pairwise(pv, 0, pv.size, 1), _argmax(marginal)
 
 
 # ---- APD -----------------------------------------------------------------------------------
@@ -548,16 +555,8 @@ def strided_sum4(words: Any, n_rows: int) -> int:
 def _predict_sums(mixed: Any, belief: Any, pv: Any, marginal: Any) -> tuple[float, float]:
     """``mixed.sum(axis=1)`` into ``pv`` and ``belief.sum(axis=0)`` into ``marginal``:
     ``(pv.sum(), marginal.sum())`` (the two totals ``predict`` and ``expected_row`` use)."""
-    n_v, width = mixed.shape
-    flat = mixed.reshape(n_v * width)
-    for i in range(n_v):
-        pv[i] = _pairwise(flat, i * width, width, 1)
-    for j in range(width):
-        marginal[j] = 0.0
-    for i in range(n_v):
-        for j in range(width):
-            marginal[j] += belief[i, j]
-    return _pairwise(pv, 0, n_v, 1), _pairwise(marginal, 0, width, 1)
+    _sums_into(mixed, belief, pv, marginal)
+    return _pairwise(pv, 0, pv.size, 1), _pairwise(marginal, 0, marginal.size, 1)
 
 
 @numba.njit(cache=True, nogil=True)

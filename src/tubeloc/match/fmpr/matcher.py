@@ -25,7 +25,12 @@ from tubeloc.errors import ConfigError
 from tubeloc.match import MATCHERS
 from tubeloc.match.base import Match, MatcherBase
 from tubeloc.match.experiences import experience_rows, fuse_z
-from tubeloc.match.fmpr.belief import SequenceBelief, null_evidence, robust_scale, robust_z
+from tubeloc.match.fmpr.belief import (
+    SequenceBelief,
+    lookalike_evidence,
+    robust_scale,
+    robust_z,
+)
 from tubeloc.match.fmpr.config import FmprConfig, FmprNoKfConfig
 from tubeloc.match.fmpr.kernels import kernel_set
 from tubeloc.match.fmpr.keyframes import (
@@ -758,7 +763,7 @@ class FmprMatcher(MatcherBase):
                                                         factor)  # fmt: skip
         look = 0.0  # the confidence's chance level over the tracking's (belief_null_top)
         if cfg.belief_null_top > 0:
-            look = null_evidence(sample, common, cfg.belief_beta, cfg.belief_null_top) - null
+            look = lookalike_evidence(sample, common, cfg.belief_beta, cfg.belief_null_top) - null
             belief.observe_lookalike(evidence - look)
             if belief.p_away > cfg.belief_lost_p:
                 belief.doubting = True  # gate "lost": doubt from here to the next seed
