@@ -30,13 +30,16 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import cv2
 import numpy as np
 
 from tubeloc.clean.align import AlignConfig, Alignment, align, local_normalize, to_gray
 
-__all__ = ["MapDiffConfig", "MapDiffMasker", "MapDiffResult", "map_difference"]
+__all__ = ["MASKERS", "MapDiffConfig", "MapDiffMasker", "MapDiffResult", "map_difference"]
+
+MASKERS = ("threshold", "learned")  # how the differences become a mask (MapDiffConfig.masker)
 
 log = logging.getLogger(__name__)
 
@@ -63,8 +66,16 @@ class MapDiffConfig:
     strong: float = 2.0  # a blob whose mean score exceeds this needs no temporal support
     track_px: int = 6  # growth of the previous frame's candidates for the temporal test
     dilate_px: int = 3  # final growth at full resolution (object fringes)
+    # "threshold": steps 3-5 above; "learned": a tiny U-Net over the two images and the two
+    # differences (tubeloc.clean.learned, docs/results.md §16.6; needs torch). The default
+    # stays "threshold" unless the learned one measures better on both the day and the dusk
+    # check halves of benchmarks/clean_quality.py (§16.6 says which held).
+    masker: Literal["threshold", "learned"] = "threshold"
+    mask_weights: str = ""  # learned masker's weights file ("" = the shipped mapdiff_mask.pt)
 
     def __post_init__(self) -> None:
+        if self.masker not in MASKERS:
+            raise ValueError(f"masker must be one of {MASKERS}, got {self.masker!r}")
         for name in ("structure_threshold", "intensity_threshold", "gain_sigma", "strong"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -279,7 +290,8 @@ def map_difference(
     alignment = align(small, reference, config.align, reference_mask=reference_mask)
     warped, covered = alignment.warp(reference, valid)
     t1 = time.perf_counter()
-    score = _scores(small, warped, covered, config)
+    structure, intensity = _differences(small, warped, covered, config)
+    score = _combine(structure, intensity, covered, config)
     t2 = time.perf_counter()
     for _ in range(config.refine):
         # Align again without this pass's candidates: their flow comes from the background
@@ -291,8 +303,13 @@ def map_difference(
             small, reference, config.align, query_mask=first, reference_mask=reference_mask
         )
         warped, covered = alignment.warp(reference, valid)
-        score = _scores(small, warped, covered, config)
+        structure, intensity = _differences(small, warped, covered, config)
+        score = _combine(structure, intensity, covered, config)
     t1b = time.perf_counter()
+    if config.masker == "learned":
+        times = (t0, t1, t2, t1b)
+        state = (warped, covered, structure, intensity, score)
+        return _learned(small, reference, state, alignment, (H, W), reference_mask, config, times)
     candidates = _blobs(_seeded(score, config), config)
     kept = _keep(candidates, score, previous, config)
     failed = bool(kept.mean() > config.max_area)
@@ -314,6 +331,70 @@ def map_difference(
     }
     result = MapDiffResult(mask, score, alignment, alignment.inliers, failed, ms)
     return result, candidates
+
+
+def _learned(
+    small: np.ndarray,
+    reference: np.ndarray,
+    state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    alignment: Alignment,
+    full_shape: tuple[int, int],
+    reference_mask: np.ndarray | None,
+    config: MapDiffConfig,
+    times: tuple[float, float, float, float],
+) -> tuple[MapDiffResult, np.ndarray]:
+    """Steps 3-5 replaced by the learned masker (:mod:`tubeloc.clean.learned`): the network's
+    probability at its input size, bilinearly up to the query's size, over the threshold chosen
+    on validation. No morphology, no temporal test (the candidates returned are the mask at
+    working resolution). Reference objects the map knows (``reference_mask``) are left out of
+    the mask afterwards; the network sees the whole reference, as in training."""
+    from tubeloc.clean.learned import learned_mask, load_masker_net, mask_features
+
+    warped, covered, structure, intensity, score = state
+    t0, t1, t2, t1b = times
+    H, W = full_shape
+    known = np.zeros(covered.shape, bool)
+    if reference_mask is not None:
+        warped, all_covered = alignment.warp(reference)
+        known = all_covered & ~covered
+        covered = all_covered
+        structure, intensity = _differences(small, warped, covered, config)
+    _, meta = load_masker_net(config.mask_weights)
+    size = tuple(int(v) for v in meta.get("input_size", (160, 120)))
+    features = mask_features(
+        small,
+        warped,
+        covered,
+        structure,
+        intensity,
+        (size[0], size[1]),
+        structure_scale=config.structure_threshold,
+        intensity_scale=config.intensity_threshold,
+        normalize_sigma=config.align.normalize_sigma,
+    )
+    t_features = time.perf_counter()
+    prob, threshold = learned_mask(features, config.mask_weights)
+    t_net = time.perf_counter()
+    small_mask = cv2.resize(prob, small.shape[1::-1], interpolation=cv2.INTER_LINEAR) > threshold
+    small_mask &= ~known
+    full = cv2.resize(prob, (W, H), interpolation=cv2.INTER_LINEAR)
+    mask = full > threshold
+    if known.any():
+        mask &= cv2.resize(known.astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) == 0
+    failed = bool(mask.mean() > config.max_area)
+    if failed:
+        mask[...] = False
+    t3 = time.perf_counter()
+    ms = {
+        "align": (t1 - t0) * 1e3,
+        "difference": (t2 - t1) * 1e3,
+        "refine": (t1b - t2) * 1e3,
+        "features": (t_features - t1b) * 1e3,
+        "network": (t_net - t_features) * 1e3,
+        "morphology": (t3 - t_net) * 1e3,
+    }
+    result = MapDiffResult(mask, score, alignment, alignment.inliers, failed, ms)
+    return result, small_mask.astype(np.uint8)
 
 
 class MapDiffMasker:

@@ -241,6 +241,7 @@ def _add_route_options(p: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--reference-source", default=None, help="where the map's reference frames are now"
     )
+    add_mask_model_options(g, "--mask")
     from tubeloc.clean.fill import ReferenceFillConfig
 
     views, step, harmonize = (
@@ -293,6 +294,40 @@ def _add_route_options(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_mask_model_options(g: Any, prefix: str) -> None:
+    """``PREFIX-model {threshold,learned}`` and ``PREFIX-weights PATH``: how the map-difference
+    differences become a mask (``MapDiffConfig.masker`` / ``mask_weights``)."""
+    from tubeloc.clean.mapdiff import MASKERS, MapDiffConfig
+
+    default = default_of(MapDiffConfig, "masker")
+    g.add_argument(
+        f"{prefix}-model",
+        choices=MASKERS,
+        default=default,
+        help="map-difference masks: thresholds + morphology, or the learned U-Net (needs "
+        f"torch; docs/results.md §16.6; default {default})",
+    )
+    g.add_argument(
+        f"{prefix}-weights",
+        default="",
+        metavar="PATH",
+        help="weights of the learned mask (default: the shipped mapdiff_mask.pt)",
+    )
+
+
+def mapdiff_config(model: str, weights: str) -> Any:
+    """The :class:`MapDiffConfig` of the mask-model options (the learned weights are read
+    here, so a bad file is a clean error before any frame)."""
+    from tubeloc.clean.mapdiff import MapDiffConfig
+
+    config = MapDiffConfig(masker=model, mask_weights=weights or "")  # type: ignore[arg-type]
+    if model == "learned":
+        from tubeloc.clean.learned import load_masker_net
+
+        load_masker_net(config.mask_weights)
+    return config
+
+
 def _check_route_options(args: argparse.Namespace) -> None:
     from tubeloc.errors import ConfigError
 
@@ -314,7 +349,6 @@ def _scene_cleaner(args: argparse.Namespace) -> Any:
     if args.route is None:
         return None
     from tubeloc.clean.frames import ReferenceFrames
-    from tubeloc.clean.mapdiff import MapDiffConfig
     from tubeloc.clean.stream import SceneCleaner
     from tubeloc.cli.common import checked_overrides
     from tubeloc.match import create_matcher
@@ -343,7 +377,7 @@ def _scene_cleaner(args: argparse.Namespace) -> Any:
     return SceneCleaner(
         frames,
         matcher,
-        mapdiff=MapDiffConfig() if args.mapdiff else None,
+        mapdiff=mapdiff_config(args.mask_model, args.mask_weights) if args.mapdiff else None,
         model=args.model,
         fill=fill,
     )

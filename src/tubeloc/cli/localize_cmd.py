@@ -274,6 +274,9 @@ def _add_clean_options(p: argparse.ArgumentParser) -> None:
         default=None,
         help="where the map's reference frames are now (a moved folder or video)",
     )
+    from tubeloc.cli.clean_cmd import add_mask_model_options
+
+    add_mask_model_options(g, "--clean-mask")
 
 
 def _clean_localizer(args: argparse.Namespace, route: Any, overrides: dict[str, Any]) -> Any:
@@ -284,10 +287,14 @@ def _clean_localizer(args: argparse.Namespace, route: Any, overrides: dict[str, 
 
     if args.clean_fill != "reference":
         check_model(args.clean_fill, "--clean-fill model")
+    from tubeloc.cli.clean_cmd import mapdiff_config
+
+    mapdiff = mapdiff_config(args.clean_mask_model, args.clean_mask_weights)
     frames = ReferenceFrames(route, source=args.reference_source)
     return CleanLocalizer(
         route,
         lambda: create_matcher(args.method, overrides),
         reference_frames=frames,
+        mapdiff=mapdiff,
         model=args.clean_fill,
     )
