@@ -37,7 +37,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import first_matches as _gt
-from _common import git_hash, machine, single_thread, table
+from _common import git_hash, machine, save_json, single_thread, table
 from _common import read_image as _imread
 
 GP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "vpr" / "gardens_point"
@@ -96,9 +96,28 @@ def localized(route: Any, method: str, frames: list[np.ndarray]) -> np.ndarray:
 # ---- 1. masks ---------------------------------------------------------------------------------
 
 
-def mask_quality(data: Path, route: Any, queries: list[str]) -> dict[str, Any]:
+def _scores(counts: np.ndarray) -> dict[str, float]:
+    tp, fp, fn = counts
+    return {
+        "iou": tp / max(tp + fp + fn, 1),
+        "precision": tp / max(tp + fp, 1),
+        "recall": tp / max(tp + fn, 1),
+    }
+
+
+def mask_quality(
+    data: Path,
+    route: Any,
+    queries: list[str],
+    maskers: tuple[str, ...] = ("threshold",),
+    weights: str = "",
+) -> dict[str, Any]:
+    """Pooled pixel IoU of the map-difference masks of each masker (``MapDiffConfig.masker``)
+    over every query frame, and over the first (``choose``) and second (``check``) half of the
+    frames of each query (the halves of ``mapdiff_grid.py``; here from the one streaming run,
+    without a history reset at the half)."""
     from tubeloc.clean.frames import ReferenceFrames
-    from tubeloc.clean.mapdiff import MapDiffMasker
+    from tubeloc.clean.mapdiff import MapDiffConfig, MapDiffMasker
     from tubeloc.inpaint.persons import PersonConfig, PersonSegmenter, mediapipe_available
 
     frames = ReferenceFrames(route)
@@ -112,13 +131,21 @@ def mask_quality(data: Path, route: Any, queries: list[str]) -> dict[str, Any]:
         gt = _gt(data / "gt" / f"{q}.csv")
         by_nn = localized(route, "nn", images)
         rows: dict[str, Any] = {}
-        for label, refs, ref_masks in (
-            ("mapdiff, true reference frame", gt, False),
-            ("mapdiff, nn-localized frame", by_nn, False),
-            ("mapdiff, true frame, map stores reference masks", gt, True),
-        ):
-            masker = MapDiffMasker()
+        cases = [
+            (masker_name, label, refs, ref_masks)
+            for masker_name in maskers
+            for label, refs, ref_masks in (
+                ("mapdiff, true reference frame", gt, False),
+                ("mapdiff, nn-localized frame", by_nn, False),
+                ("mapdiff, true frame, map stores reference masks", gt, True),
+            )
+        ]
+        for masker_name, label, refs, ref_masks in cases:
+            if masker_name != "threshold":
+                label = f"{label} [{masker_name}]"
+            masker = MapDiffMasker(MapDiffConfig(masker=masker_name, mask_weights=weights))  # type: ignore[arg-type]
             counts = np.zeros(3)  # tp, fp, fn
+            halves = np.zeros((2, 3))
             ms: list[dict[str, float]] = []
             for j, image in enumerate(images):
                 r = int(refs[j])
@@ -133,13 +160,15 @@ def mask_quality(data: Path, route: Any, queries: list[str]) -> dict[str, Any]:
                     assert res is not None
                     pred = res.mask
                     ms.append(res.ms)
-                counts += [(pred & truth).sum(), (pred & ~truth).sum(), (~pred & truth).sum()]
-            tp, fp, fn = counts
+                c = [(pred & truth).sum(), (pred & ~truth).sum(), (~pred & truth).sum()]
+                counts += c
+                halves[int(j >= len(images) // 2)] += c
             rows[label] = {
-                "iou": tp / max(tp + fp + fn, 1),
-                "precision": tp / max(tp + fp, 1),
-                "recall": tp / max(tp + fn, 1),
+                **_scores(counts),
+                "iou_choose": _scores(halves[0])["iou"],
+                "iou_check": _scores(halves[1])["iou"],
                 "truth": "query objects" if ref_masks else "query ∪ reference objects",
+                "ms": {k: statistics.median([m[k] for m in ms]) for k in ms[0]} if ms else {},
             }
         if mediapipe_available():
             seg = PersonSegmenter(PersonConfig())
@@ -329,8 +358,16 @@ def precision(reported: np.ndarray, scores: np.ndarray, gt: Any, tol: int = 2) -
     return sweep(reported, scores, gt, tol).precision_at_full_recall
 
 
-def localization(route: Any, method: str, query: Path, gt: Any) -> dict[str, Any]:
+def localization(
+    route: Any,
+    method: str,
+    query: Path,
+    gt: Any,
+    maskers: tuple[str, ...] = ("threshold",),
+    weights: str = "",
+) -> dict[str, Any]:
     from tubeloc.clean.frames import ReferenceFrames
+    from tubeloc.clean.mapdiff import MapDiffConfig
     from tubeloc.clean.stream import CleanLocalizer
     from tubeloc.io.frames import open_source
     from tubeloc.match import create_matcher
@@ -341,28 +378,36 @@ def localization(route: Any, method: str, query: Path, gt: Any) -> dict[str, Any
     t0 = time.perf_counter()
     raw = [plain.step(f.image) for f in frames]
     raw_ms = (time.perf_counter() - t0) * 1e3 / len(frames)
-    loc = CleanLocalizer(
-        route, lambda: create_matcher(method, {}), reference_frames=ReferenceFrames(route)
-    )
-    loc.reset()
-    clean = [loc.step(f.image) for f in frames]
+    runs: dict[str, list[Any]] = {"without": raw}
     out: dict[str, Any] = {}
-    for name, ms in (("without", raw), ("with --clean mapdiff", clean)):
+    for masker in maskers:
+        loc = CleanLocalizer(
+            route,
+            lambda: create_matcher(method, {}),
+            reference_frames=ReferenceFrames(route),
+            mapdiff=MapDiffConfig(masker=masker, mask_weights=weights),  # type: ignore[arg-type]
+        )
+        loc.reset()
+        suffix = "" if masker == "threshold" else f" [{masker}]"
+        runs[f"with --clean mapdiff{suffix}"] = [loc.step(f.image) for f in frames]
+        out[f"clean_ms{suffix}"] = loc.cost_summary()
+    for name, ms in runs.items():
         rep = np.array([m.ref_index for m in ms])
         sc = np.array([m.score for m in ms], np.float64)
         out[name] = precision(rep, sc, gt)
     out["ms_per_frame_without"] = raw_ms
-    out["clean_ms"] = loc.cost_summary()
     return out
 
 
 # ---- 4. cost ----------------------------------------------------------------------------------
 
 
-def cost(data: Path, route: Any, query: str, n: int) -> dict[str, Any]:
+def cost(
+    data: Path, route: Any, query: str, n: int, maskers: tuple[str, ...] = ("threshold",)
+) -> dict[str, Any]:
     from tubeloc.clean.fill import ReferenceFill
     from tubeloc.clean.frames import ReferenceFrames
-    from tubeloc.clean.mapdiff import MapDiffMasker
+    from tubeloc.clean.mapdiff import MapDiffConfig, MapDiffMasker
     from tubeloc.clean.stream import neighbour_views
     from tubeloc.inpaint.api import inpaint
 
@@ -371,6 +416,12 @@ def cost(data: Path, route: Any, query: str, n: int) -> dict[str, Any]:
     images = _read(data / query)
     gt = _gt(data / "gt" / f"{query}.csv")
     masker, filler = MapDiffMasker(), ReferenceFill()
+    learned = None
+    if "learned" in maskers:
+        import torch
+
+        torch.set_num_threads(1)
+        learned = MapDiffMasker(MapDiffConfig(masker="learned"))
     split: dict[str, list[float]] = {}
     picks = np.flatnonzero(gt >= 0)[:n]
     for j in picks:
@@ -391,6 +442,12 @@ def cost(data: Path, route: Any, query: str, n: int) -> dict[str, Any]:
         t2 = time.perf_counter()
         inpaint(images[j][:, :, ::-1].copy(), hole, model="telea")
         t3 = time.perf_counter()
+        if learned is not None:
+            lres = learned(images[j], ref)
+            t4 = time.perf_counter()
+            assert lres is not None
+            for a, b in {**lres.ms, "total": (t4 - t3) * 1e3}.items():
+                split.setdefault(f"mask (learned).{a}", []).append(b)
         for k, v in {
             **{f"mask.{a}": b for a, b in res.ms.items()},
             **{f"fill.{a}": b for a, b in filled.ms.items()},
@@ -425,10 +482,27 @@ def report(results: dict[str, Any]) -> str:
     for q, r in results["masks"].items():
         for label, v in r.items():
             if "iou" in v:
-                rows.append([q, label, v["truth"], v["iou"], v["precision"], v["recall"]])
+                rows.append(
+                    [
+                        q,
+                        label,
+                        v["truth"],
+                        v["iou"],
+                        v["precision"],
+                        v["recall"],
+                        v.get("iou_choose", ""),
+                        v.get("iou_check", ""),
+                    ]
+                )
             else:
-                rows.append([q, label, "", v["note"], "", ""])
-    lines += [table(["query", "masks", "truth", "IoU", "precision", "recall"], rows), ""]
+                rows.append([q, label, "", v["note"], "", "", "", ""])
+    lines += [
+        table(
+            ["query", "masks", "truth", "IoU", "precision", "recall", "IoU choose", "IoU check"],
+            rows,
+        ),
+        "",
+    ]
     lines += ["Fill quality inside the true query masks (dilated 2 px) and on the whole image:", ""]
     rows = [
         [m, v["psnr_hole"], v["psnr"], v["ssim_hole"], v["ssim"], v["s_per_frame"], v["n"]]
@@ -459,8 +533,10 @@ def report(results: dict[str, Any]) -> str:
                     method,
                     v["without"],
                     v["with --clean mapdiff"],
+                    v.get("with --clean mapdiff [learned]", ""),
                     v["ms_per_frame_without"],
                     v["clean_ms"].get("total", float("nan")),
+                    v.get("clean_ms [learned]", {}).get("total", ""),
                 ]
             )
     lines += [
@@ -470,8 +546,10 @@ def report(results: dict[str, Any]) -> str:
                 "method",
                 "without",
                 "with --clean mapdiff",
+                "with, learned mask",
                 "ms/frame without",
                 "ms/frame with",
+                "ms/frame with, learned",
             ],
             rows,
         ),
@@ -515,7 +593,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--fill-methods", default=";".join(FILL_METHODS), help="fill methods, separated by ;"
     )
+    p.add_argument(
+        "--mask-models",
+        default="threshold,learned",
+        help="map-difference maskers to measure, comma list (threshold, learned)",
+    )
+    p.add_argument("--mask-weights", default="", help="learned masker weights (default shipped)")
+    p.add_argument(
+        "--masks-only", action="store_true", help="only the mask part: results in masks.json"
+    )
     args = p.parse_args(argv)
+    maskers = tuple(m.strip() for m in args.mask_models.split(",") if m.strip())
     methods = tuple(m.strip() for m in args.fill_methods.split(";") if m.strip())
     known = list(dict.fromkeys([*FILL_METHODS, *REFERENCE_VARIANTS]))
     unknown = [m for m in methods if m not in known]
@@ -551,8 +639,11 @@ def main(argv: list[str] | None = None) -> int:
         tmp.replace(args.out / f"fill_{args.fill_part}.json")
         print(text)
         return 0
-    results["masks"] = mask_quality(data, route_nn, queries)
+    results["masks"] = mask_quality(data, route_nn, queries, maskers, args.mask_weights)
     print(json.dumps(results["masks"], indent=1), file=sys.stderr)
+    if args.masks_only:
+        save_json(args.out, "masks.json", results, t_start)
+        return 0
     results["fill"] = (
         {}
         if "fill" in args.skip
@@ -571,20 +662,22 @@ def main(argv: list[str] | None = None) -> int:
             route = (
                 route_nn if method == "nn" else build(data / "reference", "fmpr", masks, args.out)
             )
-            per[method] = localization(route, method, data / q, gt)
+            per[method] = localization(route, method, data / q, gt, maskers, args.mask_weights)
         loc[f"busy street, {q} query"] = per
     if "gardens" not in args.skip and "localization" not in args.skip and GP.is_dir():
         per = {}
         for method in ("nn", "fmpr"):
             route = build(GP / "day_left", method, None, args.out)
-            per[method] = localization(route, method, GP / "day_right", synchronized(200, 200))
+            per[method] = localization(
+                route, method, GP / "day_right", synchronized(200, 200), maskers, args.mask_weights
+            )
         loc["GardensPoint day_left → day_right"] = per
     results["localization"] = loc
     print(json.dumps(loc, indent=1), file=sys.stderr)
     results["cost"] = (
         {"size": "-", "frames": 0}
         if "cost" in args.skip
-        else cost(data, route_nn, "day", args.cost_frames)
+        else cost(data, route_nn, "day", args.cost_frames, maskers)
     )
     results["seconds"] = time.perf_counter() - t_start
     (args.out / "results.json").write_text(json.dumps(results, indent=1, default=float))
