@@ -40,7 +40,7 @@ QUERIES = ("day", "dusk", "night")
 THRESHOLDS = (0.3, 0.4, 0.5, 0.6, 0.7)
 
 
-def world_samples(world: Path, cache: Path) -> tuple[np.ndarray, np.ndarray]:
+def world_samples(world: Path, cache: Path, max_frames: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """``(features float16 (n, C, 120, 160), targets float16 (n, 1, 120, 160))`` of one world
     (cached in ``cache``)."""
     from tubeloc.clean.learned import pair_features
@@ -56,7 +56,7 @@ def world_samples(world: Path, cache: Path) -> tuple[np.ndarray, np.ndarray]:
     for q in QUERIES:
         gt = _gt(world / "gt" / f"{q}.csv")
         for j, r in enumerate(gt.tolist()):
-            if r < 0:
+            if r < 0 or (max_frames and j >= max_frames):
                 continue
             image = cv2.imread(str(world / q / f"frame_{j:06d}.png"), cv2.IMREAD_COLOR)
             if r not in refs:
@@ -113,13 +113,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--features-only", action="store_true")
+    p.add_argument("--max-frames", type=int, default=0, help="frames per query (0 = all; smoke)")
     args = p.parse_args(argv)
     t_start = time.perf_counter()
     args.out.mkdir(parents=True, exist_ok=True)
     worlds = sorted(d for d in args.data.glob("world*") if (d / "manifest.toml").is_file())
     if len(worlds) <= args.val_worlds:
         p.error(f"need more than {args.val_worlds} worlds in {args.data}, found {len(worlds)}")
-    samples = [world_samples(w, args.out) for w in worlds]
+    samples = [world_samples(w, args.out, args.max_frames) for w in worlds]
     t_features = time.perf_counter() - t_start
     if args.features_only:
         return 0
@@ -159,8 +160,31 @@ def main(argv: list[str] | None = None) -> int:
             if iou > best["iou"]:
                 state = {k: v.detach().clone() for k, v in net.state_dict().items()}
                 best = {"iou": iou, "threshold": float(th), "step": step, "state": state}
+                # the best so far on disk too (an interrupted run keeps it)
+                meta = _meta(args, best, curve, train_w, val_w, len(x_train), len(x_val), 0.0)
+                meta["train_seconds"] = time.perf_counter() - t_train
+                meta["feature_seconds"] = t_features
+                save_mask_net(args.out / "mapdiff_mask_best_so_far.pt", net, meta)
     net.load_state_dict(best["state"])
-    meta = {
+    meta = _meta(args, best, curve, train_w, val_w, len(x_train), len(x_val), t_features)
+    meta["train_seconds"] = time.perf_counter() - t_train
+    save_mask_net(args.weights, net, meta)
+    (args.out / "history.json").write_text(json.dumps(meta, indent=1))
+    print(json.dumps({k: v for k, v in meta.items() if k != "curve"}, indent=1))
+    return 0
+
+
+def _meta(
+    args: Any,
+    best: dict[str, Any],
+    curve: list[dict[str, Any]],
+    train_w: list[Path],
+    val_w: list[Path],
+    n_train: int,
+    n_val: int,
+    t_features: float,
+) -> dict[str, Any]:
+    return {
         "input_size": list(SIZE),
         "threshold": best["threshold"],
         "best_step": best["step"],
@@ -171,23 +195,18 @@ def main(argv: list[str] | None = None) -> int:
         "seed": args.seed,
         "train_worlds": [w.name for w in train_w],
         "val_worlds": [w.name for w in val_w],
-        "train_samples": len(x_train),
-        "val_samples": len(x_val),
+        "train_samples": n_train,
+        "val_samples": n_val,
         "queries": list(QUERIES),
         "data": "benchmarks/mapdiff_train_data.py (synthetic occluded-preset worlds, dataset "
         "seeds 1001+; clean_quality.py evaluates dataset seed 0)",
         "feature_seconds": t_features,
-        "train_seconds": time.perf_counter() - t_train,
         "threads": args.threads,
         "machine": machine(),
         "commit": git_hash(),
         "date": time.strftime("%Y-%m-%d"),
         "curve": curve,
     }
-    save_mask_net(args.weights, net, meta)
-    (args.out / "history.json").write_text(json.dumps(meta, indent=1))
-    print(json.dumps({k: v for k, v in meta.items() if k != "curve"}, indent=1))
-    return 0
 
 
 if __name__ == "__main__":
