@@ -89,10 +89,14 @@ def oracle_fill(
     return np.where(hole[..., None], out, query)
 
 
-def study(data: Path, frames: int, k: int, sigma: float) -> dict[str, Any]:
+def study(
+    data: Path, frames: int, k: int, sigma: float, learned: str | None = None
+) -> dict[str, Any]:
+    """The oracle rows; with ``learned`` (a weights path, "" = shipped) also the whole-image
+    rows under the learned map-difference mask (§16.6)."""
     from tubeloc.clean.align import AlignConfig
     from tubeloc.clean.fill import ReferenceFill, ReferenceFillConfig
-    from tubeloc.clean.mapdiff import MapDiffMasker
+    from tubeloc.clean.mapdiff import MapDiffConfig, MapDiffMasker
 
     single = ReferenceFill()
     plain = ReferenceFill(ReferenceFillConfig(align=AlignConfig()))  # before §16.5
@@ -173,6 +177,19 @@ def study(data: Path, frames: int, k: int, sigma: float) -> dict[str, Any]:
             add("image: our mask, oracle fill", _psnr(orc_m, truth))
             inter = (mine & own).sum() / max((mine | own).sum(), 1)
             add("our mask IoU vs query objects", float(inter))
+            if learned is not None:
+                lm = MapDiffMasker(MapDiffConfig(masker="learned", mask_weights=learned))
+                lres = lm(image, ref)
+                assert lres is not None
+                if lres.mask.any():
+                    ours_l = single(image, lres.mask, ref, rmask).image
+                    orc_l = oracle_fill(image, lres.mask, clean_ref, truth, sigma)
+                else:
+                    ours_l = orc_l = image
+                add("image: learned mask, our fill", _psnr(ours_l, truth))
+                add("image: learned mask, oracle fill", _psnr(orc_l, truth))
+                inter = (lres.mask & own).sum() / max((lres.mask | own).sum(), 1)
+                add("learned mask IoU vs query objects", float(inter))
             print(q, j, {n: round(v[-1], 2) for n, v in rows.items()}, file=sys.stderr)
         out[q] = {n: float(np.mean(v)) for n, v in rows.items()} | {"frames": picks.tolist()}
     return out
@@ -185,12 +202,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=8, help="frames per query")
     p.add_argument("--views", type=int, default=2, help="k: reference frames r-k..r+k")
     p.add_argument("--oracle-sigma", type=float, default=12.0, help="px, oracle gain scale")
+    p.add_argument(
+        "--learned",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="WEIGHTS",
+        help="also the whole-image rows under the learned mask (weights; default shipped)",
+    )
     args = p.parse_args(argv)
     if not (args.data / "truth").is_dir():
         print(f"error: {args.data} has no cleaning truth (render preset occluded)", file=sys.stderr)
         return 1
     t0 = time.perf_counter()
-    res = study(args.data, args.frames, args.views, args.oracle_sigma)
+    res = study(args.data, args.frames, args.views, args.oracle_sigma, args.learned)
     meta = save_json(args.out, "oracle.json", res, t0)
     names = [n for n in res["day"] if n != "frames"]
     print(f"Machine: {meta['machine']}. Commit: {meta['commit']}. Date: {meta['date']}.")
