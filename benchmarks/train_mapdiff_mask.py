@@ -6,7 +6,9 @@ evaluation data of ``clean_quality.py`` is dataset seed 0: disjoint). Every quer
 :func:`tubeloc.clean.learned.pair_features` against that reference frame (the threshold
 masker's alignment and differences, at its working width, then 160 × 120) and the target, the
 exact occluder masks (query objects ∪ the reference's objects seen from the query, as
-``clean_quality.py``'s truth) area-downsampled to 160 × 120.
+``clean_quality.py``'s truth) area-downsampled to 160 × 120. Every third query frame also gives
+a sample against a neighbour (±1-2) of its reference frame, with the same target: a
+localizer's near miss, as ``clean_quality.py``'s nn-localized row meets.
 
 Split: the last world (``--val-worlds``) is validation only; the rest train. Every
 ``--val-every`` steps the pooled pixel IoU on validation is measured for thresholds 0.3 … 0.7;
@@ -59,16 +61,23 @@ def world_samples(world: Path, cache: Path, max_frames: int = 0) -> tuple[np.nda
             if r < 0 or (max_frames and j >= max_frames):
                 continue
             image = cv2.imread(str(world / q / f"frame_{j:06d}.png"), cv2.IMREAD_COLOR)
-            if r not in refs:
-                refs[r] = cv2.imread(str(world / "reference" / f"frame_{r:06d}.png"))
             truth = cv2.imread(str(world / "truth" / q / "masks" / f"frame_{j:06d}.png"), 0) > 127
             truth |= (
                 cv2.imread(str(world / "truth" / q / "masks_reference" / f"frame_{j:06d}.png"), 0)
                 > 127
             )
-            xs.append(pair_features(image, refs[r], cfg, SIZE).astype(np.float16))
             y = cv2.resize(truth.astype(np.float32), SIZE, interpolation=cv2.INTER_AREA)
-            ys.append(y[None].astype(np.float16))
+            pairs = [r]
+            if j % 3 == 0:  # a localizer's near miss: a neighbour of the true reference frame
+                near = r + int(np.random.default_rng([j, len(xs)]).choice([-2, -1, 1, 2]))
+                if (world / "reference" / f"frame_{near:06d}.png").is_file() and near >= 0:
+                    pairs.append(near)
+            for ref_index in pairs:
+                if ref_index not in refs:
+                    name = f"frame_{ref_index:06d}.png"
+                    refs[ref_index] = cv2.imread(str(world / "reference" / name))
+                xs.append(pair_features(image, refs[ref_index], cfg, SIZE).astype(np.float16))
+                ys.append(y[None].astype(np.float16))
         print(f"{world.name} {q}: {len(xs)} samples", file=sys.stderr, flush=True)
     x, y = np.stack(xs), np.stack(ys)
     np.savez(path, x=x, y=y)
