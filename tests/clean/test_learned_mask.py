@@ -129,3 +129,29 @@ def test_shipped_weights_are_small_and_load():
     _net, meta = load_mask_net(path)
     assert 0 < meta["threshold"] < 1 and len(meta["input_size"]) == 2
     assert meta["train_worlds"] and "world1000" not in meta["train_worlds"]
+
+
+def test_cli_mask_model_option(tmp_path, weights, capsys):
+    """``clean --mapdiff --mask-model learned`` runs with given weights; a bad weights file is
+    a one-line runtime error (exit 1) before any frame; ``localize --clean-mask-model``
+    takes the same."""
+    from tubeloc.cli import main
+    from tubeloc.synth.route import tiny_dataset
+
+    data = tiny_dataset(tmp_path / "synth", size=(96, 72)).parent
+    route = tmp_path / "m.tlmap"
+    assert main(["map", "build", str(data / "reference"), "-o", str(route), "--methods", "nn"]) == 0
+    query = data / "day_beyond"
+    base = ["clean", str(query), "--route", str(route), "--mapdiff", "--mask-model", "learned"]
+    out = tmp_path / "o"
+    assert main([*base, "--mask-weights", str(weights), "-o", str(out), "--save-masks"]) == 0
+    assert len(list((out / "masks").glob("*.png"))) == len(list(query.glob("*.png")))
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"junk")
+    capsys.readouterr()
+    assert main([*base, "--mask-weights", str(junk), "-o", str(tmp_path / "o2")]) == 1
+    assert "junk.pt" in capsys.readouterr().err
+    lines = tmp_path / "loc.jsonl"
+    loc = ["localize", str(route), str(query), "--method", "nn", "--clean", "mapdiff"]
+    loc += ["--clean-mask-model", "learned", "--clean-mask-weights", str(weights)]
+    assert main([*loc, "--out", str(lines)]) == 0

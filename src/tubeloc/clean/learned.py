@@ -81,10 +81,17 @@ def mask_features(
         axis=2,
     ).astype(np.float32)
     if planes.shape[1::-1] != tuple(size):
-        planes = np.asarray(
-            cv2.resize(planes, tuple(size), interpolation=cv2.INTER_AREA), np.float32
+        # OpenCV resizes at most 4 channels at a time on its general path
+        planes = np.concatenate(
+            [
+                np.atleast_3d(
+                    cv2.resize(planes[..., c : c + 4], tuple(size), interpolation=cv2.INTER_AREA)
+                )
+                for c in range(0, planes.shape[2], 4)
+            ],
+            axis=2,
         )
-    return np.ascontiguousarray(planes.transpose(2, 0, 1))
+    return np.ascontiguousarray(planes.transpose(2, 0, 1), dtype=np.float32)
 
 
 def load_masker_net(weights: str | Path | None) -> tuple[Any, dict[str, Any]]:

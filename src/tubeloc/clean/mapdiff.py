@@ -360,14 +360,16 @@ def _learned(
         covered = all_covered
         structure, intensity = _differences(small, warped, covered, config)
     _, meta = load_masker_net(config.mask_weights)
-    size = tuple(int(v) for v in meta.get("input_size", (160, 120)))
+    # the network's width as trained; the height by the frame's aspect (fully convolutional)
+    width = int(meta.get("input_size", (160, 120))[0])
+    size = (width, max(8, round(small.shape[0] * width / small.shape[1])))
     features = mask_features(
         small,
         warped,
         covered,
         structure,
         intensity,
-        (size[0], size[1]),
+        size,
         structure_scale=config.structure_threshold,
         intensity_scale=config.intensity_threshold,
         normalize_sigma=config.align.normalize_sigma,
