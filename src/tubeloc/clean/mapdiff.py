@@ -49,7 +49,15 @@ class MapDiffConfig:
     """Map-difference mask settings (module docstring; thresholds chosen on the ``occluded``
     synthetic preset's day query, checked on its dusk query, ``benchmarks/clean_quality.py``;
     ``min_area`` by ``benchmarks/mapdiff_grid.py`` on the first halves of both queries, checked
-    on the second halves: IoU +0.011 / +0.017 there, docs/results.md §16)."""
+    on the second halves: IoU +0.011 / +0.017 there, docs/results.md §16).
+
+    ``masker``: ``"threshold"`` = steps 3-5 of the module docstring; ``"learned"`` = a tiny
+    U-Net over the two images and the two differences (:mod:`tubeloc.clean.learned`, trained
+    on synthetic worlds that are not the benchmark's; needs torch; docs/results.md §16.6).
+    How the default was chosen: it would become ``"learned"`` only if the learned masks
+    measured better on both the day and the dusk *check* halves of
+    ``benchmarks/clean_quality.py`` (the network's step and threshold were chosen on its own
+    validation world); §16.6 reports the outcome."""
 
     align: AlignConfig = field(default_factory=AlignConfig)  # the alignment (working width)
     structure_threshold: float = 0.7  # |Δ normalized luma| that counts as different
@@ -66,11 +74,7 @@ class MapDiffConfig:
     strong: float = 2.0  # a blob whose mean score exceeds this needs no temporal support
     track_px: int = 6  # growth of the previous frame's candidates for the temporal test
     dilate_px: int = 3  # final growth at full resolution (object fringes)
-    # "threshold": steps 3-5 above; "learned": a tiny U-Net over the two images and the two
-    # differences (tubeloc.clean.learned, docs/results.md §16.6; needs torch). The default
-    # stays "threshold" unless the learned one measures better on both the day and the dusk
-    # check halves of benchmarks/clean_quality.py (§16.6 says which held).
-    masker: Literal["threshold", "learned"] = "threshold"
+    masker: Literal["threshold", "learned"] = "threshold"  # steps 3-5 or the U-Net (docstring)
     mask_weights: str = ""  # learned masker's weights file ("" = the shipped mapdiff_mask.pt)
 
     def __post_init__(self) -> None:
