@@ -122,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--features-only", action="store_true")
+    p.add_argument(
+        "--crop", type=int, nargs=2, default=None, metavar=("H", "W"), help="random crop per batch"
+    )
     p.add_argument("--max-frames", type=int, default=0, help="frames per query (0 = all; smoke)")
     args = p.parse_args(argv)
     t_start = time.perf_counter()
@@ -153,6 +156,12 @@ def main(argv: list[str] | None = None) -> int:
         xb, yb = x_train[idx].astype(np.float32), y_train[idx].astype(np.float32)
         flip = rng.random(args.batch) < 0.5
         xb[flip], yb[flip] = xb[flip][..., ::-1], yb[flip][..., ::-1]
+        if args.crop:  # one random crop of the batch (cheaper steps; the net is convolutional)
+            ch, cw = args.crop
+            r0 = int(rng.integers(0, xb.shape[2] - ch + 1))
+            c0 = int(rng.integers(0, xb.shape[3] - cw + 1))
+            xb = np.ascontiguousarray(xb[:, :, r0 : r0 + ch, c0 : c0 + cw])
+            yb = np.ascontiguousarray(yb[:, :, r0 : r0 + ch, c0 : c0 + cw])
         losses.append(train_step(net, opt, torch.from_numpy(xb), torch.from_numpy(yb)))
         sched.step()
         if step % args.val_every == 0 or step == args.steps:
@@ -200,6 +209,7 @@ def _meta(
         "best_val_iou_160x120": best["iou"],
         "steps": args.steps,
         "batch": args.batch,
+        "crop": args.crop,
         "lr": args.lr,
         "seed": args.seed,
         "train_worlds": [w.name for w in train_w],
