@@ -577,7 +577,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--skip",
         default="",
-        help="comma list of parts to skip (fill, localization, gardens, cost)",
+        help="comma list of parts to skip (masks, fill, localization, gardens, cost)",
     )
     p.add_argument(
         "--fill-only",
@@ -639,7 +639,11 @@ def main(argv: list[str] | None = None) -> int:
         tmp.replace(args.out / f"fill_{args.fill_part}.json")
         print(text)
         return 0
-    results["masks"] = mask_quality(data, route_nn, queries, maskers, args.mask_weights)
+    results["masks"] = (
+        {}
+        if "masks" in args.skip
+        else mask_quality(data, route_nn, queries, maskers, args.mask_weights)
+    )
     print(json.dumps(results["masks"], indent=1), file=sys.stderr)
     if args.masks_only:
         save_json(args.out, "masks.json", results, t_start)
