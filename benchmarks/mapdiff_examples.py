@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", type=Path, required=True, help="clean_quality's occluded data")
     p.add_argument("--out", type=Path, required=True, help="prefix of the two JPEG files")
     p.add_argument("--weights", default="", help="learned masker weights (default shipped)")
-    p.add_argument("--frames", default="day:20,day:60,dusk:30,dusk:90", help="query:frame list")
+    p.add_argument("--frames", default="day:30,day:100,dusk:60,dusk:250", help="query:frame list")
     p.add_argument("--gardens", default="110,130,170,190", help="GardensPoint frame indices")
     args = p.parse_args(argv)
     frames = [(s.split(":")[0], int(s.split(":")[1])) for s in args.frames.split(",")]
