@@ -54,10 +54,13 @@ class MapDiffConfig:
     ``masker``: ``"threshold"`` = steps 3-5 of the module docstring; ``"learned"`` = a tiny
     U-Net over the two images and the two differences (:mod:`tubeloc.clean.learned`, trained
     on synthetic worlds that are not the benchmark's; needs torch; docs/results.md §16.6).
-    How the default was chosen: it would become ``"learned"`` only if the learned masks
+    How the default was chosen: it could become ``"learned"`` only if the learned masks
     measured better on both the day and the dusk *check* halves of
     ``benchmarks/clean_quality.py`` (the network's step and threshold were chosen on its own
-    validation world); §16.6 reports the outcome."""
+    validation world). They did (IoU 0.846 / 0.732 against 0.454 / 0.496), but on real
+    GardensPoint frames the network misses the walking people that the thresholds find (a
+    synthetic-only training set): the default stays ``"threshold"`` until the learned masker
+    is measured on real labels."""
 
     align: AlignConfig = field(default_factory=AlignConfig)  # the alignment (working width)
     structure_threshold: float = 0.7  # |Δ normalized luma| that counts as different
