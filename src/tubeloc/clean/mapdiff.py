@@ -30,13 +30,16 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import cv2
 import numpy as np
 
 from tubeloc.clean.align import AlignConfig, Alignment, align, local_normalize, to_gray
 
-__all__ = ["MapDiffConfig", "MapDiffMasker", "MapDiffResult", "map_difference"]
+__all__ = ["MASKERS", "MapDiffConfig", "MapDiffMasker", "MapDiffResult", "map_difference"]
+
+MASKERS = ("threshold", "learned")  # how the differences become a mask (MapDiffConfig.masker)
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +49,18 @@ class MapDiffConfig:
     """Map-difference mask settings (module docstring; thresholds chosen on the ``occluded``
     synthetic preset's day query, checked on its dusk query, ``benchmarks/clean_quality.py``;
     ``min_area`` by ``benchmarks/mapdiff_grid.py`` on the first halves of both queries, checked
-    on the second halves: IoU +0.011 / +0.017 there, docs/results.md §16)."""
+    on the second halves: IoU +0.011 / +0.017 there, docs/results.md §16).
+
+    ``masker``: ``"threshold"`` = steps 3-5 of the module docstring; ``"learned"`` = a tiny
+    U-Net over the two images and the two differences (:mod:`tubeloc.clean.learned`, trained
+    on synthetic worlds that are not the benchmark's; needs torch; docs/results.md §16.6).
+    How the default was chosen: it could become ``"learned"`` only if the learned masks
+    measured better on both the day and the dusk *check* halves of
+    ``benchmarks/clean_quality.py`` (the network's step and threshold were chosen on its own
+    validation world). They did (IoU 0.846 / 0.732 against 0.454 / 0.496), but on real
+    GardensPoint frames the network misses the walking people that the thresholds find (a
+    synthetic-only training set): the default stays ``"threshold"`` until the learned masker
+    is measured on real labels."""
 
     align: AlignConfig = field(default_factory=AlignConfig)  # the alignment (working width)
     structure_threshold: float = 0.7  # |Δ normalized luma| that counts as different
@@ -63,8 +77,12 @@ class MapDiffConfig:
     strong: float = 2.0  # a blob whose mean score exceeds this needs no temporal support
     track_px: int = 6  # growth of the previous frame's candidates for the temporal test
     dilate_px: int = 3  # final growth at full resolution (object fringes)
+    masker: Literal["threshold", "learned"] = "threshold"  # steps 3-5 or the U-Net (docstring)
+    mask_weights: str = ""  # learned masker's weights file ("" = the shipped mapdiff_mask.pt)
 
     def __post_init__(self) -> None:
+        if self.masker not in MASKERS:
+            raise ValueError(f"masker must be one of {MASKERS}, got {self.masker!r}")
         for name in ("structure_threshold", "intensity_threshold", "gain_sigma", "strong"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -279,7 +297,8 @@ def map_difference(
     alignment = align(small, reference, config.align, reference_mask=reference_mask)
     warped, covered = alignment.warp(reference, valid)
     t1 = time.perf_counter()
-    score = _scores(small, warped, covered, config)
+    structure, intensity = _differences(small, warped, covered, config)
+    score = _combine(structure, intensity, covered, config)
     t2 = time.perf_counter()
     for _ in range(config.refine):
         # Align again without this pass's candidates: their flow comes from the background
@@ -291,8 +310,13 @@ def map_difference(
             small, reference, config.align, query_mask=first, reference_mask=reference_mask
         )
         warped, covered = alignment.warp(reference, valid)
-        score = _scores(small, warped, covered, config)
+        structure, intensity = _differences(small, warped, covered, config)
+        score = _combine(structure, intensity, covered, config)
     t1b = time.perf_counter()
+    if config.masker == "learned":
+        times = (t0, t1, t2, t1b)
+        state = (warped, covered, structure, intensity, score)
+        return _learned(small, reference, state, alignment, (H, W), reference_mask, config, times)
     candidates = _blobs(_seeded(score, config), config)
     kept = _keep(candidates, score, previous, config)
     failed = bool(kept.mean() > config.max_area)
@@ -314,6 +338,72 @@ def map_difference(
     }
     result = MapDiffResult(mask, score, alignment, alignment.inliers, failed, ms)
     return result, candidates
+
+
+def _learned(
+    small: np.ndarray,
+    reference: np.ndarray,
+    state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    alignment: Alignment,
+    full_shape: tuple[int, int],
+    reference_mask: np.ndarray | None,
+    config: MapDiffConfig,
+    times: tuple[float, float, float, float],
+) -> tuple[MapDiffResult, np.ndarray]:
+    """Steps 3-5 replaced by the learned masker (:mod:`tubeloc.clean.learned`): the network's
+    probability at its input size, bilinearly up to the query's size, over the threshold chosen
+    on validation. No morphology, no temporal test (the candidates returned are the mask at
+    working resolution). Reference objects the map knows (``reference_mask``) are left out of
+    the mask afterwards; the network sees the whole reference, as in training."""
+    from tubeloc.clean.learned import learned_mask, load_masker_net, mask_features
+
+    warped, covered, structure, intensity, score = state
+    t0, t1, t2, t1b = times
+    H, W = full_shape
+    known = np.zeros(covered.shape, bool)
+    if reference_mask is not None:
+        warped, all_covered = alignment.warp(reference)
+        known = all_covered & ~covered
+        covered = all_covered
+        structure, intensity = _differences(small, warped, covered, config)
+    _, meta = load_masker_net(config.mask_weights)
+    # the network's width as trained; the height by the frame's aspect (fully convolutional)
+    width = int(meta.get("input_size", (160, 120))[0])
+    size = (width, max(8, round(small.shape[0] * width / small.shape[1])))
+    features = mask_features(
+        small,
+        warped,
+        covered,
+        structure,
+        intensity,
+        size,
+        structure_scale=config.structure_threshold,
+        intensity_scale=config.intensity_threshold,
+        normalize_sigma=config.align.normalize_sigma,
+    )
+    t_features = time.perf_counter()
+    prob, threshold = learned_mask(features, config.mask_weights)
+    t_net = time.perf_counter()
+    small_mask = cv2.resize(prob, small.shape[1::-1], interpolation=cv2.INTER_LINEAR) > threshold
+    small_mask &= ~known
+    full = cv2.resize(prob, (W, H), interpolation=cv2.INTER_LINEAR)
+    mask = full > threshold
+    if known.any():
+        mask &= cv2.resize(known.astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST) == 0
+    failed = bool(mask.mean() > config.max_area)
+    if failed:
+        mask[...] = False
+    t3 = time.perf_counter()
+    ms = {
+        "align": (t1 - t0) * 1e3,
+        "difference": (t2 - t1) * 1e3,
+        "refine": (t1b - t2) * 1e3,
+        "features": (t_features - t1b) * 1e3,
+        "network": (t_net - t_features) * 1e3,
+        "morphology": (t3 - t_net) * 1e3,
+    }
+    result = MapDiffResult(mask, score, alignment, alignment.inliers, failed, ms)
+    return result, small_mask.astype(np.uint8)
 
 
 class MapDiffMasker:
