@@ -25,6 +25,14 @@ class FmprConfig:
     numpy's give the same answers bit for bit (``benchmarks/fmpr_identity.py``, 22 journeys);
     the default ``auto`` takes numba where it imports because it measured 2–3x less time per
     frame in the same run (``benchmarks/fmpr_timing.py --kernels numpy,numba``, results §9.11).
+
+    ``keyframe_belief = "fuse"`` (a recognition narrows the belief instead of re-seeding it;
+    the source's reset is ``"reseed"``) was chosen on issue 11's choosing subset (mean
+    precision at ±2 0.828 -> 0.873) and checked on the rest; ``belief_null_top = 8`` with
+    ``belief_null_gate = "lost"`` (a lost track's confidence judged against its best look-alike
+    sample rows; answers unchanged) on seven maps cut short that are not the acceptance's
+    (`unknown` beyond them 0.62 -> 0.93), at the cost of recall at precision 0.99 on 2 of 10
+    and 2 of 8 pairings (results §9.12).
     """
 
     # what the tracker runs on: FMPR's lowres (§1) or any registered descriptor (issue 11)
@@ -105,13 +113,11 @@ class FmprConfig:
     belief_off_enter: float = 0.01
     # belief: per-frame probability of coming back; ours
     belief_off_leave: float = 0.1
-    # belief: per-frame probability of coming back from past the map's end (None: that is
-    # off-route, left with belief_off_leave); ours, §9.12
+    # belief: per-frame chance of leaving a past-the-end state (None: none, off-route); §9.12
     belief_exit_leave: float | None = None
-    # belief: the confidence's chance level: the sample rows' mean likelihood (0, as tracking)
-    # or that of their best N (a look-alike); answers unchanged; chosen on cut maps, §9.12
+    # belief: confidence's chance level = the best N sample rows (0: all, as tracking); §9.12
     belief_null_top: int = 8
-    # belief: ... read "always", or from a lost track to the next seed ("lost"); §9.12
+    # belief: that level read always, or from a lost track to the next seed; §9.12
     belief_null_gate: Literal["always", "lost"] = "lost"
     # belief: off-route probability that starts the sequence search; ours
     belief_lost_p: float = 0.5
