@@ -152,8 +152,23 @@ def pair_features(
     small = cv2.resize(query, small_size, interpolation=cv2.INTER_AREA) if width < W else query
     warped, covered = align(small, reference, config.align).warp(reference)
     structure, intensity = _differences(small, warped, covered, config)
+    return config_features(small, warped, covered, structure, intensity, size, config)
+
+
+def config_features(
+    query: np.ndarray,
+    warped: np.ndarray,
+    covered: np.ndarray,
+    structure: np.ndarray,
+    intensity: np.ndarray,
+    size: tuple[int, int],
+    config: Any,
+) -> np.ndarray:
+    """:func:`mask_features` with the scales of a
+    :class:`~tubeloc.clean.mapdiff.MapDiffConfig` (its thresholds, its alignment's
+    normalization): the same input in training and in the masker."""
     return mask_features(
-        small,
+        query,
         warped,
         covered,
         structure,

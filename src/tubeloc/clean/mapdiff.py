@@ -355,7 +355,7 @@ def _learned(
     on validation. No morphology, no temporal test (the candidates returned are the mask at
     working resolution). Reference objects the map knows (``reference_mask``) are left out of
     the mask afterwards; the network sees the whole reference, as in training."""
-    from tubeloc.clean.learned import learned_mask, load_masker_net, mask_features
+    from tubeloc.clean.learned import config_features, learned_mask, load_masker_net
 
     warped, covered, structure, intensity, score = state
     t0, t1, t2, t1b = times
@@ -370,17 +370,7 @@ def _learned(
     # the network's width as trained; the height by the frame's aspect (fully convolutional)
     width = int(meta.get("input_size", (160, 120))[0])
     size = (width, max(8, round(small.shape[0] * width / small.shape[1])))
-    features = mask_features(
-        small,
-        warped,
-        covered,
-        structure,
-        intensity,
-        size,
-        structure_scale=config.structure_threshold,
-        intensity_scale=config.intensity_threshold,
-        normalize_sigma=config.align.normalize_sigma,
-    )
+    features = config_features(small, warped, covered, structure, intensity, size, config)
     t_features = time.perf_counter()
     prob, threshold = learned_mask(features, config.mask_weights)
     t_net = time.perf_counter()
