@@ -191,6 +191,20 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
     return out[..., None] if out.ndim == 2 and image.ndim == 3 else out
 
 
+def _fill_inputs(
+    field: np.ndarray, known: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The fills' common start: ``field`` as float32, ``known`` as bool, and the answer when
+    there is nothing to fill (a copy: every pixel known) or nothing to fill from (zeros)."""
+    field = np.asarray(field, np.float32)
+    known = np.asarray(known, bool)
+    if known.all():
+        return field, known, field.copy()
+    if not known.any():
+        return field, known, np.zeros_like(field)
+    return field, known, None
+
+
 def fill_field(
     field: np.ndarray, known: np.ndarray, sigmas: tuple[float, ...] = (2.0, 6.0, 18.0, 54.0)
 ) -> np.ndarray:
@@ -208,14 +222,10 @@ def fill_field(
     Returns:
         float32 array like ``field``; known pixels unchanged.
     """
-    field = np.asarray(field, np.float32)
-    known = np.asarray(known, bool)
-    if known.all():
-        return field.copy()
+    field, known, trivial = _fill_inputs(field, known)
+    if trivial is not None:
+        return trivial
     out = field.copy()
-    if not known.any():
-        out[...] = 0.0
-        return out
     weight = known.astype(np.float32)
     values = field * (weight[..., None] if field.ndim == 3 else weight)
     todo = ~known
@@ -252,12 +262,9 @@ def membrane_fill(field: np.ndarray, known: np.ndarray, iterations: int = 40) ->
     Returns:
         float32 array like ``field``; known pixels unchanged.
     """
-    field = np.asarray(field, np.float32)
-    known = np.asarray(known, bool)
-    if known.all():
-        return field.copy()
-    if not known.any():
-        return np.zeros_like(field)
+    field, known, trivial = _fill_inputs(field, known)
+    if trivial is not None:
+        return trivial
     squeeze = field.ndim == 2
     values = field[..., None] if squeeze else field
     out = _membrane(values, known, iterations)
